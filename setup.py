@@ -21,7 +21,6 @@ setup(
     description='Delay effects on discontinuous stabilization of the nonholonomic integrator, '
                 'as a ROS 2 node graph.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'plant = delaystab_ros.nodes.plant:main',

@@ -1,0 +1,213 @@
+"""delay_relay: holds each message for ``delay`` (tau) and passes it on.
+
+Sensor side (default) it delays states (``/delaystab/state`` ->
+``/delaystab/delayed_state``); actuator side it delays controls
+(``/delaystab/control`` -> ``/delaystab/delayed_control``).  A delayed message
+keeps the stamp of the sample it carries.  Before t = tau there is nothing to
+pass on: the relay serves the DDE's pre-history phi on [-tau, 0] (constant,
+iota+, iota-, iota; built by the core from the run's initial state, with
+``alpha`` and the loop's total delay, because the derivative-consistent
+slopes depend on both).  An actuator-side relay serves the law applied to
+the pre-history, so all placements give the same dynamics.
+
+In ``sim`` mode the delay is a whole number of steps: tau is rounded to the
+nearest multiple of h (``core.sampled.delay_steps``) and the effective value
+is published with every change.  It keeps ``max_delay`` worth of samples, so
+``delay`` can change at runtime anywhere in [0, max_delay].
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from ..core.feedback import ORDERS, feedback
+from ..core.history import KINDS, make_history
+from ..core.sampled import delay_steps
+from ..core.systems import LieSystem
+from ..ros import topics
+from ..ros.common import GraphMember, run_node
+from ..ros.conversions import (NS, MessageError, msg_to_vectors, parse_event, parse_run_tag,
+                               vectors_to_msg)
+from ..ros.parameters import ParameterSet, Spec
+
+MAX_PENDING = 64
+
+
+class DelayRelay(GraphMember, Node):
+    """The delay relay node; see the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__('delay_relay', **kwargs)
+        self._init_member()
+        self.params = ParameterSet(self, [
+            Spec('max_delay', 'double', 1.0, 'largest delay the relay keeps history for [s]',
+                 range=(0.0, 100.0), read_only=True),
+            Spec('delay', 'double', 0.1, 'delay tau this relay adds [s], at most max_delay',
+                 range=(0.0, 100.0), check=self._check_delay),
+            Spec('side', 'string', 'sensor', 'sensor: delays states; actuator: delays controls',
+                 choices=('sensor', 'actuator'), read_only=True),
+            Spec('history', 'string', 'iota+', 'pre-history phi on [-tau, 0]',
+                 choices=KINDS),
+            Spec('history_delay', 'double', 0.0,
+                 "the loop's total delay the history is built for (0: this relay's delay); "
+                 'set it when the delay is split between two relays', range=(0.0, 100.0)),
+            Spec('alpha', 'double', 1.0,
+                 'alpha the iota slopes (and an actuator-side pre-history) are built with; '
+                 "must match the controller's", range=(-100.0, 100.0)),
+            Spec('order', 'string', 'consistent', 'law order for an actuator-side pre-history',
+                 choices=ORDERS),
+            Spec('mode', 'string', 'sim', 'sim: release on the step that is delay later',
+                 choices=('sim', 'wall'), read_only=True),
+        ], on_change=self._on_param)
+        self.side = self.params['side']
+        in_topic, out_topic = ((topics.STATE, topics.DELAYED_STATE) if self.side == 'sensor'
+                               else (topics.CONTROL, topics.DELAYED_CONTROL))
+        self.pub = self.create_publisher(JointState, out_topic, topics.DATA_QOS)
+        self.sub = self.create_subscription(JointState, in_topic, self._on_input,
+                                            topics.DATA_QOS)
+        self.events_sub = self.create_subscription(String, topics.RUN_EVENT, self._on_event,
+                                                   topics.EVENT_QOS)
+        self.runs = {}           # run id -> config from its start event
+        self.run = None          # config of the run being relayed
+        self.pending = deque()   # inputs that arrived before their run's start event
+        self.buffer = deque()
+        self.last = None         # (k, outgoing message): a repeated input is answered again
+        self.count = 0           # actuator side: inputs of this run so far
+        self.changed = []
+
+    # -- parameters ---------------------------------------------------------
+    def _check_delay(self, value):
+        max_delay = self.get_parameter('max_delay').value if self.has_parameter('max_delay') \
+            else value
+        if value > max_delay:
+            return f'must be in [0, max_delay = {max_delay}], got {value!r}'
+        return None
+
+    def _on_param(self, name, value):
+        self.changed.append((name, value))
+        if name == 'delay' and self.run is not None:
+            self.run['d'] = delay_steps(value, self.run['h'])
+        return None
+
+    # -- runs ---------------------------------------------------------------
+    def _on_event(self, msg):
+        try:
+            event = parse_event(msg)
+        except MessageError as exc:
+            self.reject('run event', str(exc))
+            return
+        if event['event'] != 'start':
+            return
+        self.runs[event['run']] = event
+        while len(self.runs) > 4:
+            self.runs.pop(min(self.runs))
+        waiting, self.pending = self.pending, deque()
+        for m in waiting:
+            self._on_input(m)
+
+    def _start(self, cfg):
+        self.run = dict(cfg)
+        system = LieSystem(int(cfg['n']))
+        p = np.asarray(cfg['initial_state'], dtype=float).reshape(-1, system.dim)
+        self.run['system'] = system
+        self.run['h'] = cfg['step_ns'] / NS
+        total = self.params['history_delay'] or self.params['delay']
+        self.run['phi'] = make_history(system, p, self.params['history'],
+                                       alpha=self.params['alpha'], delay=total,
+                                       order=self.params['order'])
+        self.run['upstream'] = max(total - self.params['delay'], 0.0)
+        keep = delay_steps(self.params['max_delay'], self.run['h']) + 2
+        self.buffer = deque(maxlen=keep)
+        self.run['d'] = delay_steps(self.params['delay'], self.run['h'])
+        self.run['d_up'] = delay_steps(self.run['upstream'], self.run['h'])
+        self.last = None
+        self.count = 0
+
+    def _on_input(self, msg):
+        try:
+            run = parse_run_tag(msg.header.frame_id)
+        except MessageError as exc:
+            self.reject('input', str(exc))
+            return
+        if self.run is None or run != self.run['run']:
+            if run not in self.runs:
+                if len(self.pending) >= MAX_PENDING:
+                    self.reject('input', f'no start event for run {run}')
+                    return
+                self.pending.append(msg)
+                return
+            self._start(self.runs[run])
+        cfg = self.run
+        system = cfg['system']
+        names = system.component_names if self.side == 'sensor' else system.control_names
+        try:
+            values, stamp_ns, _ = msg_to_vectors(msg, names,
+                                                 'position' if self.side == 'sensor' else 'effort',
+                                                 batch=cfg['batch'])
+        except MessageError as exc:
+            self.reject('input', str(exc))
+            return
+        if self.side == 'sensor':
+            k, rem = divmod(stamp_ns, cfg['step_ns'])
+            if rem:
+                self.reject('input', f'stamp {stamp_ns / NS:.9f} s is not on the step grid')
+                return
+        else:
+            k = self.count
+        if self.last is not None and self.side == 'sensor':
+            if k == self.last[0]:
+                self.pub.publish(self.last[1])  # the plant asked again after a peer loss
+                return
+            if k != self.last[0] + 1:
+                what = 'went backwards' if k < self.last[0] else 'skipped steps'
+                self.reject('input', f'stamp {what}: step {k} after step {self.last[0]}')
+                return
+        self.count += 1
+        self.buffer.append((k, values, stamp_ns))
+        out = self._release(k)
+        if out is None:
+            return
+        self.last = (k, out)
+        self.pub.publish(out)
+        for name, value in self.changed:
+            self.publish_event(event='parameter', run=cfg['run'], name=name, value=value,
+                               t=k * cfg['h'], step=int(k),
+                               effective_delay=cfg['d'] * cfg['h'])
+        self.changed.clear()
+
+    def _release(self, k):
+        cfg = self.run
+        system, h_ns = cfg['system'], cfg['step_ns']
+        j = k - cfg['d']
+        oldest = self.buffer[0][0]
+        if j >= oldest:
+            _, values, stamp_ns = self.buffer[j - oldest]
+        elif j >= 0:
+            # Only after a restart mid-run: the samples the delay needs are gone.
+            self.diagnose('ERROR', f'no sample for step {j} (relay started mid-run at step {k}); '
+                                   'reset the plant for a new run', run=cfg['run'])
+            return None
+        elif self.side == 'sensor':
+            values, stamp_ns = cfg['phi'](j * cfg['h']), j * h_ns
+        else:
+            # The controller's answer to the pre-history, computed here because
+            # the controller only ever saw t >= 0.
+            source = j - cfg['d_up']
+            values = feedback(system, cfg['phi'](source * cfg['h']), self.params['alpha'],
+                              self.params['order'])
+            stamp_ns = source * h_ns
+        names, field = ((system.component_names, 'position') if self.side == 'sensor'
+                        else (system.control_names, 'effort'))
+        return vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field)
+
+
+def main(args=None):
+    return run_node(DelayRelay, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,307 @@
+"""monitor: records every run and says on /diagnostics how it is going.
+
+Per run it writes, under ``out_dir/run<id>/``: ``run.json`` (the run's start
+event: system, step, initial states), ``trajectory.csv`` (every
+``record_every``-th state of the first ``record_members`` members),
+``controls.csv`` (the applied controls with the delay each carried),
+``switches.csv`` (every sign change of z, or of each Y_ij, of every member),
+``events.jsonl`` (parameter changes with the sim time they took effect, peer
+losses) and, when the run ends, ``summary.json``.  Rows are flushed as they
+are written, so a monitor killed mid-run leaves everything up to the kill on
+disk (``delaystab replay`` recomputes the summary from it).
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from ..core.record import ConvergenceTracker, DelayStats
+from ..core.systems import LieSystem
+from ..ros import topics
+from ..ros.common import GraphMember, run_node, steady_ns
+from ..ros.conversions import NS, MessageError, msg_to_vectors, parse_event, parse_run_tag
+from ..ros.parameters import ParameterSet, Spec
+
+
+class RunRecord:
+    """The files of one run; every row is flushed when written."""
+
+    def __init__(self, directory, cfg, record_members):
+        os.makedirs(directory, exist_ok=True)
+        self.dir = directory
+        self.system = LieSystem(int(cfg['n']))
+        self.members = min(int(record_members), int(cfg['batch']))
+        with open(os.path.join(directory, 'run.json'), 'w') as f:
+            json.dump(cfg, f, indent=1)
+        comps = self.system.component_names
+        self.traj = self._open('trajectory.csv', 't,member,' + ','.join(comps))
+        self.ctrl = self._open('controls.csv', 't_applied,t_source,carried_delay,t_arrival,member,'
+                               + ','.join(self.system.control_names))
+        self.sw = self._open('switches.csv', 't,member,entry,sign')
+        self.events = open(os.path.join(directory, 'events.jsonl'), 'w', buffering=1)
+
+    def _open(self, name, header):
+        f = open(os.path.join(self.dir, name), 'w', buffering=1)
+        f.write(header + '\n')
+        return f
+
+    @staticmethod
+    def _rows(f, t_cols, values):
+        lines = []
+        for m, row in enumerate(values):
+            lines.append(','.join([*t_cols, str(m), *map(repr, row.tolist())]))
+        f.write('\n'.join(lines) + '\n')
+        f.flush()
+
+    def state(self, t, states):
+        self._rows(self.traj, [repr(t)], states[:self.members])
+
+    def control(self, t_applied, t_source, t_arrival, u):
+        self._rows(self.ctrl, [repr(t_applied), repr(t_source), repr(t_applied - t_source),
+                               repr(t_arrival)], u[:self.members])
+
+    def switches(self, t, m, e, s):
+        self.sw.write(''.join(f'{t!r},{mi},{ei},{int(si)}\n' for mi, ei, si in zip(m, e, s)))
+        self.sw.flush()
+
+    def event(self, event):
+        self.events.write(json.dumps(event, sort_keys=True) + '\n')
+        self.events.flush()
+
+    def close(self, summary=None):
+        if summary is not None:
+            tmp = os.path.join(self.dir, 'summary.json.tmp')
+            with open(tmp, 'w') as f:
+                json.dump(summary, f, indent=1, allow_nan=False)
+            os.replace(tmp, os.path.join(self.dir, 'summary.json'))  # never a half-written file
+        for f in (self.traj, self.ctrl, self.sw, self.events):
+            f.close()
+
+
+class Monitor(GraphMember, Node):
+    """The monitor node; see the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__('monitor', **kwargs)
+        self._init_member()
+        self.params = ParameterSet(self, [
+            Spec('out_dir', 'string', 'results/monitor', 'folder the run records go to',
+                 read_only=True),
+            Spec('record_every', 'integer', 1, 'keep every k-th state and control on disk',
+                 range=(1, 1_000_000)),
+            Spec('record_members', 'integer', 16,
+                 'members of an ensemble whose trajectory is written in full',
+                 range=(1, 1_000_000)),
+            Spec('fit_window', 'double_array', [],
+                 '[t0, t1] of the fit of log||state||; empty: the second half of the run',
+                 check=_check_window),
+            Spec('peer_timeout', 'double', 2.0,
+                 'wall seconds without a state during a run before the plant is reported lost',
+                 range=(0.05, 3600.0)),
+            Spec('diverge_factor', 'double', 10.0,
+                 '||state|| above this times its initial value is reported as diverging',
+                 range=(1.0, 1e12)),
+        ])
+        self.create_subscription(JointState, topics.STATE, self._on_state, topics.DATA_QOS)
+        self.create_subscription(JointState, topics.APPLIED, self._on_applied, topics.DATA_QOS)
+        self.create_subscription(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
+        self.run = None
+        self.record = None
+        self.summaries = {}      # run id -> summary, for the in-process runner
+        self.ended = {}          # run id -> end event waiting for its last state
+        self.pending_changes = []
+        self.last_seen_ns = steady_ns()
+        self.lost = False
+        self.on_finish = None  # in-process runner hook
+        self.wall_timer(0.5, self._watch)
+
+    # -- run lifecycle ----------------------------------------------------------
+    def _on_event(self, msg):
+        try:
+            event = parse_event(msg)
+        except MessageError as exc:
+            self.reject('run event', str(exc))
+            return
+        kind, run = event['event'], event['run']
+        if kind == 'start':
+            if self.run is not None and self.run['run'] != run:
+                self._finish('superseded by run %d' % run)
+            if self.run is None or self.run['run'] != run:
+                self._begin(event)
+            return
+        if self.run is None or run != self.run['run']:
+            return
+        if kind == 'end':
+            self.ended[run] = event
+            if self.tracker.last_t >= event['t'] - 0.5 * self.h:
+                self._finish('completed')
+        elif kind == 'parameter' and 'source_t' in event:
+            self.pending_changes.append(event)   # resolved at application, see _on_applied
+        else:
+            self.record.event(event)
+
+    def _begin(self, cfg):
+        self.run = cfg
+        self.h = cfg['step']
+        system = LieSystem(int(cfg['n']))
+        window = self.params['fit_window']
+        if len(window) == 0:
+            window = [0.5 * cfg['duration'], cfg['duration']]
+        self.tracker = ConvergenceTracker(system, np.reshape(cfg['initial_state'],
+                                                             (-1, system.dim)), window)
+        self.delays = DelayStats()
+        self.transport = DelayStats()
+        self.count_states = 0
+        self.count_applied = 0
+        self.rejected = {}
+        self.last_seen_ns = steady_ns()
+        self.lost = False
+        directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}")
+        self.record = RunRecord(directory, cfg, self.params['record_members'])
+        self.get_logger().info(f"recording run {cfg['run']} to {directory}")
+
+    def _finish(self, how):
+        if self.run is None:
+            return
+        summary = self.summary(how)
+        self.record.close(summary)
+        self.summaries[self.run['run']] = summary
+        if self.on_finish is not None:
+            self.on_finish(summary)
+        self.diagnose(*self._verdict(summary), run=self.run['run'], t=summary['t_end'])
+        self.run, self.record = None, None
+
+    def summary(self, how='running'):
+        s = {'run': self.run['run'], 'status': how, 'system': self.run['system'],
+             'step': self.h, 'mode': self.run.get('mode', 'sim')}
+        s.update(self.tracker.summary())
+        s['carried_delay'] = self.delays.summary()
+        s['transport_latency'] = self.transport.summary()
+        s['rejected'] = dict(self.rejected)
+        s['states_received'] = self.count_states
+        s['controls_applied'] = self.count_applied
+        end = self.ended.get(self.run['run'], {})
+        for key in ('late_controls', 'missed_ticks', 'late_ticks', 'dropped'):
+            if key in end:
+                s[key] = end[key]
+        return s
+
+    def _verdict(self, summary):
+        if self.lost:
+            return 'ERROR', 'plant lost: no state for peer_timeout'
+        norm = np.atleast_1d(summary['final_norm'])
+        initial = self.tracker.system.norm(self.tracker.initial)
+        if np.any(norm > self.params['diverge_factor'] * initial):
+            return 'ERROR', 'diverging: ||state|| grew beyond diverge_factor x initial'
+        if summary['converged_count'] == summary['batch']:
+            return 'OK', 'converging'
+        return 'WARN', f"stalled: {summary['batch'] - summary['converged_count']} of " \
+                       f"{summary['batch']} member(s) not converging"
+
+    # -- data -------------------------------------------------------------------
+    def _check_run(self, msg):
+        if self.run is None:
+            return False
+        try:
+            return parse_run_tag(msg.header.frame_id) == self.run['run']
+        except MessageError as exc:
+            self.reject('message', str(exc))
+            return False
+
+    def _on_state(self, msg):
+        if not self._check_run(msg):
+            return
+        try:
+            states, stamp_ns, _ = msg_to_vectors(msg, self.tracker.system.component_names,
+                                                 batch=self.tracker.batch)
+        except MessageError as exc:
+            self.reject('state', str(exc))
+            return
+        t = stamp_ns / NS
+        if self.count_states and t <= self.tracker.last_t:
+            self.reject('state', f'stamp {t:.9f} s is not after the last one '
+                                 f'{self.tracker.last_t:.9f} s')
+            return
+        self.last_seen_ns = steady_ns()
+        if self.lost:
+            self.lost = False
+            self.diagnose('OK', 'plant is back')
+        switches = self.tracker.update(t, states)
+        if len(switches):
+            self.record.switches(t, *switches)
+        if self.count_states % self.params['record_every'] == 0:
+            self.record.state(t, states)
+        self.count_states += 1
+        end = self.ended.get(self.run['run'])
+        if end is not None and t >= end['t'] - 0.5 * self.h:
+            self._finish('completed')
+
+    def _on_applied(self, msg):
+        if not self._check_run(msg):
+            return
+        try:
+            u, stamp_ns, _ = msg_to_vectors(msg, self.tracker.system.control_names, 'effort',
+                                            batch=self.tracker.batch)
+            if len(msg.position) != 2:
+                raise MessageError('applied control needs position = [t_source, t_arrival]')
+        except MessageError as exc:
+            self.reject('applied control', str(exc))
+            return
+        t_applied = stamp_ns / NS
+        t_source, t_arrival = float(msg.position[0]), float(msg.position[1])
+        self.delays.add(t_applied - t_source)
+        self.transport.add(t_arrival - t_source)
+        if self.count_applied % self.params['record_every'] == 0:
+            self.record.control(t_applied, t_source, t_arrival, u)
+        self.count_applied += 1
+        if self.pending_changes:
+            keep = []
+            for ev in self.pending_changes:
+                if abs(ev['source_t'] - t_source) < 0.5 * self.h:
+                    self.record.event(dict(ev, t=t_applied, step=int(round(t_applied / self.h))))
+                else:
+                    keep.append(ev)
+            self.pending_changes = keep
+
+    def _watch(self):
+        if self.run is None:
+            return
+        if (steady_ns() - self.last_seen_ns) / NS > self.params['peer_timeout'] and not self.lost:
+            self.lost = True
+            self.record.event({'event': 'peer_missing', 'peer': 'plant', 'run': self.run['run'],
+                               't': self.tracker.last_t})
+            self.diagnose('ERROR', 'missing peer: plant (no state for peer_timeout)',
+                          run=self.run['run'], t=self.tracker.last_t)
+            return
+        s = self.tracker
+        if s.samples:
+            level, text = ('OK', 'converging')
+            norm = s.system.norm(s.last_state)
+            initial = s.system.norm(s.initial)
+            if np.any(norm > self.params['diverge_factor'] * initial):
+                level, text = 'ERROR', 'diverging'
+            self.diagnose(level, text, run=self.run['run'], t=s.last_t,
+                          max_norm=float(np.max(norm)))
+
+    def close(self):
+        if self.run is not None:
+            self._finish('interrupted')
+
+
+def _check_window(value):
+    if len(value) not in (0, 2) or (len(value) == 2 and not value[0] < value[1]):
+        return f'must be empty or [t0, t1] with t0 < t1, got {list(value)!r}'
+    return None
+
+
+def main(args=None):
+    return run_node(Monitor, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,252 @@
+"""plant: holds the state of the system (or a batch of members) and integrates it.
+
+Between two samples the plant integrates exactly under the control it applied
+last, held (the core's sampled-data twin).  It owns time: in ``sim`` mode it
+publishes ``/clock`` and advances one step per control received, a lockstep
+handshake on the data path (publish state k, wait for the control to apply
+over [t_k, t_k+1]), so the run is deterministic and as fast as the machine
+allows.  ``wall`` mode ticks on the steady clock instead (see README).
+"""
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from ..core.systems import system_from_name
+from ..ros import topics
+from ..ros.common import GraphMember, run_node, steady_ns
+from ..ros.conversions import NS, MessageError, clock_msg, msg_to_vectors, vectors_to_msg
+from ..ros.parameters import ParameterSet, Spec
+
+CLOCK_QOS = 10
+CLOCK_MIN_PERIOD_NS = 1_000_000
+
+
+class Plant(GraphMember, Node):
+    """The plant node; see the module docstring and the README for topics and parameters."""
+
+    def __init__(self, **kwargs):
+        super().__init__('plant', **kwargs)
+        self._init_member()
+        self.params = ParameterSet(self, [
+            Spec('system', 'string', 'planar', 'planar (x, y, z), so3, or son with n',
+                 choices=('planar', 'so3', 'son'), read_only=True),
+            Spec('n', 'integer', 2, 'dimension n of x for system son', range=(2, 16),
+                 read_only=True),
+            Spec('initial_state', 'double_array', [1.0, 0.0, 0.3],
+                 'initial state(s), batch x dim row-major; used from the next reset',
+                 check=self._check_initial_state),
+            Spec('step', 'double', 1e-3, 'sample/integration step h [s]', range=(1e-6, 1.0),
+                 read_only=True, check=_whole_nanoseconds),
+            Spec('duration', 'double', 20.0, 'length of a run [s]', range=(0.0, 1e6)),
+            Spec('mode', 'string', 'sim', 'sim: lockstep on sim time; wall: steady-clock ticks',
+                 choices=('sim', 'wall'), read_only=True),
+            Spec('peer_timeout', 'double', 2.0,
+                 'wall seconds without an answer before a peer is reported missing',
+                 range=(0.05, 3600.0)),
+            Spec('require_monitor', 'bool', True,
+                 'wait for a subscriber on /delaystab/applied (the monitor) before stepping'),
+            Spec('autostart', 'bool', True, 'start run 1 as soon as the peers are matched'),
+        ], on_change=self._on_param)
+        self.system = system_from_name(self.params['system'], self.params['n'])
+        self.h = float(self.params['step'])
+        self.h_ns = int(round(self.h * NS))
+        self.state_pub = self.create_publisher(JointState, topics.STATE, topics.DATA_QOS)
+        self.applied_pub = self.create_publisher(JointState, topics.APPLIED, topics.DATA_QOS)
+        self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
+        self.control_sub = self.create_subscription(JointState, topics.CONTROL,
+                                                    self._on_control, topics.DATA_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.run_id = 0
+        self.k = 0
+        self.n_steps = 0
+        self.state = None
+        self.waiting = False      # a state is out, its control not yet back
+        self.running = False
+        self.finished = False
+        self.hold_at = None       # runner hook: stop before publishing this step
+        self.holding = False
+        self.sent_ns = 0
+        self.missing = None       # name of the peer reported missing, if any
+        self.late_controls = 0
+        self.clock_sent_ns = 0
+        self.on_hold = self.on_finish = None  # in-process runner hooks
+        self.watchdog = self.wall_timer(0.02, self._watchdog)
+        if self.params['autostart']:
+            self.new_run()
+
+    # -- parameters ---------------------------------------------------------
+    def _check_initial_state(self, value):
+        dim = system_from_name(self.get_parameter_or_default('system', 'planar'),
+                               self.get_parameter_or_default('n', 2)).dim
+        if len(value) == 0 or len(value) % dim:
+            return (f'needs a whole number of states of length {dim} '
+                    f'(batch x {dim} values), got {len(value)} values')
+        return None
+
+    def get_parameter_or_default(self, name, default):
+        return self.get_parameter(name).value if self.has_parameter(name) else default
+
+    def _on_param(self, name, value):
+        if self.running:
+            self.publish_event(event='parameter', run=self.run_id, name=name,
+                               value=_jsonable(value), t=self.k * self.h, step=self.k)
+        return None
+
+    # -- runs ---------------------------------------------------------------
+    def new_run(self):
+        """Reset to the initial state at t = 0; the run starts once the peers are matched."""
+        init = np.asarray(self.params['initial_state'], dtype=float).reshape(-1, self.system.dim)
+        self.system.check_state(init)
+        self.run_id += 1
+        self.initial = init
+        self.state = init.copy()
+        self.k = 0
+        self.n_steps = int(round(self.params['duration'] / self.h))
+        self.waiting = False
+        self.finished = False
+        self.running = True
+        self.sent_ns = steady_ns()
+        self.publish_event(event='start', run=self.run_id, system=self.system.name,
+                           n=self.system.n, dim=self.system.dim, batch=int(init.shape[0]),
+                           step=self.h, step_ns=self.h_ns, duration=self.n_steps * self.h,
+                           steps=self.n_steps, mode=self.params['mode'],
+                           names=self.system.component_names,
+                           initial_state=init.ravel().tolist())
+        self._advance()
+
+    def _on_reset(self, request, response):
+        try:
+            self.new_run()
+        except ValueError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        response.success, response.message = True, f'run {self.run_id} started at t = 0'
+        return response
+
+    def peers_missing(self):
+        """Names of the peers the lockstep needs and cannot see, in loop order."""
+        missing = []
+        if self.state_pub.get_subscription_count() == 0:
+            missing.append(f'a subscriber on {topics.STATE} (delay_relay or controller)')
+        if self.control_sub.get_publisher_count() == 0:
+            missing.append(f'a publisher on {self.control_sub.topic_name} '
+                           '(controller or actuator-side delay_relay)')
+        if self.params['require_monitor'] and self.applied_pub.get_subscription_count() == 0:
+            missing.append(f'a subscriber on {topics.APPLIED} (monitor)')
+        return missing
+
+    def _advance(self):
+        """Publish state k (and /clock) unless the run is over, held, or peers are missing."""
+        if not self.running or self.waiting:
+            return
+        if self.k >= self.n_steps:
+            self._publish_state()
+            self.running, self.finished = False, True
+            if self.on_finish is not None:
+                self.on_finish(self.run_id)
+            self.publish_event(event='end', run=self.run_id, t=self.k * self.h, steps=self.k,
+                               late_controls=self.late_controls, rejected=self.rejected)
+            return
+        if self.hold_at is not None and self.k >= self.hold_at:
+            self.holding = True
+            if self.on_hold is not None:
+                self.on_hold(self.k)
+            return
+        if self.peers_missing():
+            return  # the watchdog retries and reports
+        self.holding = False
+        self._publish_state()
+        self.waiting = True
+        self.sent_ns = steady_ns()
+
+    def _publish_state(self):
+        t_ns = self.k * self.h_ns
+        now = steady_ns()
+        if now - self.clock_sent_ns >= CLOCK_MIN_PERIOD_NS or self.k == 0 or \
+                self.k >= self.n_steps:
+            # /clock is for ROS tools (the data path never reads it), and every
+            # node's time source takes each message: 1 kHz of wall time is plenty.
+            self.clock_pub.publish(clock_msg(t_ns))
+            self.clock_sent_ns = now
+        self.state_pub.publish(vectors_to_msg(self.state, self.system.component_names,
+                                              t_ns, self.run_id))
+
+    def release(self):
+        """Runner hook: continue after a hold."""
+        self.hold_at = None
+        self._advance()
+
+    def _on_control(self, msg):
+        try:
+            u, source_ns, run = msg_to_vectors(msg, self.system.control_names, 'effort',
+                                               batch=self.state.shape[0] if self.state is not None else None)
+        except MessageError as exc:
+            self.reject('control', str(exc))
+            return
+        if run != self.run_id or not self.waiting:
+            self.late_controls += 1  # an answer to a state of an old run, or a duplicate
+            return
+        t_ns = self.k * self.h_ns
+        if source_ns > t_ns:
+            self.reject('control', f'source stamp {source_ns / NS:.9f} s is after the '
+                                   f'application time {t_ns / NS:.9f} s')
+            return
+        self.applied_pub.publish(vectors_to_msg(
+            u, self.system.control_names, t_ns, self.run_id, field='effort',
+            extra_position=[source_ns / NS, t_ns / NS]))
+        self.state = self.system.step_held(self.state, u, self.h)
+        self.k += 1
+        self.waiting = False
+        if self.missing:
+            self.diagnose('OK', f'{self.missing} is back; run {self.run_id} continues')
+            self.missing = None
+        self._advance()
+
+    def _watchdog(self):
+        if not self.running:
+            return
+        if not self.waiting:
+            if not self.holding:
+                self._advance()
+            if self.running and not self.waiting and not self.holding:
+                self._report_missing()
+            return
+        if (steady_ns() - self.sent_ns) / NS > self.params['peer_timeout']:
+            # The state went out and nothing came back: report who is gone and
+            # offer the same state again; the relay answers a repeat idempotently.
+            self._report_missing()
+            if not self.peers_missing():
+                self._publish_state()
+                self.sent_ns = steady_ns()
+
+    def _report_missing(self):
+        missing = self.peers_missing() or ['an answer on the control topic (peer stalled)']
+        text = '; '.join(missing)
+        if (steady_ns() - self.sent_ns) / NS > self.params['peer_timeout'] and text != self.missing:
+            self.missing = text
+            self.get_logger().error(f'lockstep stopped at t = {self.k * self.h:.6f}: missing {text}')
+            self.diagnose('ERROR', f'missing peer: {text}', t=self.k * self.h, run=self.run_id)
+            self.publish_event(event='peer_missing', run=self.run_id, peer=text,
+                               t=self.k * self.h)
+
+
+def _whole_nanoseconds(value):
+    if abs(value * NS - round(value * NS)) > 1e-6:
+        return f'must be a whole number of nanoseconds (stamps are exact), got {value!r}'
+    return None
+
+
+def _jsonable(value):
+    return list(value) if not isinstance(value, (int, float, str, bool)) else value
+
+
+def main(args=None):
+    return run_node(Plant, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,61 @@
+"""PNG figures of recorded runs (matplotlib, Agg backend: no display needed)."""
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def load_run(directory, member=0):
+    """(names, t, states, switch times of member) from a monitor record."""
+    path = os.path.join(directory, 'trajectory.csv')
+    with open(path) as f:
+        names = f.readline().strip().split(',')[2:]
+    data = np.loadtxt(path, delimiter=',', skiprows=1, ndmin=2)
+    rows = data[data[:, 1] == member] if data.size else np.zeros((0, 2 + len(names)))
+    sw_path = os.path.join(directory, 'switches.csv')
+    sw = np.loadtxt(sw_path, delimiter=',', skiprows=1, ndmin=2) if os.path.getsize(sw_path) \
+        > len('t,member,entry,sign\n') else np.zeros((0, 4))
+    switches = sw[sw[:, 1] == member][:, 0] if sw.size else np.zeros(0)
+    return names, rows[:, 0], rows[:, 2:], switches
+
+
+def plot_run(directory, png, title=None, member=0, reference=None):
+    """State components, ||state|| (log) and the Y entries with their switching times.
+
+    ``reference``: optional ``(t, states)`` of the continuous engine, drawn dashed.
+    """
+    names, t, states, switches = load_run(directory, member)
+    n_x = {3: 2}.get(len(names), int(round((np.sqrt(8 * len(names) + 1) - 1) / 2)))
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    for i, name in enumerate(names):
+        axes[0].plot(t, states[:, i], label=name)
+    axes[0].set_ylabel('state')
+    axes[0].legend(loc='upper right', ncol=min(len(names), 6), fontsize=8)
+    norm = np.linalg.norm(states, axis=1)
+    axes[1].semilogy(t, np.maximum(norm, 1e-300), label='graph (sampled)')
+    if reference is not None:
+        axes[1].semilogy(reference[0], np.linalg.norm(reference[1], axis=1), '--',
+                         label='reference engine')
+        axes[1].legend(fontsize=8)
+    axes[1].set_ylabel('||state||')
+    for i, name in enumerate(names[n_x:]):
+        axes[2].plot(t, states[:, n_x + i], label=name)
+    for s in switches[:400]:
+        axes[2].axvline(s, color='0.8', lw=0.5, zorder=0)
+    axes[2].axhline(0, color='k', lw=0.5)
+    axes[2].set_ylabel(', '.join(names[n_x:]) + ' (grey: sign switches)')
+    axes[2].set_xlabel('t [s]')
+    # z ~ r^2 collapses fast; a symmetric log axis keeps the late switching visible.
+    zmax = np.max(np.abs(states[:, n_x:])) if len(t) else 1.0
+    axes[2].set_yscale('symlog', linthresh=max(zmax * 1e-12, 1e-300))
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png

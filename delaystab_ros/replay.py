@@ -1,0 +1,46 @@
+"""Re-plot a recorded run and recompute its summary from what is on disk.
+
+Works on a complete record and on one cut short by a killed monitor: the
+summary is rebuilt from ``run.json`` and ``trajectory.csv`` alone.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from .core.record import ConvergenceTracker
+from .core.systems import LieSystem
+
+
+def recompute_summary(directory):
+    with open(os.path.join(directory, 'run.json')) as f:
+        cfg = json.load(f)
+    system = LieSystem(int(cfg['n']))
+    data = np.loadtxt(os.path.join(directory, 'trajectory.csv'), delimiter=',', skiprows=1,
+                      ndmin=2)
+    if data.size == 0:
+        raise ValueError(f'{directory}: trajectory.csv holds no rows')
+    members = int(data[:, 1].max()) + 1
+    times = np.unique(data[:, 0])
+    complete = [t for t in times if np.count_nonzero(data[:, 0] == t) == members]
+    initial = np.reshape(cfg['initial_state'], (-1, system.dim))[:members]
+    tracker = ConvergenceTracker(system, initial, (0.5 * cfg['duration'], cfg['duration']))
+    for t in complete:  # a row cut by the kill is left out, not guessed
+        rows = data[data[:, 0] == t]
+        tracker.update(float(t), rows[np.argsort(rows[:, 1]), 2:])
+    out = {'run': cfg['run'], 'system': cfg['system'], 'step': cfg['step'],
+           'duration_planned': cfg['duration'], 'recorded_members': members,
+           'complete': bool(os.path.exists(os.path.join(directory, 'summary.json')))}
+    out.update(tracker.summary())
+    return out
+
+
+def replay(directory, png=None):
+    from .plots import plot_run
+    summary = recompute_summary(directory)
+    png = png or os.path.join(directory, 'replay.png')
+    plot_run(directory, png, title=f"replay of run {summary['run']}")
+    summary['figure'] = png
+    return summary

@@ -1,0 +1,79 @@
+"""What every delaystab node shares: run events, diagnostics, wall clock, main()."""
+from __future__ import annotations
+
+import sys
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from std_msgs.msg import String
+
+from . import topics
+from .conversions import event_msg
+
+LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
+          'ERROR': DiagnosticStatus.ERROR, 'STALE': DiagnosticStatus.STALE}
+
+STEADY = Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def steady_ns() -> int:
+    return time.monotonic_ns()
+
+
+class GraphMember:
+    """Mixin for the four nodes: events on /delaystab/run_event, diagnostics, counters."""
+
+    def _init_member(self):
+        self.events_pub = self.create_publisher(String, topics.RUN_EVENT, topics.EVENT_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                              topics.DIAGNOSTICS_QOS)
+        self.rejected = {}  # reason kind -> count, reported in diagnostics and summaries
+
+    def publish_event(self, **fields):
+        fields.setdefault('node', self.get_name())
+        self.events_pub.publish(event_msg(**fields))
+
+    def diagnose(self, level: str, message: str, **values):
+        status = DiagnosticStatus(level=LEVELS[level], name=f'delaystab/{self.get_name()}',
+                                  message=message, hardware_id='delaystab')
+        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
+
+    def reject(self, kind: str, reason: str):
+        """Bad input: log it, count it, say it on /diagnostics; never use it."""
+        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        self.get_logger().warning(f'rejected {kind}: {reason}')
+        self.diagnose('WARN', f'rejected {kind}: {reason}', count=self.rejected[kind])
+
+    def wall_timer(self, period_s: float, callback):
+        # Steady time: with use_sim_time a default timer would follow /clock,
+        # which only moves when the plant steps, so a watchdog would never fire.
+        return self.create_timer(period_s, callback, clock=STEADY)
+
+
+def run_node(node_class, args=None):
+    """main() body for ``ros2 run``: spin one node, shut down cleanly on Ctrl-C/SIGTERM."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    try:
+        node = node_class()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:  # invalid parameters: say why and exit non-zero
+        print(f'{node_class.__name__}: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0

@@ -1,0 +1,136 @@
+"""The one place ROS messages become numpy arrays and back.
+
+Layout (documented in the README, "Topics and messages"):
+
+* A batch of states travels as one ``sensor_msgs/JointState``:
+  ``name`` lists the ``dim`` component names once (``x, y, z`` for the planar
+  system), ``position`` holds the batch row-major (member 0's components, then
+  member 1's, ...), so a batch of one is an ordinary JointState that any ROS
+  tool plots.  ``header.stamp`` is the time the state was sampled, kept by the
+  relay when it delays the message; ``header.frame_id`` names the run
+  (``run<id>``) so the nodes notice a reset without a side channel.
+* A control travels the same way with the control names (``u, v``) and the
+  values in ``effort``: the actuator command.  Its stamp is the stamp of the
+  state it was computed from.
+* The plant's record of an applied control (``/delaystab/applied``) stamps
+  the application time; ``position`` is ``[source stamp, arrival time]`` in
+  seconds, so the monitor measures the delay each control carried without
+  pairing messages across topics.
+
+Stamps may be negative (the pre-history lives on [-tau, 0]); they are carried
+as integer nanoseconds to keep the sim-mode arithmetic exact.
+"""
+from __future__ import annotations
+
+import array
+import json
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+NS = 1_000_000_000
+
+
+class MessageError(ValueError):
+    """A message that cannot be used; the text says why."""
+
+
+def ns_to_time(ns: int) -> Time:
+    sec, nanosec = divmod(int(ns), NS)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def time_to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def seconds_to_ns(seconds: float) -> int:
+    return int(round(float(seconds) * NS))
+
+
+def clock_msg(ns: int) -> Clock:
+    return Clock(clock=ns_to_time(ns))
+
+
+def run_tag(run_id: int) -> str:
+    return f'run{int(run_id)}'
+
+
+def parse_run_tag(frame_id: str) -> int:
+    if not frame_id.startswith('run') or not frame_id[3:].isdigit():
+        raise MessageError(f"frame_id {frame_id!r} is not a run tag 'run<id>'")
+    return int(frame_id[3:])
+
+
+def vectors_to_msg(values, names, stamp_ns: int, run_id: int, field: str = 'position',
+                   extra_position=None) -> JointState:
+    """A (batch, k) array to a JointState with the values in ``field``."""
+    msg = JointState()
+    msg.header.stamp = ns_to_time(stamp_ns)
+    msg.header.frame_id = run_tag(run_id)
+    msg.name = list(names)
+    setattr(msg, field, _as_array(values))
+    if extra_position is not None:
+        msg.position = _as_array(extra_position)
+    return msg
+
+
+def _as_array(values) -> array.array:
+    # The generated setter checks a plain sequence element by element; an
+    # array.array('d') is taken as it is, which keeps a 10,000-member batch cheap.
+    out = array.array('d')
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return out
+
+
+def msg_to_vectors(msg: JointState, names, field: str = 'position', batch: int | None = None):
+    """Inverse of :func:`vectors_to_msg`; validates and returns ``(values, stamp_ns, run_id)``.
+
+    Raises
+    ------
+    MessageError
+        Wrong names, a length that is not a whole number of members (or not
+        the expected batch), or a non-finite value.
+    """
+    k = len(names)
+    if list(msg.name) != list(names):
+        raise MessageError(f'names {list(msg.name)} do not match the expected {list(names)}')
+    flat = np.frombuffer(getattr(msg, field), dtype=np.float64) \
+        if isinstance(getattr(msg, field), array.array) \
+        else np.asarray(getattr(msg, field), dtype=np.float64)
+    if flat.size == 0 or flat.size % k:
+        raise MessageError(f'{field} has {flat.size} values, not a positive multiple of {k}')
+    if batch is not None and flat.size != batch * k:
+        raise MessageError(f'{field} has {flat.size} values, expected {batch} members x {k}')
+    if not np.all(np.isfinite(flat)):
+        bad = int(np.count_nonzero(~np.isfinite(flat)))
+        raise MessageError(f'{field} contains {bad} NaN or infinite value(s)')
+    return flat.reshape(-1, k), time_to_ns(msg.header.stamp), parse_run_tag(msg.header.frame_id)
+
+
+def infer_dimension(names) -> int:
+    """n from the state's component names (dim = n (n + 1) / 2)."""
+    dim = len(names)
+    n = int(round((math.sqrt(8 * dim + 1) - 1) / 2))
+    if n < 2 or n * (n + 1) // 2 != dim:
+        raise MessageError(f'{dim} state components do not form an (x, Y) state of any so(n)')
+    return n
+
+
+def event_msg(**fields) -> String:
+    """A run event (start, end, parameter, peer) as JSON on /delaystab/run_event."""
+    return String(data=json.dumps(fields, sort_keys=True, allow_nan=False))
+
+
+def parse_event(msg: String) -> dict:
+    try:
+        event = json.loads(msg.data)
+    except json.JSONDecodeError as exc:
+        raise MessageError(f'run event is not JSON: {exc}') from None
+    if not isinstance(event, dict) or 'event' not in event or 'run' not in event:
+        raise MessageError(f"run event lacks 'event'/'run': {msg.data[:80]!r}")
+    return event
