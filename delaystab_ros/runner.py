@@ -87,7 +87,8 @@ def reserve_domain_id(stack):
 
 
 def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
-              schedule=(), domain_id=None, progress=False, timeout=600.0) -> RunResult:
+              schedule=(), domain_id=None, progress=False, timeout=600.0,
+              extra_nodes=()) -> RunResult:
     """Run the graph once.
 
     Parameters
@@ -101,6 +102,8 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
     schedule : sequence of (time, node, parameter, value)
         Parameter changes applied when the plant reaches ``time`` (rounded to
         a step).
+    extra_nodes : sequence of callables ``context -> Node``
+        More nodes spun with the graph (a parameter client, a recorder).
     """
     if placement not in PLACEMENTS:
         raise ValueError(f'placement must be one of {PLACEMENTS}, got {placement!r}')
@@ -145,6 +148,7 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
                       cli_args=['--ros-args', *plant_args] if plant_args else None)
         nodes.append(plant)
         by_name = {n.get_name(): n for n in nodes}
+        nodes.extend(factory(ctx) for factory in extra_nodes)
         ex = make_executor(executor, ctx)
         for n in nodes:
             ex.add_node(n)

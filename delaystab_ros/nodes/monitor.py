@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections import deque
 
 import numpy as np
 from rclpy.node import Node
@@ -26,6 +27,8 @@ from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
 from ..ros.conversions import NS, MessageError, msg_to_vectors, parse_event, parse_run_tag
 from ..ros.parameters import ParameterSet, Spec
+
+MAX_EARLY = 10_000
 
 
 class RunRecord:
@@ -115,6 +118,8 @@ class Monitor(GraphMember, Node):
         self.summaries = {}      # run id -> summary, for the in-process runner
         self.ended = {}          # run id -> end event waiting for its last state
         self.pending_changes = []
+        self.early = deque()     # messages that arrived before their run's start event
+        self.finished_runs = set()
         self.last_seen_ns = steady_ns()
         self.lost = False
         self.on_finish = None  # in-process runner hook
@@ -164,12 +169,19 @@ class Monitor(GraphMember, Node):
         directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}")
         self.record = RunRecord(directory, cfg, self.params['record_members'])
         self.get_logger().info(f"recording run {cfg['run']} to {directory}")
+        early, self.early = self.early, deque()
+        for run, handler, msg in early:
+            if run == cfg['run']:
+                handler(msg)
+            elif run > cfg['run']:
+                self.early.append((run, handler, msg))
 
     def _finish(self, how):
         if self.run is None:
             return
         summary = self.summary(how)
         self.record.close(summary)
+        self.finished_runs.add(self.run['run'])
         self.summaries[self.run['run']] = summary
         if self.on_finish is not None:
             self.on_finish(summary)
@@ -204,17 +216,25 @@ class Monitor(GraphMember, Node):
                        f"{summary['batch']} member(s) not converging"
 
     # -- data -------------------------------------------------------------------
-    def _check_run(self, msg):
-        if self.run is None:
-            return False
+    def _check_run(self, msg, handler):
         try:
-            return parse_run_tag(msg.header.frame_id) == self.run['run']
+            run = parse_run_tag(msg.header.frame_id)
         except MessageError as exc:
             self.reject('message', str(exc))
             return False
+        if self.run is not None and run == self.run['run']:
+            return True
+        if run not in self.finished_runs:
+            # Topics are not ordered with each other: the first states of a run
+            # can overtake its start event. Hold them until it arrives.
+            if len(self.early) >= MAX_EARLY:
+                self.reject('message', f'no start event for run {run}')
+            else:
+                self.early.append((run, handler, msg))
+        return False
 
     def _on_state(self, msg):
-        if not self._check_run(msg):
+        if not self._check_run(msg, self._on_state):
             return
         try:
             states, stamp_ns, _ = msg_to_vectors(msg, self.tracker.system.component_names,
@@ -242,7 +262,7 @@ class Monitor(GraphMember, Node):
             self._finish('completed')
 
     def _on_applied(self, msg):
-        if not self._check_run(msg):
+        if not self._check_run(msg, self._on_applied):
             return
         try:
             u, stamp_ns, _ = msg_to_vectors(msg, self.tracker.system.control_names, 'effort',
