@@ -1,0 +1,80 @@
+"""A peer that disappears stops the lockstep with an ERROR naming it; when it is back the run goes on."""
+import contextlib
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from delaystab_ros.core.sampled import simulate_sampled
+from delaystab_ros.core.systems import planar
+from delaystab_ros.nodes.controller import Controller
+from delaystab_ros.nodes.delay_relay import DelayRelay
+from delaystab_ros.nodes.monitor import Monitor
+from delaystab_ros.nodes.plant import Plant
+from delaystab_ros.runner import read_trajectory, reserve_domain_id
+from delaystab_ros.ros import topics
+
+
+def _params(d):
+    return [Parameter(k, value=v) for k, v in d.items()]
+
+
+def spin_until(ex, cond, seconds):
+    deadline = time.monotonic() + seconds
+    while not cond():
+        assert time.monotonic() < deadline, 'condition not reached in time'
+        ex.spin_once(timeout_sec=0.05)
+
+
+def test_controller_loss_is_reported_and_the_run_continues(tmp_path):
+    with contextlib.ExitStack() as stack:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))
+        stack.callback(rclpy.shutdown, context=ctx)
+        init = [1.0, 0.0, 0.3]
+        plant = Plant(context=ctx, parameter_overrides=_params(
+            {'autostart': False, 'initial_state': init, 'duration': 1.0, 'peer_timeout': 0.3}))
+        relay = DelayRelay(context=ctx)
+        monitor = Monitor(context=ctx, parameter_overrides=_params({'out_dir': str(tmp_path)}))
+        controller = Controller(context=ctx)
+        diags = []
+        listener = Node('listener', context=ctx)
+        listener.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
+                                     lambda m: diags.extend(m.status), topics.DIAGNOSTICS_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (plant, relay, monitor, controller, listener):
+            ex.add_node(n)
+        spin_until(ex, lambda: listener.count_publishers(topics.DIAGNOSTICS) >= 4, 10)
+        plant.new_run()
+        spin_until(ex, lambda: plant.k >= 300, 30)
+        ex.remove_node(controller)
+        controller.destroy_node()
+
+        def reported():
+            return any(d.level == DiagnosticStatus.ERROR and 'missing peer' in d.message
+                       and topics.CONTROL in d.message and 'controller' in d.message
+                       for d in diags)
+        spin_until(ex, reported, 10)
+        stopped_at = plant.k
+        assert 300 <= stopped_at < 1000 and not plant.finished
+        # Nothing advances while the controller is gone.
+        t_wait = time.monotonic() + 0.5
+        while time.monotonic() < t_wait:
+            ex.spin_once(timeout_sec=0.05)
+        assert plant.k == stopped_at
+        back = Controller(context=ctx)
+        ex.add_node(back)
+        spin_until(ex, lambda: 1 in monitor.summaries, 30)
+        summary = monitor.summaries[1]
+        assert summary['status'] == 'completed' and summary['states_received'] == 1001
+        t, y = read_trajectory(str(tmp_path / 'run1'))
+        twin = simulate_sampled(planar(), 1.0, 0.1, np.array([init]), 1.0, 1e-3)
+        assert np.max(np.abs(y - twin.y[0].T)) <= 1e-12
+        assert any(d.level == DiagnosticStatus.OK and 'is back' in d.message for d in diags)
+        for n in (plant, relay, monitor, back, listener):
+            n.destroy_node()
