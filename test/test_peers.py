@@ -78,3 +78,38 @@ def test_controller_loss_is_reported_and_the_run_continues(tmp_path):
         assert any(d.level == DiagnosticStatus.OK and 'is back' in d.message for d in diags)
         for n in (plant, relay, monitor, back, listener):
             n.destroy_node()
+
+
+def test_reset_service_starts_a_new_run_that_every_node_follows(tmp_path):
+    from std_srvs.srv import Trigger
+    with contextlib.ExitStack() as stack:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))
+        stack.callback(rclpy.shutdown, context=ctx)
+        init = [1.0, 0.0, 0.3]
+        plant = Plant(context=ctx, parameter_overrides=_params(
+            {'autostart': False, 'initial_state': init, 'duration': 0.6}))
+        nodes = [plant, DelayRelay(context=ctx), Controller(context=ctx),
+                 Monitor(context=ctx, parameter_overrides=_params({'out_dir': str(tmp_path)}))]
+        caller = Node('caller', context=ctx)
+        client = caller.create_client(Trigger, '/plant/reset')
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in nodes + [caller]:
+            ex.add_node(n)
+        plant.new_run()
+        spin_until(ex, lambda: plant.k >= 250, 30)
+        spin_until(ex, client.service_is_ready, 10)
+        future = client.call_async(Trigger.Request())
+        spin_until(ex, future.done, 10)
+        assert future.result().success and 'run 2' in future.result().message
+        monitor = nodes[-1]
+        spin_until(ex, lambda: 2 in monitor.summaries, 30)
+        assert monitor.summaries[1]['status'].startswith('superseded')
+        assert 250 <= monitor.summaries[1]['states_received'] < 601
+        assert monitor.summaries[2]['states_received'] == 601
+        # Run 2 starts from t = 0 with a fresh relay history: it is the twin again.
+        t, y = read_trajectory(str(tmp_path / 'run2'))
+        twin = simulate_sampled(planar(), 1.0, 0.1, np.array([init]), 0.6, 1e-3)
+        assert t[0] == 0.0 and np.max(np.abs(y - twin.y[0].T)) <= 1e-12
+        for n in nodes + [caller]:
+            n.destroy_node()
