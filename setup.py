@@ -27,6 +27,7 @@ setup(
             'controller = delaystab_ros.nodes.controller:main',
             'delay_relay = delaystab_ros.nodes.delay_relay:main',
             'monitor = delaystab_ros.nodes.monitor:main',
+            'bag_recorder = delaystab_ros.nodes.bag_recorder:main',
             'delaystab = delaystab_ros.cli:main',
         ],
     },

@@ -108,9 +108,13 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
     if placement not in PLACEMENTS:
         raise ValueError(f'placement must be one of {PLACEMENTS}, got {placement!r}')
     params = {k: dict(v) for k, v in params.items()}
+    wall = params.get('plant', {}).get('mode', 'sim') == 'wall'
     for name in ('plant', 'controller', 'delay_relay', 'monitor'):
         params.setdefault(name, {})
-        params[name].setdefault('use_sim_time', True)
+        # Sim mode: every node on the plant's /clock. Wall mode: ROS time is system time.
+        params[name].setdefault('use_sim_time', not wall)
+        if name in ('plant', 'delay_relay'):
+            params[name].setdefault('mode', 'wall' if wall else 'sim')
     stack = contextlib.ExitStack()
     ctx = Context()
     rclpy.init(context=ctx,

@@ -39,6 +39,7 @@ class Controller(GraphMember, Node):
         self.sub = self.create_subscription(JointState, topics.DELAYED_STATE,
                                             self._on_state, topics.DATA_QOS)
         self.pub = self.create_publisher(JointState, topics.CONTROL, topics.DATA_QOS)
+        self.watch_types()
         self.systems = {}
         self.changed = []        # parameter changes waiting for their first use
         self.computed = 0

@@ -17,6 +17,7 @@ is published with every change.  It keeps ``max_delay`` worth of samples, so
 """
 from __future__ import annotations
 
+import heapq
 from collections import deque
 
 import numpy as np
@@ -29,12 +30,13 @@ from ..core.history import KINDS, make_history
 from ..core.sampled import delay_steps
 from ..core.systems import LieSystem
 from ..ros import topics
-from ..ros.common import GraphMember, run_node
+from ..ros.common import GraphMember, run_node, steady_ns
 from ..ros.conversions import (NS, MessageError, msg_to_vectors, parse_event, parse_run_tag,
                                vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_PENDING = 64
+JITTERS = ('none', 'uniform', 'normal', 'exponential')
 
 
 class DelayRelay(GraphMember, Node):
@@ -60,9 +62,30 @@ class DelayRelay(GraphMember, Node):
                  "must match the controller's", range=(-100.0, 100.0)),
             Spec('order', 'string', 'consistent', 'law order for an actuator-side pre-history',
                  choices=ORDERS),
-            Spec('mode', 'string', 'sim', 'sim: release on the step that is delay later',
+            Spec('mode', 'string', 'sim', 'sim: release on the step that is delay later; '
+                 'wall: release delay (+ jitter) after the source stamp on the steady clock',
                  choices=('sim', 'wall'), read_only=True),
+            Spec('jitter', 'string', 'none',
+                 'wall mode: extra hold drawn per message: none, uniform [0, jitter_scale], '
+                 'normal (|N(0, jitter_scale)|), exponential (mean jitter_scale)',
+                 choices=JITTERS),
+            Spec('jitter_scale', 'double', 0.0, 'wall mode: jitter scale [s]',
+                 range=(0.0, 10.0)),
+            Spec('drop_rate', 'double', 0.0, 'wall mode: fraction of messages lost',
+                 range=(0.0, 1.0)),
+            Spec('seed', 'integer', 0, 'wall mode: seed of jitter and drops (per run: seed + run)',
+                 range=(0, 2 ** 31 - 1)),
+            Spec('release_period', 'double', 2e-4,
+                 'wall mode: how often due messages are released [s]', range=(1e-5, 0.1),
+                 read_only=True),
         ], on_change=self._on_param)
+        self.mode = self.params['mode']
+        self.queue = []          # wall mode: (due steady ns, sequence, message)
+        self.sequence = 0
+        self.stats = {'released': 0, 'dropped': 0, 'prehistory': 0}
+        if self.mode == 'wall':
+            self.wall_timer(self.params['release_period'], self._release_due)
+            self.wall_timer(1.0, self._publish_stats)
         self.side = self.params['side']
         in_topic, out_topic = ((topics.STATE, topics.DELAYED_STATE) if self.side == 'sensor'
                                else (topics.CONTROL, topics.DELAYED_CONTROL))
@@ -71,6 +94,7 @@ class DelayRelay(GraphMember, Node):
                                             topics.DATA_QOS)
         self.events_sub = self.create_subscription(String, topics.RUN_EVENT, self._on_event,
                                                    topics.EVENT_QOS)
+        self.watch_types()
         self.runs = {}           # run id -> config from its start event
         self.run = None          # config of the run being relayed
         self.pending = deque()   # inputs that arrived before their run's start event
@@ -100,6 +124,9 @@ class DelayRelay(GraphMember, Node):
         except MessageError as exc:
             self.reject('run event', str(exc))
             return
+        if event['event'] == 'end' and self.run is not None and event['run'] == self.run['run']:
+            self._publish_stats()
+            return
         if event['event'] != 'start':
             return
         self.runs[event['run']] = event
@@ -126,6 +153,17 @@ class DelayRelay(GraphMember, Node):
         self.run['d_up'] = delay_steps(self.run['upstream'], self.run['h'])
         self.last = None
         self.count = 0
+        self.queue = []
+        self.stats = {'released': 0, 'dropped': 0, 'prehistory': 0}
+        self.rng = np.random.default_rng(self.params['seed'] + int(cfg['run']))
+        self.run['t0_ns'] = None if cfg.get('mode') == 'wall' else 0
+        self.last_stamp = None
+        self.publish_event(event='relay', run=cfg['run'], side=self.side, mode=self.mode,
+                           delay=self.params['delay'],
+                           effective_delay=(self.run['d'] * self.run['h'] if self.mode == 'sim'
+                                            else self.params['delay']),
+                           jitter=self.params['jitter'], jitter_scale=self.params['jitter_scale'],
+                           drop_rate=self.params['drop_rate'])
 
     def _on_input(self, msg):
         try:
@@ -150,6 +188,9 @@ class DelayRelay(GraphMember, Node):
                                                  batch=cfg['batch'])
         except MessageError as exc:
             self.reject('input', str(exc))
+            return
+        if self.mode == 'wall':
+            self._wall_input(values, stamp_ns)
             return
         if self.side == 'sensor':
             k, rem = divmod(stamp_ns, cfg['step_ns'])
@@ -178,6 +219,69 @@ class DelayRelay(GraphMember, Node):
                                t=k * cfg['h'], step=int(k),
                                effective_delay=cfg['d'] * cfg['h'])
         self.changed.clear()
+
+    # -- wall mode --------------------------------------------------------------
+    def _wall_input(self, values, stamp_ns):
+        cfg = self.run
+        if self.last_stamp is not None and stamp_ns <= self.last_stamp:
+            self.reject('input', f'stamp went backwards: {stamp_ns / NS:.9f} s after '
+                                 f'{self.last_stamp / NS:.9f} s')
+            return
+        self.last_stamp = stamp_ns
+        if cfg['t0_ns'] is None:
+            cfg['t0_ns'] = stamp_ns  # the run's first sample is t = 0
+        t_run = (stamp_ns - cfg['t0_ns']) / NS
+        delay = self.params['delay']
+        names, field = self._names()
+        if t_run < delay:
+            # No sample is delay old yet: the loop runs on the pre-history, due now.
+            if self.side == 'sensor':
+                pre, pre_t = cfg['phi'](t_run - delay), t_run - delay
+            else:
+                pre_t = t_run - delay - cfg['upstream']
+                pre = feedback(cfg['system'], cfg['phi'](pre_t), self.params['alpha'],
+                               self.params['order'])
+            self.stats['prehistory'] += 1
+            self._enqueue(vectors_to_msg(pre, names, cfg['t0_ns'] + int(round(pre_t * NS)),
+                                         cfg['run'], field=field), stamp_ns)
+        self._enqueue(vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field),
+                      stamp_ns + int(round(delay * NS)))
+
+    def _enqueue(self, msg, due_sys_ns):
+        if self.params['drop_rate'] > 0 and self.rng.random() < self.params['drop_rate']:
+            self.stats['dropped'] += 1
+            return
+        due_sys_ns += int(round(self._jitter() * NS))
+        # Stamps are ROS (system) time; the wait itself runs on the steady clock.
+        due = steady_ns() + (due_sys_ns - self.get_clock().now().nanoseconds)
+        self.sequence += 1
+        heapq.heappush(self.queue, (due, self.sequence, msg))
+
+    def _jitter(self):
+        kind, scale = self.params['jitter'], self.params['jitter_scale']
+        if kind == 'none' or scale == 0:
+            return 0.0
+        if kind == 'uniform':
+            return float(self.rng.uniform(0.0, scale))
+        if kind == 'normal':
+            return float(abs(self.rng.normal(0.0, scale)))
+        return float(self.rng.exponential(scale))
+
+    def _release_due(self):
+        now = steady_ns()
+        while self.queue and self.queue[0][0] <= now:
+            self.pub.publish(heapq.heappop(self.queue)[2])
+            self.stats['released'] += 1
+
+    def _publish_stats(self):
+        if self.run is not None and self.mode == 'wall':
+            self.publish_event(event='relay_stats', run=self.run['run'], queued=len(self.queue),
+                               **self.stats)
+
+    def _names(self):
+        system = self.run['system']
+        return ((system.component_names, 'position') if self.side == 'sensor'
+                else (system.control_names, 'effort'))
 
     def _release(self, k):
         cfg = self.run

@@ -124,6 +124,7 @@ class Monitor(GraphMember, Node):
         self.lost = False
         self.on_finish = None  # in-process runner hook
         self.wall_timer(0.5, self._watch)
+        self.watch_types()
 
     # -- run lifecycle ----------------------------------------------------------
     def _on_event(self, msg):
@@ -141,6 +142,13 @@ class Monitor(GraphMember, Node):
             return
         if self.run is None or run != self.run['run']:
             return
+        if kind in ('relay', 'parameter') and event.get('name', 'delay') == 'delay' and \
+                ('delay' in event or 'value' in event) and 'node' in event and \
+                event['node'] != 'controller':
+            value = event.get('effective_delay', event.get('value', event.get('delay')))
+            self.relay_delays[event['node']] = float(value)
+        if kind == 'wall_start' and self.t0_ns is None:
+            self.t0_ns = int(event['t0_ns'])
         if kind == 'end':
             self.ended[run] = event
             if self.tracker.last_t >= event['t'] - 0.5 * self.h:
@@ -163,6 +171,9 @@ class Monitor(GraphMember, Node):
         self.transport = DelayStats()
         self.count_states = 0
         self.count_applied = 0
+        self.relay_delays = {}    # relay node -> delay it holds (transport = the rest)
+        self.wall = cfg.get('mode') == 'wall'
+        self.t0_ns = None if self.wall else 0
         self.rejected = {}
         self.last_seen_ns = steady_ns()
         self.lost = False
@@ -193,6 +204,8 @@ class Monitor(GraphMember, Node):
              'step': self.h, 'mode': self.run.get('mode', 'sim')}
         s.update(self.tracker.summary())
         s['carried_delay'] = self.delays.summary()
+        s['relay_delay'] = sum(self.relay_delays.values())
+        s['fresh_control_fraction'] = self.count_applied / max(self.count_states, 1)
         s['transport_latency'] = self.transport.summary()
         s['rejected'] = dict(self.rejected)
         s['states_received'] = self.count_states
@@ -210,6 +223,9 @@ class Monitor(GraphMember, Node):
         initial = self.tracker.system.norm(self.tracker.initial)
         if np.any(norm > self.params['diverge_factor'] * initial):
             return 'ERROR', 'diverging: ||state|| grew beyond diverge_factor x initial'
+        if self.wall and summary['fresh_control_fraction'] < 0.75:
+            return 'WARN', (f"controls missing: only {summary['fresh_control_fraction']:.0%} of "
+                            'states had a fresh control (drops or a stalled relay)')
         if summary['converged_count'] == summary['batch']:
             return 'OK', 'converging'
         return 'WARN', f"stalled: {summary['batch'] - summary['converged_count']} of " \
@@ -242,7 +258,9 @@ class Monitor(GraphMember, Node):
         except MessageError as exc:
             self.reject('state', str(exc))
             return
-        t = stamp_ns / NS
+        if self.t0_ns is None:
+            self.t0_ns = stamp_ns  # wall mode: the run's first state is t = 0
+        t = (stamp_ns - self.t0_ns) / NS
         if self.count_states and t <= self.tracker.last_t:
             self.reject('state', f'stamp {t:.9f} s is not after the last one '
                                  f'{self.tracker.last_t:.9f} s')
@@ -272,10 +290,13 @@ class Monitor(GraphMember, Node):
         except MessageError as exc:
             self.reject('applied control', str(exc))
             return
-        t_applied = stamp_ns / NS
-        t_source, t_arrival = float(msg.position[0]), float(msg.position[1])
-        self.delays.add(t_applied - t_source)
-        self.transport.add(t_arrival - t_source)
+        t0 = (self.t0_ns or 0) / NS
+        t_applied_abs = stamp_ns / NS
+        t_source_abs, t_arrival_abs = float(msg.position[0]), float(msg.position[1])
+        self.delays.add(t_applied_abs - t_source_abs)
+        self.transport.add(t_arrival_abs - t_source_abs - sum(self.relay_delays.values()))
+        t_applied, t_source, t_arrival = (t_applied_abs - t0, t_source_abs - t0,
+                                          t_arrival_abs - t0)
         if self.count_applied % self.params['record_every'] == 0:
             self.record.control(t_applied, t_source, t_arrival, u)
         self.count_applied += 1
@@ -303,8 +324,12 @@ class Monitor(GraphMember, Node):
             level, text = ('OK', 'converging')
             norm = s.system.norm(s.last_state)
             initial = s.system.norm(s.initial)
+            fresh = self.count_applied / max(self.count_states, 1)
             if np.any(norm > self.params['diverge_factor'] * initial):
                 level, text = 'ERROR', 'diverging'
+            elif self.wall and self.count_states > 100 and fresh < 0.75:
+                level, text = 'WARN', (f'controls missing: only {fresh:.0%} of states had a '
+                                       'fresh control')
             self.diagnose(level, text, run=self.run['run'], t=s.last_t,
                           max_norm=float(np.max(norm)))
 

@@ -50,7 +50,17 @@ class Plant(GraphMember, Node):
             Spec('require_monitor', 'bool', True,
                  'wait for a subscriber on /delaystab/applied (the monitor) before stepping'),
             Spec('autostart', 'bool', True, 'start run 1 as soon as the peers are matched'),
+            Spec('peer_wait', 'double', 10.0,
+                 'wall mode: wall seconds to wait for the peers at a run start before the run '
+                 'is ended with an error', range=(0.0, 3600.0)),
+            Spec('stale_control', 'string', 'hold',
+                 'wall mode, when no fresh control has arrived: hold the last one, or zero',
+                 choices=('hold', 'zero')),
+            Spec('stale_after', 'double', 0.01,
+                 'wall mode: a control older than this (since its arrival) is stale [s]',
+                 range=(0.0, 3600.0)),
         ], on_change=self._on_param)
+        self.mode = self.params['mode']
         self.system = system_from_name(self.params['system'], self.params['n'])
         self.h = float(self.params['step'])
         self.h_ns = int(round(self.h * NS))
@@ -60,6 +70,7 @@ class Plant(GraphMember, Node):
         self.control_sub = self.create_subscription(JointState, topics.CONTROL,
                                                     self._on_control, topics.DATA_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
+        self.watch_types()
         self.run_id = 0
         self.k = 0
         self.n_steps = 0
@@ -75,6 +86,9 @@ class Plant(GraphMember, Node):
         self.clock_sent_ns = 0
         self.on_hold = self.on_finish = None  # in-process runner hooks
         self.watchdog = self.wall_timer(0.02, self._watchdog)
+        self.t0_ns = 0
+        if self.mode == 'wall':
+            self.ticker = self.wall_timer(self.h, self._tick)
         if self.params['autostart']:
             self.new_run()
 
@@ -93,7 +107,7 @@ class Plant(GraphMember, Node):
     def _on_param(self, name, value):
         if self.running:
             self.publish_event(event='parameter', run=self.run_id, name=name,
-                               value=_jsonable(value), t=self.k * self.h, step=self.k)
+                               value=_jsonable(value), t=self.t_now(), step=self.k)
         return None
 
     # -- runs ---------------------------------------------------------------
@@ -110,7 +124,9 @@ class Plant(GraphMember, Node):
         self.finished = False
         self.running = True
         self.sent_ns = steady_ns()
+        self._reset_wall()
         self.publish_event(event='start', run=self.run_id, system=self.system.name,
+                           t0_ns=self.t0_ns,
                            n=self.system.n, dim=self.system.dim, batch=int(init.shape[0]),
                            step=self.h, step_ns=self.h_ns, duration=self.n_steps * self.h,
                            steps=self.n_steps, mode=self.params['mode'],
@@ -139,17 +155,25 @@ class Plant(GraphMember, Node):
             missing.append(f'a subscriber on {topics.APPLIED} (monitor)')
         return missing
 
+    def _end_run(self, **extra):
+        self.running, self.finished = False, True
+        if self.on_finish is not None:
+            self.on_finish(self.run_id)
+        self.publish_event(event='end', run=self.run_id, t=self.t_now(), steps=self.k,
+                           late_controls=self.late_controls, rejected=self.rejected,
+                           **self.wall_counts, **extra)
+
+    def t_now(self):
+        """Run time of the current state [s]."""
+        return self.k * self.h if self.mode == 'sim' else self.run_ns / NS
+
     def _advance(self):
         """Publish state k (and /clock) unless the run is over, held, or peers are missing."""
-        if not self.running or self.waiting:
+        if not self.running or self.waiting or self.mode == 'wall':
             return
         if self.k >= self.n_steps:
             self._publish_state()
-            self.running, self.finished = False, True
-            if self.on_finish is not None:
-                self.on_finish(self.run_id)
-            self.publish_event(event='end', run=self.run_id, t=self.k * self.h, steps=self.k,
-                               late_controls=self.late_controls, rejected=self.rejected)
+            self._end_run()
             return
         if self.hold_at is not None and self.k >= self.hold_at:
             self.holding = True
@@ -164,7 +188,7 @@ class Plant(GraphMember, Node):
         self.sent_ns = steady_ns()
 
     def _publish_state(self):
-        t_ns = self.k * self.h_ns
+        t_ns = self.k * self.h_ns if self.mode == 'sim' else self.t0_ns + self.run_ns
         now = steady_ns()
         if now - self.clock_sent_ns >= CLOCK_MIN_PERIOD_NS or self.k == 0 or \
                 self.k >= self.n_steps:
@@ -187,6 +211,9 @@ class Plant(GraphMember, Node):
         except MessageError as exc:
             self.reject('control', str(exc))
             return
+        if self.mode == 'wall':
+            self._on_wall_control(u, source_ns, run)
+            return
         if run != self.run_id or not self.waiting:
             self.late_controls += 1  # an answer to a state of an old run, or a duplicate
             return
@@ -206,32 +233,121 @@ class Plant(GraphMember, Node):
             self.missing = None
         self._advance()
 
+    # -- wall mode --------------------------------------------------------------
+    def _reset_wall(self):
+        self.run_ns = 0
+        self.t0_ns = 0 if self.mode == 'sim' else self.get_clock().now().nanoseconds
+        self.started = self.mode == 'sim'
+        self.last_tick_ns = None
+        self.control = np.zeros((self.state.shape[0], self.system.n))
+        self.control_source_ns = None     # source stamp of the control held
+        self.control_arrival_ns = None    # steady time it arrived
+        self.control_arrival_sys = None
+        self.fresh = False                # arrived since the last tick
+        self.wall_counts = {'missed_ticks': 0, 'late_ticks': 0, 'stale_ticks': 0,
+                            'out_of_order_controls': 0} if self.mode == 'wall' else {}
+
+    def _on_wall_control(self, u, source_ns, run):
+        if run != self.run_id or not self.running:
+            self.late_controls += 1
+            return
+        if self.control_source_ns is not None and source_ns <= self.control_source_ns:
+            # Jitter reorders messages; the newest sample is the one to apply.
+            self.wall_counts['out_of_order_controls'] += 1
+            return
+        self.control = u
+        self.control_source_ns = source_ns
+        self.control_arrival_ns = steady_ns()
+        self.control_arrival_sys = self.get_clock().now().nanoseconds
+        self.fresh = True
+        if self.missing:
+            self.diagnose('OK', f'{self.missing} is back; run {self.run_id} continues')
+            self.missing = None
+
+    def _tick(self):
+        """Wall mode: integrate over the real elapsed time under the held control, publish."""
+        if not self.running:
+            return
+        now = steady_ns()
+        if not self.started:
+            missing = self.peers_missing()
+            if missing:
+                if (now - self.sent_ns) / NS > self.params['peer_wait']:
+                    text = '; '.join(missing)
+                    self.get_logger().error(f'run {self.run_id} not started: missing {text}')
+                    self.diagnose('ERROR', f'missing peer: {text}', run=self.run_id)
+                    self._end_run(error=f'peers missing at start: {text}')
+                return
+            self.started = True
+            self.last_tick_ns = now
+            self.t0_ns = self.get_clock().now().nanoseconds
+            self.publish_event(event='wall_start', run=self.run_id, t0_ns=self.t0_ns)
+            self._apply_and_publish(now)
+            return
+        dt_ns = now - self.last_tick_ns
+        self.last_tick_ns = now
+        ticks = dt_ns / self.h_ns
+        if ticks > 1.5:
+            self.wall_counts['missed_ticks'] += int(round(ticks)) - 1
+        if ticks > 1.2:
+            self.wall_counts['late_ticks'] += 1
+        # Exact under the control held since the last tick, over the time that really passed.
+        self.state = self.system.step_held(self.state, self.applied_u, dt_ns / NS)
+        self.run_ns += dt_ns
+        self.k += 1
+        self._apply_and_publish(now)
+        if self.run_ns >= self.n_steps * self.h_ns:
+            self._end_run()
+
+    def _apply_and_publish(self, now):
+        stale = (self.control_arrival_ns is None or
+                 (now - self.control_arrival_ns) / NS > self.params['stale_after'])
+        if stale:
+            self.wall_counts['stale_ticks'] += 1
+        zero = stale and self.params['stale_control'] == 'zero'
+        self.applied_u = np.zeros_like(self.control) if zero else self.control
+        t_sys = self.t0_ns + self.run_ns
+        if self.fresh:
+            self.fresh = False
+            self.applied_pub.publish(vectors_to_msg(
+                self.control, self.system.control_names, t_sys, self.run_id, field='effort',
+                extra_position=[self.control_source_ns / NS, self.control_arrival_sys / NS]))
+        self._publish_state()
+
     def _watchdog(self):
         if not self.running:
+            return
+        if self.mode == 'wall':
+            if self.started:
+                # The plant keeps ticking on the held control; a silent control
+                # topic is still a lost peer, said once until it answers again.
+                self._report_missing(steady_ns() - (self.control_arrival_ns or self.sent_ns))
             return
         if not self.waiting:
             if not self.holding:
                 self._advance()
             if self.running and not self.waiting and not self.holding:
-                self._report_missing()
+                self._report_missing(steady_ns() - self.sent_ns)
             return
         if (steady_ns() - self.sent_ns) / NS > self.params['peer_timeout']:
             # The state went out and nothing came back: report who is gone and
             # offer the same state again; the relay answers a repeat idempotently.
-            self._report_missing()
+            self._report_missing(steady_ns() - self.sent_ns)
             if not self.peers_missing():
                 self._publish_state()
                 self.sent_ns = steady_ns()
 
-    def _report_missing(self):
+    def _report_missing(self, silent_ns):
+        """Say once (until it answers again) which peer is gone, if silent too long."""
+        if silent_ns / NS <= self.params['peer_timeout']:
+            return
         missing = self.peers_missing() or ['an answer on the control topic (peer stalled)']
         text = '; '.join(missing)
-        if (steady_ns() - self.sent_ns) / NS > self.params['peer_timeout'] and text != self.missing:
+        if text != self.missing:
             self.missing = text
-            self.get_logger().error(f'lockstep stopped at t = {self.k * self.h:.6f}: missing {text}')
-            self.diagnose('ERROR', f'missing peer: {text}', t=self.k * self.h, run=self.run_id)
-            self.publish_event(event='peer_missing', run=self.run_id, peer=text,
-                               t=self.k * self.h)
+            self.get_logger().error(f'{self.mode} loop at t = {self.t_now():.6f}: missing {text}')
+            self.diagnose('ERROR', f'missing peer: {text}', t=self.t_now(), run=self.run_id)
+            self.publish_event(event='peer_missing', run=self.run_id, peer=text, t=self.t_now())
 
 
 def _whole_nanoseconds(value):

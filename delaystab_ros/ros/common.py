@@ -50,10 +50,35 @@ class GraphMember:
         self.get_logger().warning(f'rejected {kind}: {reason}')
         self.diagnose('WARN', f'rejected {kind}: {reason}', count=self.rejected[kind])
 
+    def watch_types(self, period_s: float = 1.0):
+        """Report publishers of another message type on the topics this node reads.
+
+        DDS never delivers such messages (the types do not match), so without
+        this check a foreign publisher would be a silent no-op.
+        """
+        self._foreign_seen = set()
+        self.wall_timer(period_s, self._check_types)
+
+    def _check_types(self):
+        for sub in self.subscriptions:
+            expected = _type_name(sub.msg_type)
+            for info in self.get_publishers_info_by_topic(sub.topic_name):
+                key = (sub.topic_name, info.node_namespace, info.node_name, info.topic_type)
+                if info.topic_type != expected and key not in self._foreign_seen:
+                    self._foreign_seen.add(key)
+                    self.reject('foreign publisher',
+                                f'{info.node_namespace.rstrip("/")}/{info.node_name} publishes '
+                                f'{info.topic_type} on {sub.topic_name}, which carries {expected}')
+
     def wall_timer(self, period_s: float, callback):
         # Steady time: with use_sim_time a default timer would follow /clock,
         # which only moves when the plant steps, so a watchdog would never fire.
         return self.create_timer(period_s, callback, clock=STEADY)
+
+
+def _type_name(msg_type) -> str:
+    module = msg_type.__module__.split('.')
+    return f'{module[0]}/{module[1]}/{msg_type.__name__}'
 
 
 def run_node(node_class, args=None):

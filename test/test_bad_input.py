@@ -1,0 +1,86 @@
+"""Bad input on the wire is rejected with a reason, counted, and leaves the record intact."""
+import contextlib
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from delaystab_ros.core.sampled import simulate_sampled
+from delaystab_ros.core.systems import planar
+from delaystab_ros.nodes.controller import Controller
+from delaystab_ros.nodes.delay_relay import DelayRelay
+from delaystab_ros.nodes.monitor import Monitor
+from delaystab_ros.nodes.plant import Plant
+from delaystab_ros.ros import topics
+from delaystab_ros.ros.conversions import seconds_to_ns, vectors_to_msg
+from delaystab_ros.runner import read_trajectory, reserve_domain_id
+
+
+def spin_until(ex, cond, seconds):
+    deadline = time.monotonic() + seconds
+    while not cond():
+        assert time.monotonic() < deadline, 'condition not reached in time'
+        ex.spin_once(timeout_sec=0.05)
+
+
+def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path):
+    with contextlib.ExitStack() as stack:
+        domain = reserve_domain_id(stack)
+        ctx, other = Context(), Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        stack.callback(rclpy.shutdown, context=ctx)
+        # A foreign participant: a publisher of another type on the state topic.
+        rclpy.init(context=other, domain_id=domain)
+        stack.callback(rclpy.shutdown, context=other)
+        foreign = Node('foreign', context=other)
+        foreign_pub = foreign.create_publisher(String, topics.STATE, 10)
+        init = [1.0, 0.0, 0.3]
+        plant = Plant(context=ctx, parameter_overrides=[
+            Parameter('autostart', value=False), Parameter('initial_state', value=init),
+            Parameter('duration', value=1.0)])
+        relay = DelayRelay(context=ctx)
+        monitor = Monitor(context=ctx, parameter_overrides=[
+            Parameter('out_dir', value=str(tmp_path))])
+        nodes = [plant, relay, Controller(context=ctx), monitor]
+        injector = Node('injector', context=ctx)
+        bad_pub = injector.create_publisher(JointState, topics.STATE, topics.DATA_QOS)
+        diags = []
+        injector.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
+                                     lambda m: diags.extend(m.status), topics.DIAGNOSTICS_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in nodes + [injector]:
+            ex.add_node(n)
+        plant.new_run()
+        spin_until(ex, lambda: plant.k >= 200, 30)
+        names = planar().component_names
+        nan = vectors_to_msg(np.array([[np.nan, 0.0, 0.1]]), names, seconds_to_ns(0.5), 1)
+        short = vectors_to_msg(np.array([[1.0, 0.0]]), ['x', 'y'], seconds_to_ns(0.5), 1)
+        back = vectors_to_msg(np.array([[1.0, 0.0, 0.1]]), names, seconds_to_ns(0.05), 1)
+        for msg in (nan, short, back):
+            bad_pub.publish(msg)
+        foreign_pub.publish(String(data='not a state'))
+        spin_until(ex, lambda: 1 in monitor.summaries, 60)
+        summary = monitor.summaries[1]
+        assert summary['status'] == 'completed'
+        assert summary['rejected'].get('state', 0) == 3
+        assert relay.rejected.get('input', 0) == 3
+        spin_until(ex, lambda: relay.rejected.get('foreign publisher', 0) >= 1, 5)
+        texts = [d.message for d in diags]
+        assert any('NaN' in t for t in texts)
+        assert any('not a positive multiple' in t or 'do not match' in t for t in texts)
+        assert any('backwards' in t or 'not after' in t for t in texts)
+        assert any('std_msgs/msg/String' in t and topics.STATE in t for t in texts)
+        # Nothing bad reached the record: it is still the sampled-data twin.
+        t, y = read_trajectory(str(tmp_path / 'run1'))
+        twin = simulate_sampled(planar(), 1.0, 0.1, np.array([init]), 1.0, 1e-3)
+        assert len(t) == 1001 and np.max(np.abs(y - twin.y[0].T)) <= 1e-12
+        for n in nodes + [injector]:
+            n.destroy_node()
+        foreign.destroy_node()
