@@ -67,7 +67,9 @@ class Controller(GraphMember, Node):
             self.reject('state', str(exc))
             return
         u = feedback(system, states, alpha, self.params['order'])
-        self.pub.publish(vectors_to_msg(u, system.control_names, stamp_ns, run, field='effort'))
+        out = vectors_to_msg(u, system.control_names, stamp_ns, run, field='effort')
+        out.header.frame_id = msg.header.frame_id  # the run tag (and lockstep step) it answers
+        self.pub.publish(out)
         self.computed += 1
         for name, value in self.changed:
             # Effective from this control on; the monitor maps the source stamp

@@ -32,7 +32,7 @@ from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
 from ..ros.conversions import (NS, MessageError, msg_to_vectors, parse_event, parse_run_tag,
-                               vectors_to_msg)
+                               parse_tag, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_PENDING = 64
@@ -100,7 +100,6 @@ class DelayRelay(GraphMember, Node):
         self.pending = deque()   # inputs that arrived before their run's start event
         self.buffer = deque()
         self.last = None         # (k, outgoing message): a repeated input is answered again
-        self.count = 0           # actuator side: inputs of this run so far
         self.changed = []
 
     # -- parameters ---------------------------------------------------------
@@ -152,7 +151,6 @@ class DelayRelay(GraphMember, Node):
         self.run['d'] = delay_steps(self.params['delay'], self.run['h'])
         self.run['d_up'] = delay_steps(self.run['upstream'], self.run['h'])
         self.last = None
-        self.count = 0
         self.queue = []
         self.stats = {'released': 0, 'dropped': 0, 'prehistory': 0}
         self.rng = np.random.default_rng(self.params['seed'] + int(cfg['run']))
@@ -192,14 +190,15 @@ class DelayRelay(GraphMember, Node):
         if self.mode == 'wall':
             self._wall_input(values, stamp_ns)
             return
-        if self.side == 'sensor':
-            k, rem = divmod(stamp_ns, cfg['step_ns'])
-            if rem:
-                self.reject('input', f'stamp {stamp_ns / NS:.9f} s is not on the step grid')
-                return
-        else:
-            k = self.count
-        if self.last is not None and self.side == 'sensor':
+        k = parse_tag(msg.header.frame_id)[1]
+        if k is None:
+            self.reject('input', f'sim mode needs the lockstep step in the run tag, got '
+                                 f'{msg.header.frame_id!r}')
+            return
+        if self.side == 'sensor' and stamp_ns != k * cfg['step_ns']:
+            self.reject('input', f'stamp {stamp_ns / NS:.9f} s is not the time of step {k}')
+            return
+        if self.last is not None:
             if k == self.last[0]:
                 self.pub.publish(self.last[1])  # the plant asked again after a peer loss
                 return
@@ -207,7 +206,6 @@ class DelayRelay(GraphMember, Node):
                 what = 'went backwards' if k < self.last[0] else 'skipped steps'
                 self.reject('input', f'stamp {what}: step {k} after step {self.last[0]}')
                 return
-        self.count += 1
         self.buffer.append((k, values, stamp_ns))
         out = self._release(k)
         if out is None:
@@ -306,7 +304,7 @@ class DelayRelay(GraphMember, Node):
             stamp_ns = source * h_ns
         names, field = ((system.component_names, 'position') if self.side == 'sensor'
                         else (system.control_names, 'effort'))
-        return vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field)
+        return vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field, step=k)
 
 
 def main(args=None):

@@ -151,8 +151,8 @@ class Monitor(GraphMember, Node):
             self.t0_ns = int(event['t0_ns'])
         if kind == 'end':
             self.ended[run] = event
-            if self.tracker.last_t >= event['t'] - 0.5 * self.h:
-                self._finish('completed')
+            self.end_seen_ns = steady_ns()
+            self._finish_if_complete()
         elif kind == 'parameter' and 'source_t' in event:
             self.pending_changes.append(event)   # resolved at application, see _on_applied
         else:
@@ -171,6 +171,8 @@ class Monitor(GraphMember, Node):
         self.transport = DelayStats()
         self.count_states = 0
         self.count_applied = 0
+        self.repeats = 0
+        self.end_seen_ns = None
         self.relay_delays = {}    # relay node -> delay it holds (transport = the rest)
         self.wall = cfg.get('mode') == 'wall'
         self.t0_ns = None if self.wall else 0
@@ -210,8 +212,10 @@ class Monitor(GraphMember, Node):
         s['rejected'] = dict(self.rejected)
         s['states_received'] = self.count_states
         s['controls_applied'] = self.count_applied
+        s['repeated_states'] = self.repeats
         end = self.ended.get(self.run['run'], {})
-        for key in ('late_controls', 'missed_ticks', 'late_ticks', 'dropped'):
+        for key in ('late_controls', 'reoffers', 'missed_ticks', 'late_ticks', 'stale_ticks',
+                    'out_of_order_controls', 'error'):
             if key in end:
                 s[key] = end[key]
         return s
@@ -261,6 +265,10 @@ class Monitor(GraphMember, Node):
         if self.t0_ns is None:
             self.t0_ns = stamp_ns  # wall mode: the run's first state is t = 0
         t = (stamp_ns - self.t0_ns) / NS
+        if self.count_states and t == self.tracker.last_t and \
+                np.array_equal(states, self.tracker.last_state):
+            self.repeats += 1  # the plant offered the same state again after a lost answer
+            return
         if self.count_states and t <= self.tracker.last_t:
             self.reject('state', f'stamp {t:.9f} s is not after the last one '
                                  f'{self.tracker.last_t:.9f} s')
@@ -275,9 +283,7 @@ class Monitor(GraphMember, Node):
         if self.count_states % self.params['record_every'] == 0:
             self.record.state(t, states)
         self.count_states += 1
-        end = self.ended.get(self.run['run'])
-        if end is not None and t >= end['t'] - 0.5 * self.h:
-            self._finish('completed')
+        self._finish_if_complete()
 
     def _on_applied(self, msg):
         if not self._check_run(msg, self._on_applied):
@@ -308,9 +314,31 @@ class Monitor(GraphMember, Node):
                 else:
                     keep.append(ev)
             self.pending_changes = keep
+        self._finish_if_complete()
+
+    def _finish_if_complete(self, grace_over=False):
+        """End the record once the last state and (sim mode) every applied control are in.
+
+        The end event, the last state and the last applied control travel on
+        three topics, in no guaranteed order across processes.
+        """
+        end = self.ended.get(self.run['run']) if self.run is not None else None
+        if end is None or self.tracker.last_t < end['t'] - 0.5 * self.h:
+            if not grace_over:
+                return
+        if not self.wall and end is not None and self.count_applied < end['steps'] \
+                and not grace_over:
+            return
+        missing = '' if self.wall or end is None or self.count_applied >= end['steps'] else \
+            f" (missing {end['steps'] - self.count_applied} applied-control records)"
+        self._finish('completed' + missing)
 
     def _watch(self):
         if self.run is None:
+            return
+        if self.end_seen_ns is not None and (steady_ns() - self.end_seen_ns) / NS > \
+                self.params['peer_timeout']:
+            self._finish_if_complete(grace_over=True)
             return
         if (steady_ns() - self.last_seen_ns) / NS > self.params['peer_timeout'] and not self.lost:
             self.lost = True

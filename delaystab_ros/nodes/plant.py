@@ -18,11 +18,13 @@ from std_srvs.srv import Trigger
 from ..core.systems import system_from_name
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import NS, MessageError, clock_msg, msg_to_vectors, vectors_to_msg
+from ..ros.conversions import (NS, MessageError, clock_msg, msg_to_vectors, parse_tag,
+                               vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 CLOCK_QOS = 10
 CLOCK_MIN_PERIOD_NS = 1_000_000
+RETRY_S = 0.25  # re-offer a state whose answer has not come back after this long
 
 
 class Plant(GraphMember, Node):
@@ -83,6 +85,8 @@ class Plant(GraphMember, Node):
         self.sent_ns = 0
         self.missing = None       # name of the peer reported missing, if any
         self.late_controls = 0
+        self.reoffers = 0
+        self.offered_ns = 0
         self.clock_sent_ns = 0
         self.on_hold = self.on_finish = None  # in-process runner hooks
         self.watchdog = self.wall_timer(0.02, self._watchdog)
@@ -160,7 +164,8 @@ class Plant(GraphMember, Node):
         if self.on_finish is not None:
             self.on_finish(self.run_id)
         self.publish_event(event='end', run=self.run_id, t=self.t_now(), steps=self.k,
-                           late_controls=self.late_controls, rejected=self.rejected,
+                           late_controls=self.late_controls, reoffers=self.reoffers,
+                           rejected=self.rejected,
                            **self.wall_counts, **extra)
 
     def t_now(self):
@@ -185,7 +190,7 @@ class Plant(GraphMember, Node):
         self.holding = False
         self._publish_state()
         self.waiting = True
-        self.sent_ns = steady_ns()
+        self.sent_ns = self.offered_ns = steady_ns()
 
     def _publish_state(self):
         t_ns = self.k * self.h_ns if self.mode == 'sim' else self.t0_ns + self.run_ns
@@ -197,7 +202,8 @@ class Plant(GraphMember, Node):
             self.clock_pub.publish(clock_msg(t_ns))
             self.clock_sent_ns = now
         self.state_pub.publish(vectors_to_msg(self.state, self.system.component_names,
-                                              t_ns, self.run_id))
+                                              t_ns, self.run_id,
+                                              step=self.k if self.mode == 'sim' else None))
 
     def release(self):
         """Runner hook: continue after a hold."""
@@ -214,8 +220,9 @@ class Plant(GraphMember, Node):
         if self.mode == 'wall':
             self._on_wall_control(u, source_ns, run)
             return
-        if run != self.run_id or not self.waiting:
-            self.late_controls += 1  # an answer to a state of an old run, or a duplicate
+        step = parse_tag(msg.header.frame_id)[1]
+        if run != self.run_id or not self.waiting or step != self.k:
+            self.late_controls += 1  # an answer to an old run or step, or a repeat
             return
         t_ns = self.k * self.h_ns
         if source_ns > t_ns:
@@ -224,7 +231,7 @@ class Plant(GraphMember, Node):
             return
         self.applied_pub.publish(vectors_to_msg(
             u, self.system.control_names, t_ns, self.run_id, field='effort',
-            extra_position=[source_ns / NS, t_ns / NS]))
+            extra_position=[source_ns / NS, t_ns / NS], step=self.k))
         self.state = self.system.step_held(self.state, u, self.h)
         self.k += 1
         self.waiting = False
@@ -329,13 +336,17 @@ class Plant(GraphMember, Node):
             if self.running and not self.waiting and not self.holding:
                 self._report_missing(steady_ns() - self.sent_ns)
             return
-        if (steady_ns() - self.sent_ns) / NS > self.params['peer_timeout']:
-            # The state went out and nothing came back: report who is gone and
-            # offer the same state again; the relay answers a repeat idempotently.
-            self._report_missing(steady_ns() - self.sent_ns)
-            if not self.peers_missing():
-                self._publish_state()
-                self.sent_ns = steady_ns()
+        silent = steady_ns() - self.sent_ns
+        if silent / NS > min(RETRY_S, self.params['peer_timeout']) and not self.peers_missing() \
+                and (steady_ns() - self.offered_ns) / NS > RETRY_S:
+            # The state went out and nothing came back (across processes the
+            # first answers can be lost while the relay->controller link is still
+            # matching): offer the same state again. Answers carry their step, so
+            # a repeat is never applied twice.
+            self._publish_state()
+            self.offered_ns = steady_ns()
+            self.reoffers += 1
+        self._report_missing(silent)
 
     def _report_missing(self, silent_ns):
         """Say once (until it answers again) which peer is gone, if silent too long."""

@@ -8,7 +8,10 @@ Layout (documented in the README, "Topics and messages"):
   member 1's, ...), so a batch of one is an ordinary JointState that any ROS
   tool plots.  ``header.stamp`` is the time the state was sampled, kept by the
   relay when it delays the message; ``header.frame_id`` names the run
-  (``run<id>``) so the nodes notice a reset without a side channel.
+  (``run<id>``) so the nodes notice a reset without a side channel; in sim
+  mode it also names the lockstep step a message belongs to (``run<id>@<k>``:
+  state k, the delayed sample released for step k, the control for step k),
+  so a repeated or late answer is never applied to the wrong step.
 * A control travels the same way with the control names (``u, v``) and the
   values in ``effort``: the actuator command.  Its stamp is the stamp of the
   state it was computed from.
@@ -56,22 +59,29 @@ def clock_msg(ns: int) -> Clock:
     return Clock(clock=ns_to_time(ns))
 
 
-def run_tag(run_id: int) -> str:
-    return f'run{int(run_id)}'
+def run_tag(run_id: int, step: int | None = None) -> str:
+    """``run<id>``, or ``run<id>@<step>`` for a sim-mode lockstep message of step k."""
+    return f'run{int(run_id)}' if step is None else f'run{int(run_id)}@{int(step)}'
+
+
+def parse_tag(frame_id: str):
+    """``(run id, step or None)`` from a run tag."""
+    run, sep, step = frame_id.partition('@')
+    if not run.startswith('run') or not run[3:].isdigit() or (sep and not step.isdigit()):
+        raise MessageError(f"frame_id {frame_id!r} is not a run tag 'run<id>[@<step>]'")
+    return int(run[3:]), (int(step) if sep else None)
 
 
 def parse_run_tag(frame_id: str) -> int:
-    if not frame_id.startswith('run') or not frame_id[3:].isdigit():
-        raise MessageError(f"frame_id {frame_id!r} is not a run tag 'run<id>'")
-    return int(frame_id[3:])
+    return parse_tag(frame_id)[0]
 
 
 def vectors_to_msg(values, names, stamp_ns: int, run_id: int, field: str = 'position',
-                   extra_position=None) -> JointState:
+                   extra_position=None, step: int | None = None) -> JointState:
     """A (batch, k) array to a JointState with the values in ``field``."""
     msg = JointState()
     msg.header.stamp = ns_to_time(stamp_ns)
-    msg.header.frame_id = run_tag(run_id)
+    msg.header.frame_id = run_tag(run_id, step)
     msg.name = list(names)
     setattr(msg, field, _as_array(values))
     if extra_position is not None:

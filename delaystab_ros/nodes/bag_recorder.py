@@ -1,0 +1,472 @@
+"""bag_recorder: writes every run as a rosbag2 bag (MCAP storage) that ROS tools open.
+
+One bag folder per run, ``out_dir/run<id>_bag/`` (``metadata.yaml`` and
+``run<id>_bag.mcap``), written with the ``rosbags`` library in rosbag2
+format version 8 (Jazzy), so ``ros2 bag info``/``ros2 bag play`` and
+Foxglove open it.  Messages are taken raw (the CDR bytes rclpy received,
+which is what rosbag2 stores) and written as they arrive; the MCAP writer
+holds at most one chunk (1 MiB) in memory.  Each topic is recorded with its
+ROS type name and the Jazzy message definition and type hash (rosbags'
+``Stores.ROS2_JAZZY`` typestore), and with the QoS the graph publishes it
+with (``ros/topics.py``) as the offered profile, so ``ros2 bag play``
+replays ``run_event`` transient-local.
+
+Which run a message belongs to: data topics carry the run tag in
+``header.frame_id``, run events carry ``run``; ``/clock`` and
+``/diagnostics`` have none and go to the bag open when they arrive.  A run's
+bag is created on the run's start event, as soon as the run has data (a late
+joiner that receives the transient-local history of old runs' events creates
+no empty bags for them, and never overwrites their bags); messages that
+overtake their run's start event are held (at most ``MAX_EARLY``), as the
+monitor does.  The bag is closed when the run's end event has arrived and
+the state stamped with the end event's ``t`` has too (the plant publishes
+everything of a run before that state), after taking whatever has already
+been delivered on the other topics; on a new run's start event (status
+``superseded``); and on shutdown (``close()``, also called by
+``destroy_node``; status ``interrupted`` unless the run was complete).  The
+status is in the bag's ``custom_data`` (``delaystab.status``).
+
+Log time: the receive time on the node's clock, i.e. sim time when the node
+runs with ``use_sim_time`` (the plant's ``/clock``, throttled to 1 kHz of
+wall time, so several messages share a log time) and system time otherwise.
+Header stamps are not used: ``/clock``, the run events and the pre-history
+states (negative stamps) have none that fits, and a log time must be one
+clock.  Log times are made non-decreasing within a bag (a message never gets
+an earlier log time than the one written before it); the exact sample time
+of every state is its header stamp, which ``delaystab_ros.bag`` reads.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import struct
+from collections import deque
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from ..ros import topics
+from ..ros.common import GraphMember, run_node
+from ..ros.conversions import NS, MessageError, parse_event, parse_run_tag, time_to_ns
+from ..ros.parameters import ParameterSet, Spec
+
+CLOCK = '/clock'
+MAX_EARLY = 10_000        # messages held for a run whose start event has not arrived
+MAX_PENDING = 10_000      # messages of a started run held until its bag opens
+MAX_IDLE_CLOCK = 10       # /clock ticks held between runs (one can overtake a start event)
+MAX_DRAIN = 1_000_000     # messages taken in one drain (a live graph never stops)
+
+# topic -> (message class, QoS the recorder subscribes with, QoS the graph offers)
+_CLOCK_OFFERED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                            reliability=ReliabilityPolicy.RELIABLE)
+_CLOCK_SUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.BEST_EFFORT)
+TOPICS = {
+    topics.STATE: (JointState, topics.DATA_QOS, topics.DATA_QOS),
+    topics.DELAYED_STATE: (JointState, topics.DATA_QOS, topics.DATA_QOS),
+    topics.CONTROL: (JointState, topics.DATA_QOS, topics.DATA_QOS),
+    topics.DELAYED_CONTROL: (JointState, topics.DATA_QOS, topics.DATA_QOS),
+    topics.APPLIED: (JointState, topics.DATA_QOS, topics.DATA_QOS),
+    topics.RUN_EVENT: (String, topics.EVENT_QOS, topics.EVENT_QOS),
+    CLOCK: (Clock, _CLOCK_SUB, _CLOCK_OFFERED),
+    topics.DIAGNOSTICS: (DiagnosticArray, topics.DIAGNOSTICS_QOS, topics.DIAGNOSTICS_QOS),
+}
+DEFAULT_TOPICS = list(TOPICS)
+TAGGED = {t for t, (cls, _, _) in TOPICS.items() if cls is JointState}
+
+
+def ros_type_name(msg_class) -> str:
+    """``sensor_msgs.msg.JointState`` -> ``'sensor_msgs/msg/JointState'`` (rosbag2's spelling)."""
+    package, kind = msg_class.__module__.split('.')[:2]
+    return f'{package}/{kind}/{msg_class.__name__}'
+
+
+def header_of(raw: bytes, msg_class=JointState):
+    """``(stamp_ns, frame_id)`` of a serialized message that starts with a std_msgs/Header.
+
+    Plain CDR (the encapsulation rmw uses in Jazzy) is read in place, without
+    deserializing the arrays behind the header; any other encapsulation is
+    deserialized.
+    """
+    if len(raw) >= 16 and raw[0] == 0 and raw[1] in (0, 1):
+        order = '<' if raw[1] == 1 else '>'
+        sec, nanosec, size = struct.unpack_from(order + 'iII', raw, 4)
+        if 1 <= size <= len(raw) - 16:
+            frame_id = raw[16:16 + size - 1].decode('utf-8', errors='replace')
+            return sec * NS + nanosec, frame_id
+    msg = deserialize_message(raw, msg_class)
+    return time_to_ns(msg.header.stamp), msg.header.frame_id
+
+
+def _to_rosbags_qos(profile: QoSProfile):
+    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                    QosReliability, QosTime)
+
+    def span(duration):
+        sec, nsec = divmod(int(duration.nanoseconds), NS)
+        return QosTime(sec, nsec)
+    return Qos(history=QosHistory(profile.history.value), depth=int(profile.depth),
+               reliability=QosReliability(profile.reliability.value),
+               durability=QosDurability(profile.durability.value),
+               deadline=span(profile.deadline), lifespan=span(profile.lifespan),
+               liveliness=QosLiveliness(profile.liveliness.value),
+               liveliness_lease_duration=span(profile.liveliness_lease_duration),
+               avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+
+
+_TYPESTORE = None
+
+
+def jazzy_typestore():
+    global _TYPESTORE
+    if _TYPESTORE is None:
+        from rosbags.typesys import Stores, get_typestore
+        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+    return _TYPESTORE
+
+
+class RunBag:
+    """One run's bag: a rosbags rosbag2 Writer (version 8, MCAP) written message by message."""
+
+    def __init__(self, path, run_id, topic_names):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        self.path = path
+        self.run = run_id
+        self.writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        store = jazzy_typestore()
+        self.connections = {}
+        for name in topic_names:
+            cls, _, offered = TOPICS[name]
+            self.connections[name] = self.writer.add_connection(
+                name, ros_type_name(cls), typestore=store,
+                offered_qos_profiles=[_to_rosbags_qos(offered)])
+        self.last_ns = None
+        self.count = 0
+
+    def write(self, topic, raw, recv_ns):
+        # rosbag2 log times are unsigned and, here, never go back within a bag.
+        ns = max(int(recv_ns), 0)
+        if self.last_ns is not None and ns < self.last_ns:
+            ns = self.last_ns
+        self.writer.write(self.connections[topic], ns, raw)
+        self.last_ns = ns
+        self.count += 1
+
+    def close(self, status, **custom):
+        self.writer.set_custom_data('delaystab.run', str(self.run))
+        self.writer.set_custom_data('delaystab.status', status)
+        self.writer.set_custom_data('delaystab.log_time', 'receive time on the recorder clock')
+        for key, value in custom.items():
+            self.writer.set_custom_data(f'delaystab.{key}', str(value))
+        self.writer.close()
+
+    def abort(self):
+        self.writer.abort()
+
+
+class BagRecorder(GraphMember, Node):
+    """The bag_recorder node; see the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__('bag_recorder', **kwargs)
+        self._init_member()
+        self.params = ParameterSet(self, [
+            Spec('out_dir', 'string', 'results/bags',
+                 'folder the bags go to, one run<id>_bag/ per run', read_only=True),
+            Spec('topics', 'string_array', DEFAULT_TOPICS,
+                 'topics to record (a subset of the graph topics)', read_only=True,
+                 check=_check_topics),
+            Spec('storage', 'string', 'mcap', 'rosbag2 storage plugin (MCAP only)',
+                 choices=('mcap',), read_only=True),
+        ])
+        self.topic_names = list(dict.fromkeys(self.params['topics']))
+        self.out_dir = self.params['out_dir']
+        self.subs = []
+        for name in self.topic_names:
+            cls, qos, _ = TOPICS[name]
+            self.subs.append(self.create_subscription(
+                cls, name, self._callback(name), qos, raw=True))
+        if hasattr(self, 'watch_types'):
+            self.watch_types()
+        self.run = None             # start event of the latest run
+        self.end = None             # its end event, once seen
+        self.h = 0.0
+        self.t0_ns = 0
+        self.last_state_ns = None   # stamp of the run's latest state
+        self.bag = None             # RunBag of self.run, once it has data
+        self.pending = []           # (topic, raw, recv_ns) of self.run before its bag opens
+        self.early = deque()        # (run, topic, raw, recv_ns): overtook their start event
+        self.idle_clock = deque(maxlen=MAX_IDLE_CLOCK)
+        self.finished_runs = set()
+        self.late = {}              # run -> messages that came after its bag closed
+        self.bags = {}              # run -> {'path', 'status', 'messages'} of closed bags
+        self.on_bag_closed = None   # in-process hook: called with that dict
+        self._draining = False
+        self._closed = False
+
+    # -- receiving --------------------------------------------------------------
+    def _callback(self, topic):
+        if topic == topics.RUN_EVENT:
+            return lambda raw: self._on_event(raw, self._now())
+        if topic in TAGGED:
+            return lambda raw: self._on_tagged(topic, raw, self._now())
+        return lambda raw: self._on_untagged(topic, raw, self._now())
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds
+
+    def _on_tagged(self, topic, raw, recv_ns):
+        if self._closed:
+            return
+        try:
+            stamp_ns, frame_id = header_of(raw)
+            run = parse_run_tag(frame_id)
+        except (MessageError, ValueError, struct.error) as exc:
+            self.reject('message', f'{topic}: {exc}')
+            self._write_untagged(topic, raw, recv_ns)  # still a message on the topic
+            return
+        if topic == topics.STATE and self.run is not None and run == self.run['run']:
+            self.last_state_ns = stamp_ns if self.last_state_ns is None \
+                else max(self.last_state_ns, stamp_ns)
+        self._route(run, topic, raw, recv_ns)
+        self._maybe_close()
+
+    def _on_event(self, raw, recv_ns):
+        if self._closed:
+            return
+        try:
+            event = parse_event(deserialize_message(raw, String))
+            run = int(event['run'])
+        except (MessageError, TypeError, ValueError) as exc:
+            self.reject('run event', str(exc))
+            self._write_untagged(topics.RUN_EVENT, raw, recv_ns)
+            return
+        if event['event'] == 'start':
+            if self.run is not None and self.run['run'] == run:
+                self._route(run, topics.RUN_EVENT, raw, recv_ns)  # a repeat: record it
+                return
+            if run in self.finished_runs:
+                return  # transient-local history of a run already recorded
+            self._start(event, raw, recv_ns)
+            return
+        if self.run is not None and run == self.run['run']:
+            self._note_event(event)
+        self._route(run, topics.RUN_EVENT, raw, recv_ns)
+        self._maybe_close()
+
+    def _on_untagged(self, topic, raw, recv_ns):
+        if not self._closed:
+            self._write_untagged(topic, raw, recv_ns)
+
+    def _write_untagged(self, topic, raw, recv_ns):
+        if self.bag is not None:
+            self._write(topic, raw, recv_ns)
+        elif self.run is not None:
+            self._hold_pending(topic, raw, recv_ns)
+        elif topic == CLOCK:
+            self.idle_clock.append((topic, raw, recv_ns))
+        # between runs a diagnostic belongs to no run's bag
+
+    # -- runs -----------------------------------------------------------------
+    def _route(self, run, topic, raw, recv_ns):
+        if self.run is not None and run == self.run['run']:
+            if self.bag is None:
+                if topic == topics.RUN_EVENT:
+                    self._hold_pending(topic, raw, recv_ns)
+                    return
+                self._open_bag()        # the run has data: now it gets its bag
+            if self.bag is not None:
+                self._write(topic, raw, recv_ns)
+            return
+        if run in self.finished_runs:
+            self.late[run] = self.late.get(run, 0) + 1
+            return
+        if self.run is not None and run < self.run['run']:
+            return  # an old run this recorder never saw start: nothing to file it under
+        # Topics are not ordered with each other: a run's first messages can
+        # overtake its start event. Hold them until it arrives.
+        if len(self.early) >= MAX_EARLY:
+            self.reject('message', f'no start event for run {run}')
+        else:
+            self.early.append((run, topic, raw, recv_ns))
+
+    def _hold_pending(self, topic, raw, recv_ns):
+        if len(self.pending) >= MAX_PENDING:
+            self.reject('message', f"run {self.run['run']} has no data yet; dropped {topic}")
+            return
+        self.pending.append((topic, raw, recv_ns))
+
+    def _start(self, event, raw, recv_ns):
+        if self.bag is not None:
+            self._close_bag('superseded')
+        self.run, self.end, self.bag = event, None, None
+        self.h = float(event.get('step', 0.0))
+        self.t0_ns = int(event.get('t0_ns', 0))
+        self.last_state_ns = None
+        self.pending = list(self.idle_clock) + [(topics.RUN_EVENT, raw, recv_ns)]
+        self.idle_clock.clear()
+        if not TAGGED.intersection(self.topic_names):
+            self._open_bag()  # nothing will tell us the run has data
+        early, self.early = self.early, deque()
+        for run, topic, r, t in early:
+            if run == event['run']:
+                if topic == topics.STATE:
+                    stamp_ns, _ = header_of(r)
+                    self.last_state_ns = stamp_ns if self.last_state_ns is None \
+                        else max(self.last_state_ns, stamp_ns)
+                elif topic == topics.RUN_EVENT:
+                    self._note_event(parse_event(deserialize_message(r, String)))
+                self._route(run, topic, r, t)
+            elif run > event['run']:
+                self.early.append((run, topic, r, t))
+        self._maybe_close()
+
+    def _note_event(self, event):
+        if event['event'] == 'end':
+            self.end = event
+        elif event['event'] == 'wall_start' and 't0_ns' in event:
+            self.t0_ns = int(event['t0_ns'])  # wall mode: stamps count from here
+
+    def _bag_path(self, run):
+        return os.path.join(self.out_dir, f'run{run}_bag')
+
+    def _open_bag(self):
+        run = self.run['run']
+        path = self._bag_path(run)
+        try:
+            _clear_old_bag(path, run)
+            os.makedirs(self.out_dir, exist_ok=True)
+            self.bag = RunBag(path, run, self.topic_names)
+        except Exception as exc:  # noqa: BLE001 - a recorder that cannot write says so
+            self.bag = None
+            self.finished_runs.add(run)
+            self.run, self.pending = None, []
+            self.get_logger().error(f'cannot record run {run} to {path}: {exc}')
+            self.diagnose('ERROR', f'cannot record run {run}: {exc}', path=path)
+            return
+        self.get_logger().info(f'recording run {run} to {path}')
+        pending, self.pending = self.pending, []
+        for topic, raw, recv_ns in pending:
+            self._write(topic, raw, recv_ns)
+
+    def _write(self, topic, raw, recv_ns):
+        try:
+            self.bag.write(topic, raw, recv_ns)
+        except Exception as exc:  # noqa: BLE001
+            run, path = self.bag.run, self.bag.path
+            self.bag.abort()
+            self.bag = None
+            self.finished_runs.add(run)
+            self.run = None
+            self.get_logger().error(f'writing {path} failed, run {run} not recorded: {exc}')
+            self.diagnose('ERROR', f'bag of run {run} failed: {exc}', path=path)
+
+    def _complete(self):
+        if self.run is None or self.end is None:
+            return False
+        if topics.STATE not in self.topic_names:
+            return True
+        # The end event's t is run time; stamps are t0_ns + run time (t0 = 0 in sim mode).
+        t_end_ns = float(self.end.get('t', 0.0)) * NS
+        return self.last_state_ns is not None and \
+            self.last_state_ns - self.t0_ns >= t_end_ns - 0.5 * self.h * NS
+
+    def _maybe_close(self):
+        if self._draining or self.bag is None or not self._complete():
+            return
+        # The plant publishes everything of a run before its last state, but
+        # topics are not ordered with each other: take what has already been
+        # delivered on the other topics before closing.
+        self._drain()
+        if self.bag is not None and self._complete():
+            self._close_bag('completed')
+
+    def _close_bag(self, status):
+        bag, run = self.bag, self.run['run']
+        self.bag = None
+        self.finished_runs.add(run)
+        self.run, self.end, self.pending = None, None, []
+        info = {'run': run, 'path': bag.path, 'status': status, 'messages': bag.count}
+        try:
+            bag.close(status)
+        except Exception as exc:  # noqa: BLE001
+            self.get_logger().error(f'closing {bag.path} failed: {exc}')
+            info['status'] = f'failed: {exc}'
+        self.bags[run] = info
+        self.get_logger().info(f"bag of run {run} closed ({status}, {bag.count} messages): "
+                               f'{bag.path}')
+        if self.on_bag_closed is not None:
+            self.on_bag_closed(info)
+
+    def _drain(self):
+        """Take and handle every message already delivered to the subscriptions."""
+        self._draining = True
+        taken = 0
+        try:
+            progress = True
+            while progress and taken < MAX_DRAIN:
+                progress = False
+                for sub in self.subs:
+                    try:
+                        with sub.handle:
+                            got = sub.handle.take_message(sub.msg_type, sub.raw)
+                    except Exception:  # noqa: BLE001 - a shut-down context has nothing left
+                        continue
+                    if got is not None:
+                        sub.callback(got[0])
+                        progress = True
+                        taken += 1
+        finally:
+            self._draining = False
+        return taken
+
+    # -- shutdown ---------------------------------------------------------------
+    def close(self):
+        """Close the open bag (after taking what was already delivered); idempotent."""
+        if self._closed:
+            return
+        self._drain()
+        if self.bag is None and self.run is not None and self.end is None and self.pending:
+            self._open_bag()  # a run that never got data: keep its events and diagnostics
+        if self.bag is not None:
+            self._close_bag('completed' if self._complete() else 'interrupted')
+        self._closed = True
+        late = {r: n for r, n in self.late.items() if n}
+        if late:
+            self.get_logger().warning(f'messages that came after their bag closed: {late}')
+
+    def destroy_node(self):
+        self.close()
+        return super().destroy_node()
+
+
+def _check_topics(value):
+    unknown = [t for t in value if t not in TOPICS]
+    if not value or unknown:
+        return f'must be a non-empty subset of {DEFAULT_TOPICS}, got unknown {unknown}' \
+            if unknown else f'must name at least one of {DEFAULT_TOPICS}'
+    return None
+
+
+def _clear_old_bag(path, run):
+    """An earlier bag of the same run id is replaced (as the monitor replaces its record)."""
+    if not os.path.lexists(path):
+        return
+    ours = {'metadata.yaml', f'run{run}_bag.mcap'}
+    if not os.path.isdir(path) or not set(os.listdir(path)) <= ours:
+        raise FileExistsError(f'{path} exists and is not a bag this recorder wrote')
+    shutil.rmtree(path)
+
+
+def main(args=None):
+    return run_node(BagRecorder, args)
+
+
+if __name__ == '__main__':
+    main()
