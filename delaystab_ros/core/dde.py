@@ -60,10 +60,17 @@ that spacing.
 Accuracy controls
 -----------------
 ``steps_per_delay`` (m, step h = tau / m; default: the smallest m with
-h <= 0.0125) and ``degree`` (q, default 5, order 6).  With the defaults the
-error of a planar run with switches to t = 5 is around 1e-12 (see
-benchmarks/bench_engine.py).  There is no adaptive error control: the error is
-set by (h, q) and is measured, not estimated.
+h <= 0.0125) and ``degree`` (q, default 5, order 6).  There is no adaptive
+error control: the error is set by (h, q) and is measured, not estimated.
+Measured for alpha = 1, tau = 0.1, (x0, y0, z0) = (1, 0, 0.3) (about 20
+switches by t = 5), sup over a dense t_eval against m = 32, q = 7: about
+1e-15 with the defaults (test_dde.py asserts < 1e-10); with q = 2 the error
+falls at order 3.1 (m = 4, 8, 16).  Values at grid points are often more
+accurate than the dense output in between (superconvergence at the nodes);
+the order is claimed for the dense output.  An independent adaptive solver
+(jitcdde, rtol 1e-12) agrees to 6e-13 on that run.  The cost is a Python loop
+over the N = t_final / h steps, vectorised over members: small delays mean
+many steps (tau = 0.001 with m = 1 is 20000 steps to t = 20).
 
 tau = 0
 -------
@@ -74,7 +81,11 @@ mode on z = 0, solved in closed form: w = x + i y, sigma = sign(z0),
     z(t) = z0 - sigma alpha V0 (1 - exp(-2 t)) / 2,
 
 until z reaches 0 (if |z0| < alpha V0 / 2, at t* = -ln(1 - 2|z0|/(alpha V0))/2);
-then sliding: z = 0, u = -x, v = -y.  For so(n), n >= 3, there is no closed
+then sliding: z = 0, u = -x, v = -y (the equivalent control of the
+Filippov convex combination that keeps dz/dt = 0).  The history is irrelevant
+at tau = 0; ``order='printed'`` means alpha -> -alpha as for every n.  If
+alpha <= 0 the plane repels and z0 = 0 is kept on it (one of the Filippov
+solutions).  For so(n), n >= 3, there is no closed
 form and :func:`solve_dde` raises ValueError; use the sampled twin
 (:func:`delaystab_ros.core.sampled.simulate_sampled`) with delay 0.
 

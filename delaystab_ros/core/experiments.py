@@ -62,7 +62,8 @@ def run_engine(engine, system, alpha, delay, initial_states, t_final, *, history
         res = solve_dde(system, alpha, delay, initial_states, t_final, history=history,
                         order=order, t_eval=t_eval, **options)
         return dict(t=res.t, y=res.y, final_state=res.final_state,
-                    n_switches=np.array([len(s) for s in res.switch_times]),
+                    # switches in [0, t_final], as the sampled engine counts them
+                    n_switches=np.array([int(np.sum(s <= t_final)) for s in res.switch_times]),
                     step=res.step, engine=engine, success=res.success)
     if engine == 'sampled':
         h = DEFAULT_SAMPLED_STEP if step is None else float(step)
@@ -215,9 +216,9 @@ def convergence_rate(alpha, delay, initial_state=(1.0, 0.0, 0.25), window=(5.0, 
     converged = bool(rate > min_rate and abs(z_final) <= z_ratio * V_final)
     return dict(alpha=float(alpha), delay=float(delay), initial_state=p.tolist(),
                 window=[t0, t1], rate=rate, fit_rms=resid, converged=converged,
-                final_state=fs.tolist(), z_final=z_final, V_final=V_final, rho_delay=lambert_rate(alpha, delay),
-                rho_undelayed=1.0, engine=engine, step=run['step'],
-                n_switches=int(run['n_switches'][0]))
+                final_state=fs.tolist(), z_final=z_final, V_final=V_final,
+                rho_delay=lambert_rate(alpha, delay), rho_undelayed=1.0, engine=engine,
+                step=run['step'], n_switches=int(run['n_switches'][0]))
 
 
 # --------------------------------------------------------------------------

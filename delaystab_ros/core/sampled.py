@@ -259,8 +259,9 @@ class SampledResult:
     t_final_effective : float
         N * step.
     switch_times : list of ndarray
-        Per member, the step times t_k at which the sign of Y in the sample
-        used by the control changed against the previous step.
+        Per member, the step times t_k (k >= 1) at which the sign of Y in the
+        sample used by the control changed against the sample of step k - 1
+        (for the planar system: sign(z)).  The first control is not a switch.
     switch_counts : ndarray of int (batch,)
     """
 

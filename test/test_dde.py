@@ -1,0 +1,254 @@
+"""The continuous reference DDE engine: closed form at tau = 0, order, batching,
+and an independent check against jitcdde (a third-party adaptive DDE solver)."""
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from delaystab_ros.core.dde import _law, solve_dde, undelayed_planar_state
+from delaystab_ros.core.feedback import feedback_from_signs
+from delaystab_ros.core.history import make_history
+from delaystab_ros.core.systems import LieSystem, planar, so3, so3_to_state
+
+SP = planar()
+ALPHA, TAU = 1.0, 0.1
+SWITCH_CASE = (1.0, 0.0, 0.3)      # z0 < C: z crosses zero about every 0.24
+
+
+# --------------------------------------------------------------------------
+# tau = 0: closed-form Filippov solution
+# --------------------------------------------------------------------------
+
+def planar_ode(alpha, sigma):
+    def f(t, s):
+        x, y, _ = s
+        u = -x + alpha * y * sigma
+        v = -y - alpha * x * sigma
+        return [u, v, x * v - y * u]
+    return f
+
+
+@pytest.mark.parametrize('alpha,p', [(1.0, (1.0, 0.0, 0.3)), (0.5, (0.3, -0.8, -0.1)),
+                                     (1.0, (1.0, 0.0, 0.8))])
+def test_tau0_closed_form_against_solve_ivp(alpha, p):
+    """Before z reaches 0 the undelayed system is a smooth ODE with sign(z0)."""
+    t = np.linspace(0, 3, 31)
+    res = solve_dde(SP, alpha, 0.0, p, 3.0, t_eval=t)
+    V0 = p[0] ** 2 + p[1] ** 2
+    hits = abs(p[2]) < alpha * V0 / 2
+    t_hit = -0.5 * np.log(1 - 2 * abs(p[2]) / (alpha * V0)) if hits else np.inf
+    smooth = t < t_hit
+    sol = solve_ivp(planar_ode(alpha, np.sign(p[2])), (0, 3), p, t_eval=t[smooth],
+                    rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(res.y[0][:, smooth], sol.y, atol=1e-10)
+    if hits:
+        assert len(res.zero_times[0]) == 1 and res.zero_times[0][0] == pytest.approx(t_hit)
+        # Sliding: z = 0 and r = r(t_hit) e^{-(t - t_hit)}.
+        after = ~smooth
+        assert np.all(res.y[0, 2, after] == 0)
+        r = np.hypot(res.y[0, 0, after], res.y[0, 1, after])
+        np.testing.assert_allclose(r, np.sqrt(V0) * np.exp(-t[after]), rtol=1e-12)
+    else:
+        assert len(res.zero_times[0]) == 0
+
+
+def test_tau0_limit_of_z_is_z0_minus_half_alpha_V0():
+    alpha = np.array([1.0, 0.5])
+    p = np.array([[1.0, 0.0, 2.0], [0.6, 0.8, 2.0]])
+    y, t_hit = undelayed_planar_state(alpha, p, np.array([40.0]))
+    np.testing.assert_allclose(y[:, 2, 0], 2.0 - alpha / 2, rtol=0, atol=1e-15)
+    assert np.all(np.isinf(t_hit))
+
+
+def test_so3_at_tau0_points_to_the_sampled_twin():
+    state = so3_to_state(np.array([0.2, 1.1, 1.1]), np.array([3.0, -0.2, 0.1]))
+    with pytest.raises(ValueError, match='simulate_sampled'):
+        solve_dde(so3(), 1.0, 0.0, state, 1.0)
+
+
+# --------------------------------------------------------------------------
+# Switching at the true zero times
+# --------------------------------------------------------------------------
+
+def test_zero_times_are_zeros_of_z_relative_to_r2():
+    res = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 3.0)
+    zt = res.zero_times[0]
+    assert len(zt) >= 10
+    np.testing.assert_allclose(res.switch_times[0], zt + TAU)
+    at = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 3.0, t_eval=zt)
+    r2 = at.y[0, 0] ** 2 + at.y[0, 1] ** 2
+    # z scales like r^2: the zero is judged relative to r^2 (|dz/dt| ~ r^2).
+    assert np.all(np.abs(at.y[0, 2]) < 1e-12 * r2)
+    # and z really changes sign there
+    before = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 3.0, t_eval=zt - 1e-6).y[0, 2]
+    after = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 3.0, t_eval=zt + 1e-6).y[0, 2]
+    assert np.all(np.sign(before) == -np.sign(after))
+
+
+def test_late_switches_are_found_at_tiny_scale():
+    """By t = 20 r^2 is ~1e-18; the switching times stay regularly spaced
+    (hybrid-model intervals do not depend on the scale)."""
+    res = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 20.0)
+    zt = res.zero_times[0]
+    assert zt[-1] > 19.0
+    gaps = np.diff(zt[5:])
+    assert np.ptp(gaps) < 1e-6 * gaps.mean()
+    r2_end = res.final_state[0, 0] ** 2 + res.final_state[0, 1] ** 2
+    assert r2_end < 1e-15
+
+
+def test_observed_order_with_switches():
+    """Sup-norm error of the dense output vs a tight solve, degree 2 (claimed order 3)."""
+    te = np.linspace(0, 3, 601)
+    tight = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 3.0, steps_per_delay=64, degree=7, t_eval=te)
+    assert len(tight.zero_times[0]) >= 10
+    ms, errs = (4, 8, 16), []
+    for m in ms:
+        r = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 3.0, steps_per_delay=m, degree=2, t_eval=te)
+        assert len(r.zero_times[0]) == len(tight.zero_times[0])
+        errs.append(np.abs(r.y - tight.y).max())
+    h = TAU / np.array(ms)
+    order = np.polyfit(np.log(h), np.log(errs), 1)[0]
+    print('\n  m      h       error   (degree 2, claimed order 3)')
+    for m, hh, e in zip(ms, h, errs):
+        print(f'{m:3d} {hh:8.5f}  {e:.3e}')
+    print(f'observed order {order:.2f}')
+    assert r.order_claimed == 3
+    assert order >= r.order_claimed - 0.5
+
+
+def test_default_accuracy_with_switches():
+    te = np.linspace(0, 5, 501)
+    tight = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 5.0, steps_per_delay=32, degree=7, t_eval=te)
+    r = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 5.0, t_eval=te)
+    assert np.abs(r.y - tight.y).max() < 1e-10
+
+
+# --------------------------------------------------------------------------
+# Batching, per-member alpha, the law, histories
+# --------------------------------------------------------------------------
+
+def test_batch_of_1000_equals_per_member_solves():
+    rng = np.random.default_rng(7)
+    p = rng.uniform(-1, 1, (1000, 3))
+    te = np.linspace(0, 2, 41)
+    batch = solve_dde(SP, ALPHA, TAU, p, 2.0, t_eval=te)
+    assert batch.success
+    n_switching = sum(len(z) > 0 for z in batch.zero_times)
+    assert n_switching > 300
+    for b in rng.choice(1000, 20, replace=False):
+        one = solve_dde(SP, ALPHA, TAU, p[b], 2.0, t_eval=te)
+        np.testing.assert_allclose(batch.y[b], one.y[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(batch.zero_times[b], one.zero_times[0], rtol=0, atol=1e-12)
+
+
+def test_per_member_alpha():
+    alpha = np.array([0.5, 1.0, 1.5])
+    p = np.array([[1.0, 0.0, 0.3], [0.5, 0.5, 0.1], [1.0, -0.2, 0.6]])
+    batch = solve_dde(SP, alpha, TAU, p, 2.0)
+    for b in range(3):
+        one = solve_dde(SP, alpha[b], TAU, p[b], 2.0)
+        np.testing.assert_allclose(batch.y[b], one.y[0], rtol=0, atol=1e-13)
+
+
+def test_one_delay_per_call():
+    with pytest.raises(ValueError, match='one delay per call'):
+        solve_dde(SP, 1.0, [0.1, 0.2], [[1, 0, 0.3], [1, 0, 0.3]], 1.0)
+    ok = solve_dde(SP, 1.0, [0.1, 0.1], [[1, 0, 0.3], [1, 0, 0.3]], 1.0)
+    assert ok.success
+
+
+@pytest.mark.parametrize('n', [2, 3, 4])
+def test_inner_law_is_the_feedback_law(n):
+    system = LieSystem(n)
+    rng = np.random.default_rng(n)
+    x = rng.normal(size=(5, 2, n, 4))
+    signs = np.sign(rng.normal(size=(5, 2, system.n_y)))
+    gain = rng.uniform(0.5, 2, 5)
+    expected = feedback_from_signs(system, np.swapaxes(x, -1, -2), signs[:, :, None, :],
+                                   gain[:, None, None])
+    np.testing.assert_allclose(_law(system, x.copy(), signs, gain), np.swapaxes(expected, -1, -2),
+                               atol=1e-15)
+
+
+def test_printed_order_is_the_law_with_minus_alpha():
+    state = so3_to_state(np.array([0.2, 1.1, 1.1]), np.array([3.0, -0.2, 0.1]))
+    hp = make_history(so3(), state, 'iota', alpha=1.0, delay=0.1, order='printed')
+    printed = solve_dde(so3(), 1.0, 0.1, state, 2.0, history=hp, order='printed')
+    minus = solve_dde(so3(), -1.0, 0.1, state, 2.0, history=hp)
+    np.testing.assert_allclose(printed.y, minus.y, atol=1e-14)
+
+
+def test_callable_history_equals_linear_history():
+    hist = make_history(SP, [SWITCH_CASE], 'iota+', alpha=ALPHA, delay=TAU)
+    a = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 2.0, history='iota+')
+    b = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 2.0,
+                  history=lambda s: hist.initial_states + s * hist.slope)
+    np.testing.assert_allclose(a.y, b.y, atol=1e-14)
+
+
+def test_grid_and_t_eval_outputs_agree():
+    r_grid = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 1.0, steps_per_delay=4, record_every=2)
+    np.testing.assert_allclose(r_grid.t, np.arange(0, 1.0001, 0.05), atol=1e-12)
+    r_eval = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 1.0, steps_per_delay=4, t_eval=r_grid.t)
+    np.testing.assert_allclose(r_grid.y, r_eval.y, atol=1e-15)
+
+
+# --------------------------------------------------------------------------
+# Independent third-party check: jitcdde (compiled C, adaptive RK with
+# Hermite-interpolated past)
+# --------------------------------------------------------------------------
+
+@pytest.fixture(scope='module')
+def jit_model(tmp_path_factory):
+    """Planar DDE in jitcdde; sign(z(t - tau)) written as z / |z|.
+
+    jitcdde has no event location; with a tiny min_step its step-size control
+    crosses each sign jump by rejecting steps, which is slow but accurate.
+    """
+    jitcdde_mod = pytest.importorskip('jitcdde')
+    symengine = pytest.importorskip('symengine')
+    from jitcdde import t, y
+    xd, yd, zd = y(0, t - TAU), y(1, t - TAU), y(2, t - TAU)
+    sg = zd / symengine.Abs(zd)
+    u = -xd + ALPHA * yd * sg
+    v = -yd - ALPHA * xd * sg
+    dde = jitcdde_mod.jitcdde([u, v, y(0) * v - y(1) * u], max_delay=TAU, verbose=False)
+    try:
+        # simplify=False: simplification needs sympy, not a dependency here.
+        dde.compile_C(simplify=False, verbose=False)
+    except Exception as exc:  # pragma: no cover - depends on the host's C compiler
+        pytest.skip(f'jitcdde could not compile its C module: {exc}')
+    return dde
+
+
+def run_jitcdde(dde, p, times):
+    hist = make_history(SP, [p], 'iota+', alpha=ALPHA, delay=TAU)
+    m = hist.slope[0]
+    dde.purge_past()
+    # The iota+ history is linear: two Hermite anchors with slope m represent it exactly.
+    dde.add_past_point(-TAU, np.asarray(p) - TAU * m, m)
+    dde.add_past_point(0.0, np.asarray(p, dtype=float), m)
+    dde.set_integration_parameters(rtol=1e-12, atol=1e-15, first_step=1e-3, max_step=0.01,
+                                   min_step=1e-17)
+    # (I2): the history's slope IS the first derivative of the solution at 0.
+    dde.initial_discontinuities_handled = True
+    return np.array([dde.integrate(tt) for tt in times])
+
+
+def test_jitcdde_boundary_coefficient(jit_model):
+    """No switch: C = z0 - z(T) to 5 significant digits (measured agreement 1e-13)."""
+    z0, T = 3.0, 16.0
+    zj = run_jitcdde(jit_model, (1.0, 0.0, z0), [T])[0, 2]
+    ours = solve_dde(SP, ALPHA, TAU, (1.0, 0.0, z0), T).final_state[0, 2]
+    c_jit, c_ours = z0 - zj, z0 - ours
+    assert f'{c_jit:.5g}' == f'{c_ours:.5g}' == '0.63961'
+    assert abs(c_jit - c_ours) < 1e-10
+
+
+def test_jitcdde_trajectory_with_switches(jit_model):
+    times = np.linspace(0.25, 3.0, 12)
+    yj = run_jitcdde(jit_model, SWITCH_CASE, times)
+    ours = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 3.0, t_eval=times)
+    assert len(ours.zero_times[0]) >= 10
+    # Measured: 6e-13 (jitcdde crosses the jumps by step rejection, rtol 1e-12).
+    np.testing.assert_allclose(ours.y[0].T, yj, rtol=0, atol=1e-10)
