@@ -76,6 +76,9 @@ def _scenario(args):
         ('delay_relay', 'order'): args.order,
         ('monitor', 'record_every'): args.record_every,
     }
+    if args.mode is not None:
+        flags[('plant', 'mode')] = args.mode
+        flags[('delay_relay', 'mode')] = args.mode
     for (node, name), value in flags.items():
         if value is not None:
             params.setdefault(node, {})[name] = value
@@ -117,6 +120,12 @@ def cmd_run(args):
                    f"{params['delay_relay'].get('history', 'iota+')}")
     summary = dict(result.summary, record=result.directory, figure=png,
                    wall_time=result.wall_time, steps_per_second=result.steps / result.wall_time)
+    if params['plant'].get('mode') == 'wall':
+        from .graph_experiments import compare_with_reference
+        summary['reference_at_measured_delay'] = compare_with_reference(
+            result.directory, result.summary, params['controller'].get('alpha', 1.0),
+            history=params['delay_relay'].get('history', 'iota+'),
+            order=params['controller'].get('order', 'consistent'))
     with open(os.path.join(args.out, 'summary.json'), 'w') as f:
         json.dump(_clean(summary), f, indent=1, allow_nan=False)
     if args.json:
@@ -126,6 +135,9 @@ def cmd_run(args):
                 'final_norm', 'rate', 'z_final', 'switches', 'steps_per_second')
         _emit({k: summary[k] for k in keys if k in summary}, False,
               f'Run recorded in {result.directory}; figure {png}')
+        if 'reference_at_measured_delay' in summary:
+            _emit(summary['reference_at_measured_delay'], False,
+                  'Reference DDE engine at the measured mean effective delay:')
 
 
 def cmd_replay(args):
@@ -147,6 +159,9 @@ def _add_scenario_flags(p):
     p.add_argument('--history', choices=('constant', 'iota+', 'iota-', 'iota'))
     p.add_argument('--order', choices=('consistent', 'printed'))
     p.add_argument('--record-every', type=int)
+    p.add_argument('--mode', choices=('sim', 'wall'),
+                   help='sim: deterministic lockstep (default); wall: real latency on the '
+                        'steady clock')
 
 
 def build_parser():

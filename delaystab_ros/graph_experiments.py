@@ -62,3 +62,44 @@ def basin_boundary_ros(alpha, delay, *, step=1e-3, history='iota+', duration=Non
         'bracket_verified': bool(conv[0] and not conv[1]),
         'wall_time': float(run.wall_time + check.wall_time),
     }
+
+
+def compare_with_reference(directory, summary, alpha, history='iota+', order='consistent'):
+    """The reference engine's prediction at the measured mean effective delay, beside a run.
+
+    Returns the basin verdict, final z and rate of both, and the largest
+    deviation of z(t) relative to max |z| of the reference (planar runs).
+    """
+    from .core.dde import solve_dde
+    from .core.record import ConvergenceTracker
+    from .core.systems import LieSystem
+    from .replay import read_run_config
+    from .runner import read_trajectory
+    cfg = read_run_config(directory)
+    system = LieSystem(int(cfg['n']))
+    t, y = read_trajectory(directory, 0)
+    delay = float(summary['carried_delay']['mean'])
+    p = np.reshape(cfg['initial_state'], (-1, system.dim))[:1]
+    ref = solve_dde(system, alpha, delay, p, float(t[-1]), history=history, order=order,
+                    t_eval=t)
+    y_ref = ref.y[0].T
+    window = (0.5 * t[-1], t[-1])
+    tracker = ConvergenceTracker(system, p, window)
+    for ti, yi in zip(t, y_ref):
+        tracker.update(float(ti), yi[None, :])
+    ref_summary = tracker.summary()
+    n = system.n
+    z_dev = np.max(np.abs(y[:, n:] - y_ref[:, n:]))
+    z_scale = np.max(np.abs(y_ref[:, n:]))
+    return {
+        'measured_mean_delay': delay,
+        'reference_converged': bool(ref_summary['converged']),
+        'graph_converged': bool(summary['converged'] if summary['batch'] == 1
+                                else summary['converged'][0]),
+        'reference_final_z': ref_summary.get('z_final'),
+        'graph_final_z': summary.get('z_final'),
+        'reference_rate': ref_summary['rate'],
+        'graph_rate': summary['rate'],
+        'max_z_deviation': float(z_dev),
+        'max_z_deviation_relative': float(z_dev / z_scale) if z_scale > 0 else None,
+    }

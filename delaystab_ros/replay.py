@@ -14,9 +14,14 @@ from .core.record import ConvergenceTracker
 from .core.systems import LieSystem
 
 
-def recompute_summary(directory):
+def read_run_config(directory):
+    """The run's start event as the monitor saved it (run.json)."""
     with open(os.path.join(directory, 'run.json')) as f:
-        cfg = json.load(f)
+        return json.load(f)
+
+
+def recompute_summary(directory):
+    cfg = read_run_config(directory)
     system = LieSystem(int(cfg['n']))
     data = np.loadtxt(os.path.join(directory, 'trajectory.csv'), delimiter=',', skiprows=1,
                       ndmin=2)
