@@ -59,7 +59,10 @@ def basin_boundary_ros(alpha, delay, *, step=1e-3, history='iota+', duration=Non
         'engine': 'ros', 'step': float(step), 'duration': float(duration),
         'z_kept_sign': bool(z_end > 0 and run.summary['switches'] == 0),
         'bracket': [float(lo), float(hi)],
-        'bracket_verified': bool(conv[0] and not conv[1]),
+        'lo_converged': bool(conv[0]), 'hi_converged': bool(conv[1]),
+        'verified': bool(conv[0] and not conv[1]),
+        'exceeds_first_order': bool(c > first),
+        'exceeds_undelayed': bool(c > theory.undelayed_basin_coefficient(alpha)),
         'wall_time': float(run.wall_time + check.wall_time),
     }
 

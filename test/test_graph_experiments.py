@@ -20,7 +20,7 @@ def test_basin_through_the_graph_matches_the_reference_engine():
     c_ref = z0 - ref.y[0, 2, -1]
     assert abs(ros['boundary_coefficient'] - c_ref) <= 0.003 * c_ref
     assert ros['boundary_coefficient'] > ros['undelayed_coefficient'] == 0.5
-    assert ros['bracket_verified'] and ros['z_kept_sign']
+    assert ros['verified'] and ros['z_kept_sign']
     assert ros['engine'] == 'ros' and ros['step'] == 0.001
     for key in ('alpha', 'delay', 'boundary_coefficient', 'first_order_coefficient',
                 'undelayed_coefficient'):

@@ -54,9 +54,9 @@ def skew_apply(system: LieSystem, upper, x):
     i, j = system.upper_indices
     Sx = np.zeros(np.broadcast_shapes(x.shape, signs.shape[:-1] + (system.n,)))
     # n_y is small (3 for so(3)); a loop over entries beats building S per member.
-    for k in range(len(i)):
-        Sx[..., i[k]] += signs[..., k] * x[..., j[k]]
-        Sx[..., j[k]] -= signs[..., k] * x[..., i[k]]
+    for k, (a, b) in enumerate(zip(i.tolist(), j.tolist())):
+        Sx[..., a] += signs[..., k] * x[..., b]
+        Sx[..., b] -= signs[..., k] * x[..., a]
     return Sx
 
 

@@ -115,9 +115,18 @@ class LieSystem:
         (x + s u) u^T - u (x + s u)^T = x u^T - u x^T, so dY/dt is constant
         over the step: an explicit Euler step is the exact solution.
         """
-        h = np.asarray(h, dtype=float)
+        state = np.asarray(state, dtype=float)
+        u = np.asarray(u, dtype=float)
         # A per-member step (shape (...,)) broadcasts over the state components.
-        return np.asarray(state, dtype=float) + h[..., None] * self.rhs(state, u)
+        hb = np.asarray(h, dtype=float)[..., None]
+        n, (i, j) = self.n, self._iu
+        x = state[..., :n]
+        out = np.empty(np.broadcast_shapes(state.shape, u.shape[:-1] + (self.dim,)))
+        # Written into one buffer: this runs once per step in the plant node.
+        np.add(x, hb * u, out=out[..., :n])
+        np.add(state[..., n:], hb * (x[..., i] * u[..., j] - u[..., i] * x[..., j]),
+               out=out[..., n:])
+        return out
 
     def norm(self, state):
         """Euclidean norm of the flat state (the paper's ||T_t(phi)|| at one time)."""

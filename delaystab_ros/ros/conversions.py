@@ -107,16 +107,16 @@ def msg_to_vectors(msg: JointState, names, field: str = 'position', batch: int |
         the expected batch), or a non-finite value.
     """
     k = len(names)
-    if list(msg.name) != list(names):
+    if msg.name != names and list(msg.name) != list(names):
         raise MessageError(f'names {list(msg.name)} do not match the expected {list(names)}')
-    flat = np.frombuffer(getattr(msg, field), dtype=np.float64) \
-        if isinstance(getattr(msg, field), array.array) \
-        else np.asarray(getattr(msg, field), dtype=np.float64)
+    raw = getattr(msg, field)
+    flat = np.frombuffer(raw, dtype=np.float64) if isinstance(raw, array.array) \
+        else np.asarray(raw, dtype=np.float64)
     if flat.size == 0 or flat.size % k:
         raise MessageError(f'{field} has {flat.size} values, not a positive multiple of {k}')
     if batch is not None and flat.size != batch * k:
         raise MessageError(f'{field} has {flat.size} values, expected {batch} members x {k}')
-    if not np.all(np.isfinite(flat)):
+    if not np.isfinite(flat).all():
         bad = int(np.count_nonzero(~np.isfinite(flat)))
         raise MessageError(f'{field} contains {bad} NaN or infinite value(s)')
     return flat.reshape(-1, k), time_to_ns(msg.header.stamp), parse_run_tag(msg.header.frame_id)
