@@ -3,7 +3,7 @@
     delaystab theory --alpha A --delay T [--json]
     delaystab basin  --alpha A --delay T [--engine reference|ros] [--json]
     delaystab run    [--params-file F] [--out DIR] [flags] [--json]
-    delaystab replay RECORD_DIR [--out PNG] [--json]
+    delaystab replay RECORD_DIR|BAG_DIR [--out PNG] [--json]
 
 Every number printed with ``--json`` is a plain JSON number or boolean.
 """
@@ -141,8 +141,17 @@ def cmd_run(args):
 
 
 def cmd_replay(args):
+    from .bag import BagError
     from .replay import replay
-    result = replay(args.record, png=args.out)
+    if not os.path.exists(args.record):
+        raise SystemExit(f'delaystab replay: {args.record}: no such record or bag')
+    try:
+        result = replay(args.record, png=args.out)
+    except BagError as exc:
+        raise SystemExit(f'delaystab replay: {exc}')
+    except (OSError, ValueError, KeyError) as exc:
+        raise SystemExit(f'delaystab replay: {args.record} is not a readable monitor record '
+                         f'or bag: {type(exc).__name__}: {exc}')
     _emit(result, args.json, f'Replay of {args.record}')
 
 
@@ -193,8 +202,11 @@ def build_parser():
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser('replay', help='re-plot a recorded run and recompute its summary')
-    p.add_argument('record', help='a run folder written by the monitor')
-    p.add_argument('--out', help='PNG to write (default: RECORD/replay.png)')
+    p.add_argument('record', metavar='RECORD_OR_BAG',
+                   help='a run folder written by the monitor, or a bag folder (run<id>_bag/) '
+                        'written by the bag_recorder')
+    p.add_argument('--out', help='PNG to write (default: RECORD/replay.png; for a bag '
+                                 'BAG_replay.png next to it)')
     p.add_argument('--json', action='store_true')
     p.set_defaults(func=cmd_replay)
     return parser

@@ -1,7 +1,9 @@
 """Re-plot a recorded run and recompute its summary from what is on disk.
 
 Works on a complete record and on one cut short by a killed monitor: the
-summary is rebuilt from ``run.json`` and ``trajectory.csv`` alone.
+summary is rebuilt from ``run.json`` and ``trajectory.csv`` alone.  Given a
+bag folder written by the bag_recorder (``run<id>_bag/``), it replays the
+bag instead (``delaystab_ros.bag.replay_bag``).
 """
 from __future__ import annotations
 
@@ -43,6 +45,10 @@ def recompute_summary(directory):
 
 
 def replay(directory, png=None):
+    """Re-plot and re-summarize a monitor record folder or a rosbag2 bag of a run."""
+    from .bag import is_bag, replay_bag
+    if is_bag(directory):
+        return replay_bag(directory, png)
     from .plots import plot_run
     summary = recompute_summary(directory)
     png = png or os.path.join(directory, 'replay.png')

@@ -13,7 +13,10 @@ replays ``run_event`` transient-local.
 
 Which run a message belongs to: data topics carry the run tag in
 ``header.frame_id``, run events carry ``run``; ``/clock`` and
-``/diagnostics`` have none and go to the bag open when they arrive.  A run's
+``/diagnostics`` have none and go to the bag open when they arrive (between
+two runs the last few ``/clock`` ticks are kept for the next run's bag, since
+one can overtake its start event; diagnostics between runs belong to no
+run and are not recorded).  A run's
 bag is created on the run's start event, as soon as the run has data (a late
 joiner that receives the transient-local history of old runs' events creates
 no empty bags for them, and never overwrites their bags); messages that
@@ -46,6 +49,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                QosTime)
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -103,10 +110,7 @@ def header_of(raw: bytes, msg_class=JointState):
     return time_to_ns(msg.header.stamp), msg.header.frame_id
 
 
-def _to_rosbags_qos(profile: QoSProfile):
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                    QosReliability, QosTime)
-
+def _to_rosbags_qos(profile: QoSProfile) -> Qos:
     def span(duration):
         sec, nsec = divmod(int(duration.nanoseconds), NS)
         return QosTime(sec, nsec)
@@ -119,33 +123,35 @@ def _to_rosbags_qos(profile: QoSProfile):
                avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
 
 
-_TYPESTORE = None
+def connection_specs(topic_names):
+    """``{topic: (type name, Jazzy msgdef, RIHS01 hash, [offered Qos])}`` for the Writer.
 
-
-def jazzy_typestore():
-    global _TYPESTORE
-    if _TYPESTORE is None:
-        from rosbags.typesys import Stores, get_typestore
-        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-    return _TYPESTORE
+    Loading the typestore takes a few hundred ms: done once, when the node
+    starts, never in a callback (the plant re-offers a state whose answer is
+    250 ms late).
+    """
+    store = get_typestore(Stores.ROS2_JAZZY)
+    specs = {}
+    for name in topic_names:
+        cls, _, offered = TOPICS[name]
+        msgtype = ros_type_name(cls)
+        msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
+        specs[name] = (msgtype, msgdef, store.hash_rihs01(msgtype), [_to_rosbags_qos(offered)])
+    return specs
 
 
 class RunBag:
     """One run's bag: a rosbags rosbag2 Writer (version 8, MCAP) written message by message."""
 
-    def __init__(self, path, run_id, topic_names):
-        from rosbags.rosbag2 import StoragePlugin, Writer
+    def __init__(self, path, run_id, specs):
         self.path = path
         self.run = run_id
         self.writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
-        store = jazzy_typestore()
         self.connections = {}
-        for name in topic_names:
-            cls, _, offered = TOPICS[name]
+        for name, (msgtype, msgdef, rihs01, qos) in specs.items():
             self.connections[name] = self.writer.add_connection(
-                name, ros_type_name(cls), typestore=store,
-                offered_qos_profiles=[_to_rosbags_qos(offered)])
+                name, msgtype, msgdef=msgdef, rihs01=rihs01, offered_qos_profiles=qos)
         self.last_ns = None
         self.count = 0
 
@@ -187,6 +193,7 @@ class BagRecorder(GraphMember, Node):
         ])
         self.topic_names = list(dict.fromkeys(self.params['topics']))
         self.out_dir = self.params['out_dir']
+        self.specs = connection_specs(self.topic_names)
         self.subs = []
         for name in self.topic_names:
             cls, qos, _ = TOPICS[name]
@@ -342,7 +349,7 @@ class BagRecorder(GraphMember, Node):
         try:
             _clear_old_bag(path, run)
             os.makedirs(self.out_dir, exist_ok=True)
-            self.bag = RunBag(path, run, self.topic_names)
+            self.bag = RunBag(path, run, self.specs)
         except Exception as exc:  # noqa: BLE001 - a recorder that cannot write says so
             self.bag = None
             self.finished_runs.add(run)
@@ -469,4 +476,4 @@ def main(args=None):
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())
