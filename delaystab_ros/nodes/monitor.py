@@ -147,6 +147,8 @@ class Monitor(GraphMember, Node):
                 event['node'] != 'controller':
             value = event.get('effective_delay', event.get('value', event.get('delay')))
             self.relay_delays[event['node']] = float(value)
+        if kind == 'relay_stats':
+            self.relay_stats[event.get('node', 'delay_relay')] = event
         if kind == 'wall_start' and self.t0_ns is None:
             self.t0_ns = int(event['t0_ns'])
         if kind == 'end':
@@ -174,12 +176,18 @@ class Monitor(GraphMember, Node):
         self.repeats = 0
         self.end_seen_ns = None
         self.relay_delays = {}    # relay node -> delay it holds (transport = the rest)
+        self.relay_stats = {}     # relay node -> its latest counts (drops, releases)
         self.wall = cfg.get('mode') == 'wall'
         self.t0_ns = None if self.wall else 0
         self.rejected = {}
         self.last_seen_ns = steady_ns()
         self.lost = False
         directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}")
+        part = 1
+        while os.path.exists(directory):
+            # A monitor restarted mid-run keeps what its predecessor wrote.
+            part += 1
+            directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}_part{part}")
         self.record = RunRecord(directory, cfg, self.params['record_members'])
         self.get_logger().info(f"recording run {cfg['run']} to {directory}")
         early, self.early = self.early, deque()
@@ -193,12 +201,14 @@ class Monitor(GraphMember, Node):
         if self.run is None:
             return
         summary = self.summary(how)
+        level, message = self._verdict(summary)
+        summary['verdict'] = {'level': level, 'message': message}
         self.record.close(summary)
         self.finished_runs.add(self.run['run'])
         self.summaries[self.run['run']] = summary
         if self.on_finish is not None:
             self.on_finish(summary)
-        self.diagnose(*self._verdict(summary), run=self.run['run'], t=summary['t_end'])
+        self.diagnose(level, message, run=self.run['run'], t=summary['t_end'])
         self.run, self.record = None, None
 
     def summary(self, how='running'):
@@ -208,6 +218,11 @@ class Monitor(GraphMember, Node):
         s['carried_delay'] = self.delays.summary()
         s['relay_delay'] = sum(self.relay_delays.values())
         s['fresh_control_fraction'] = self.count_applied / max(self.count_states, 1)
+        if self.relay_stats:
+            s['dropped'] = sum(int(e.get('dropped', 0)) for e in self.relay_stats.values())
+            s['relay_stats'] = {k: {f: e[f] for f in ('released', 'dropped', 'prehistory',
+                                                        'queued') if f in e}
+                                for k, e in self.relay_stats.items()}
         s['transport_latency'] = self.transport.summary()
         s['rejected'] = dict(self.rejected)
         s['states_received'] = self.count_states

@@ -13,17 +13,20 @@ import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ..core.systems import system_from_name
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import (NS, MessageError, clock_msg, msg_to_vectors, parse_tag,
-                               vectors_to_msg)
+from ..ros.conversions import (NS, MessageError, clock_msg, msg_to_vectors, parse_event,
+                               parse_tag, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 CLOCK_QOS = 10
 CLOCK_MIN_PERIOD_NS = 1_000_000
+OBSERVERS = ('monitor', 'bag_recorder')  # nodes that watch the loop without closing it
+AUTOSTART_SETTLE_NS = 300_000_000
 RETRY_S = 0.25  # re-offer a state whose answer has not come back after this long
 
 
@@ -93,8 +96,12 @@ class Plant(GraphMember, Node):
         self.t0_ns = 0
         if self.mode == 'wall':
             self.ticker = self.wall_timer(self.h, self._tick)
-        if self.params['autostart']:
-            self.new_run()
+        # Run ids continue those the graph has seen (a restarted plant must not
+        # reuse one), so run 1 starts from the watchdog once the peers are there.
+        self.seen_run = 0
+        self.create_subscription(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
+        self.autostart_at = None
+        self.pending_autostart = bool(self.params['autostart'])
 
     # -- parameters ---------------------------------------------------------
     def _check_initial_state(self, value):
@@ -119,7 +126,7 @@ class Plant(GraphMember, Node):
         """Reset to the initial state at t = 0; the run starts once the peers are matched."""
         init = np.asarray(self.params['initial_state'], dtype=float).reshape(-1, self.system.dim)
         self.system.check_state(init)
-        self.run_id += 1
+        self.run_id = max(self.run_id, self.seen_run) + 1
         self.initial = init
         self.state = init.copy()
         self.k = 0
@@ -147,16 +154,33 @@ class Plant(GraphMember, Node):
         response.success, response.message = True, f'run {self.run_id} started at t = 0'
         return response
 
-    def peers_missing(self):
-        """Names of the peers the lockstep needs and cannot see, in loop order."""
+    def peers_missing(self, by_name=False):
+        """What the loop needs and cannot see, in loop order.
+
+        The cheap check (every step) counts matched endpoints; ``by_name``
+        (at a start and when an answer is overdue) looks at who they are, since
+        a monitor or recorder on the state topic is no substitute for the relay.
+        """
+        if not by_name:
+            counts = (self.state_pub.get_subscription_count(),
+                      self.control_sub.get_publisher_count(),
+                      self.applied_pub.get_subscription_count())
+            if counts[0] and counts[1] and (counts[2] or not self.params['require_monitor']):
+                return []
+        loop = [i.node_name for i in self.get_subscriptions_info_by_topic(topics.STATE)
+                if not i.node_name.startswith(OBSERVERS)]
+        sources = [i.node_name for i in
+                   self.get_publishers_info_by_topic(self.control_sub.topic_name)]
+        monitors = [i.node_name for i in self.get_subscriptions_info_by_topic(topics.APPLIED)
+                    if i.node_name.startswith('monitor')]
         missing = []
-        if self.state_pub.get_subscription_count() == 0:
-            missing.append(f'a subscriber on {topics.STATE} (delay_relay or controller)')
-        if self.control_sub.get_publisher_count() == 0:
-            missing.append(f'a publisher on {self.control_sub.topic_name} '
-                           '(controller or actuator-side delay_relay)')
-        if self.params['require_monitor'] and self.applied_pub.get_subscription_count() == 0:
-            missing.append(f'a subscriber on {topics.APPLIED} (monitor)')
+        if not loop:
+            missing.append(f'the delay_relay (or controller) subscribed to {topics.STATE}')
+        if not sources:
+            missing.append(f'the controller (or actuator-side delay_relay) publishing on '
+                           f'{self.control_sub.topic_name}')
+        if self.params['require_monitor'] and not monitors:
+            missing.append(f'the monitor subscribed to {topics.APPLIED}')
         return missing
 
     def _end_run(self, **extra):
@@ -185,7 +209,7 @@ class Plant(GraphMember, Node):
             if self.on_hold is not None:
                 self.on_hold(self.k)
             return
-        if self.peers_missing():
+        if self.peers_missing(by_name=self.k == 0):
             return  # the watchdog retries and reports
         self.holding = False
         self._publish_state()
@@ -277,7 +301,7 @@ class Plant(GraphMember, Node):
             return
         now = steady_ns()
         if not self.started:
-            missing = self.peers_missing()
+            missing = self.peers_missing(by_name=True)
             if missing:
                 if (now - self.sent_ns) / NS > self.params['peer_wait']:
                     text = '; '.join(missing)
@@ -321,7 +345,28 @@ class Plant(GraphMember, Node):
                 extra_position=[self.control_source_ns / NS, self.control_arrival_sys / NS]))
         self._publish_state()
 
+    def _on_event(self, msg):
+        try:
+            run = int(parse_event(msg)['run'])
+        except (MessageError, TypeError, ValueError):
+            return  # the monitor reports malformed events; the plant only needs run ids
+        self.seen_run = max(self.seen_run, run)
+
+    def _autostart(self):
+        if self.peers_missing(by_name=True):
+            self.autostart_at = None
+            return
+        now = steady_ns()
+        if self.autostart_at is None:
+            # Give the run-event history of the peers a moment to arrive.
+            self.autostart_at = now + AUTOSTART_SETTLE_NS
+        elif now >= self.autostart_at:
+            self.pending_autostart = False
+            self.new_run()
+
     def _watchdog(self):
+        if self.pending_autostart:
+            self._autostart()
         if not self.running:
             return
         if self.mode == 'wall':
@@ -352,7 +397,8 @@ class Plant(GraphMember, Node):
         """Say once (until it answers again) which peer is gone, if silent too long."""
         if silent_ns / NS <= self.params['peer_timeout']:
             return
-        missing = self.peers_missing() or ['an answer on the control topic (peer stalled)']
+        missing = self.peers_missing(by_name=True) or \
+            [f'an answer on {self.control_sub.topic_name} (a peer is alive but stalled)']
         text = '; '.join(missing)
         if text != self.missing:
             self.missing = text
