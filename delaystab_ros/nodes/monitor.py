@@ -203,13 +203,15 @@ class Monitor(GraphMember, Node):
         summary = self.summary(how)
         level, message = self._verdict(summary)
         summary['verdict'] = {'level': level, 'message': message}
-        self.record.close(summary)
-        self.finished_runs.add(self.run['run'])
-        self.summaries[self.run['run']] = summary
+        record, run = self.record, self.run['run']
+        self.run, self.record = None, None  # closed once, whatever happens below
+        record.close(summary)
+        self.finished_runs.add(run)
+        self.summaries[run] = summary
         if self.on_finish is not None:
             self.on_finish(summary)
-        self.diagnose(level, message, run=self.run['run'], t=summary['t_end'])
-        self.run, self.record = None, None
+        if self.context.ok():
+            self.diagnose(level, message, run=run, t=summary['t_end'])
 
     def summary(self, how='running'):
         s = {'run': self.run['run'], 'status': how, 'system': self.run['system'],

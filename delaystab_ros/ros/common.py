@@ -1,6 +1,7 @@
 """What every delaystab node shares: run events, diagnostics, wall clock, main()."""
 from __future__ import annotations
 
+import signal
 import sys
 import time
 
@@ -82,9 +83,22 @@ def _type_name(msg_type) -> str:
 
 
 def run_node(node_class, args=None):
-    """main() body for ``ros2 run``: spin one node, shut down cleanly on Ctrl-C/SIGTERM."""
-    rclpy.init(args=args if args is not None else sys.argv)
+    """main() body for ``ros2 run``: spin one node, shut down cleanly on Ctrl-C/SIGTERM.
+
+    rclpy's own SIGINT handler would shut the context down before the node
+    could finish its record, so the signals end the spin here instead and
+    ``close()`` runs while the node can still publish.
+    """
+    from rclpy.signals import SignalHandlerOptions
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
     node = None
+    code = 0
     try:
         node = node_class()
         rclpy.spin(node)
@@ -92,7 +106,7 @@ def run_node(node_class, args=None):
         pass
     except ValueError as exc:  # invalid parameters: say why and exit non-zero
         print(f'{node_class.__name__}: {exc}', file=sys.stderr)
-        return 2
+        code = 2
     finally:
         if node is not None:
             close = getattr(node, 'close', None)
@@ -101,4 +115,4 @@ def run_node(node_class, args=None):
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-    return 0
+    return code
