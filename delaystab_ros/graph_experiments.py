@@ -42,14 +42,18 @@ def basin_boundary_ros(alpha, delay, *, step=1e-3, history='iota+', duration=Non
     if duration is None:
         # r^2 ~ exp(-rate t): stop when it is 1e-12 of c, far below the digits asked for.
         duration = min(60.0, max(10.0, np.log(1e12) / max(rate, 1e-3)))
-    run = run_graph(graph_params(alpha, delay, [1.0, 0.0, z0], step=step, duration=duration,
-                                 history=history), executor=executor, progress=progress)
-    z_end = run.summary['z_final']
-    c = z0 - z_end
-    lo, hi = c * (1 - eps), c * (1 + eps)
-    check = run_graph(graph_params(alpha, delay, [1.0, 0.0, lo, 1.0, 0.0, hi], step=step,
-                                   duration=duration, history=history),
-                      executor=executor, progress=progress)
+    with tempfile.TemporaryDirectory(prefix='delaystab_basin_') as tmp:
+        run = run_graph(graph_params(alpha, delay, [1.0, 0.0, z0], step=step,
+                                     duration=duration, history=history, out_dir=tmp,
+                                     record_every=1000),
+                        executor=executor, progress=progress)
+        z_end = run.summary['z_final']
+        c = z0 - z_end
+        lo, hi = c * (1 - eps), c * (1 + eps)
+        check = run_graph(graph_params(alpha, delay, [1.0, 0.0, lo, 1.0, 0.0, hi], step=step,
+                                       duration=duration, history=history, out_dir=tmp,
+                                       record_every=1000),
+                          executor=executor, progress=progress)
     conv = check.summary['converged']
     return {
         'alpha': float(alpha), 'delay': float(delay), 'history': history,

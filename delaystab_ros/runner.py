@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.task import Future
 from rclpy.parameter import Parameter
 
@@ -28,8 +27,8 @@ from .nodes.delay_relay import DelayRelay
 from .nodes.monitor import Monitor
 from .nodes.plant import Plant
 from .ros import topics
+from .ros.common import EXECUTORS, make_executor  # noqa: F401 (re-exported)
 
-EXECUTORS = ('events', 'single')
 PLACEMENTS = ('sensor', 'actuator', 'split')
 
 
@@ -65,15 +64,6 @@ def read_events(directory):
     path = os.path.join(directory, 'events.jsonl')
     with open(path) as f:
         return [json.loads(line) for line in f if line.strip()]
-
-
-def make_executor(kind, context):
-    if kind == 'events':
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    if kind == 'single':
-        return SingleThreadedExecutor(context=context)
-    raise ValueError(f'executor must be one of {EXECUTORS}, got {kind!r}')
 
 
 def _overrides(values: dict):

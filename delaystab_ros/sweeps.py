@@ -289,13 +289,15 @@ def switch_states(t, traj, switch_t, shift):
 # --------------------------------------------------------------------------
 
 def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window=(5.0, 20.0),
-         engine='ros', step=DEFAULT_STEP, png=None, max_step=None, n_points=None) -> dict:
+         engine='ros', step=DEFAULT_STEP, png=None, max_step=None, n_points=None,
+         trajectory=False) -> dict:
     """Measured decay rate of ||T_t(phi)|| on ``window`` beside rho_tau and rho_0.
 
     ``engine='ros'``: one graph run to t = window[1] with the monitor's
     ``fit_window`` = window (its fit over every step in the window).
     ``engine='reference'``: the continuous DDE on a grid of spacing 0.01
-    (or ``n_points`` points), fitted the same way.
+    (or ``n_points`` points), fitted the same way.  ``trajectory=True`` adds
+    ``t`` and ``norm`` (||state|| every 0.01 s) to the result.
 
     Returns
     -------
@@ -314,7 +316,8 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
     if engine == 'ros':
         run = run_ensemble([p], delay=delay, alpha=alpha, step=step, duration=t1,
                            history=history, fit_window=(t0, t1), record_members=1,
-                           record_every=max(1, int(round(0.01 / step))), read=png is not None)
+                           record_every=max(1, int(round(0.01 / step))),
+                           read=png is not None or trajectory)
         s = run.summary
         r = s['rate'][0]
         out = dict(rate=float('nan') if r is None else float(r), fit_rms=None,
@@ -347,6 +350,8 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
     if png is not None and norms is not None:
         _plot_rate(t, norms, out, png)
         out['png'] = png
+    if trajectory and norms is not None:
+        out['t'], out['norm'] = np.asarray(t).tolist(), np.asarray(norms).tolist()
     return _jsonable(out)
 
 

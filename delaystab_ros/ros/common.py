@@ -1,6 +1,7 @@
 """What every delaystab node shares: run events, diagnostics, wall clock, main()."""
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -18,6 +19,7 @@ LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR, 'STALE': DiagnosticStatus.STALE}
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
+SPIN_POLL_S = 0.1   # run_node: longest wait before a Ctrl-C/SIGTERM is acted on
 
 
 def steady_ns() -> int:
@@ -86,23 +88,38 @@ def run_node(node_class, args=None):
     """main() body for ``ros2 run``: spin one node, shut down cleanly on Ctrl-C/SIGTERM.
 
     rclpy's own SIGINT handler would shut the context down before the node
-    could finish its record, so the signals end the spin here instead and
-    ``close()`` runs while the node can still publish.
+    could finish its record, and a KeyboardInterrupt raised from a handler
+    lands at an arbitrary bytecode (a row written but not counted, or inside
+    rclpy's C++ take).  So the signals only set a flag; the spin loop checks
+    it between callbacks (at most SPIN_POLL_S later), and ``close()`` runs on
+    a live context with every callback run to its end.
+
+    The executor is rclpy's EventsExecutor (several times cheaper per message
+    than SingleThreadedExecutor here; wall mode needs the headroom), or the
+    one named by the environment variable DELAYSTAB_EXECUTOR (events|single).
     """
     from rclpy.signals import SignalHandlerOptions
+    from rclpy.task import Future
+
+    stopping = []
 
     def stop(signum, frame):
-        raise KeyboardInterrupt
+        stopping.append(signum)
 
-    signal.signal(signal.SIGTERM, stop)
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=args if args is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
     try:
         node = node_class()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        executor = make_executor(os.environ.get('DELAYSTAB_EXECUTOR', 'events'),
+                                 node.context)
+        executor.add_node(node)
+        never = Future()
+        while not stopping and rclpy.ok():
+            executor.spin_until_future_complete(never, timeout_sec=SPIN_POLL_S)
+    except ExternalShutdownException:
         pass
     except ValueError as exc:  # invalid parameters: say why and exit non-zero
         print(f'{node_class.__name__}: {exc}', file=sys.stderr)
@@ -115,4 +132,20 @@ def run_node(node_class, args=None):
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code
+
+
+EXECUTORS = ('events', 'single')
+
+
+def make_executor(kind, context):
+    """rclpy's EventsExecutor (``'events'``) or SingleThreadedExecutor (``'single'``)."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f'executor must be one of {EXECUTORS}, got {kind!r}')
