@@ -52,7 +52,9 @@ def skew_apply(system: LieSystem, upper, x):
     """S x for the skew matrix S with stored upper entries ``upper`` (shape (..., n_y))."""
     signs = np.asarray(upper, dtype=float)
     i, j = system.upper_indices
-    Sx = np.zeros(np.broadcast_shapes(x.shape, signs.shape[:-1] + (system.n,)))
+    batch = x.shape[:-1] if x.shape[:-1] == signs.shape[:-1] else \
+        np.broadcast_shapes(x.shape[:-1], signs.shape[:-1])
+    Sx = np.zeros(batch + (system.n,))
     # n_y is small (3 for so(3)); a loop over entries beats building S per member.
     for k, (a, b) in enumerate(zip(i.tolist(), j.tolist())):
         Sx[..., a] += signs[..., k] * x[..., b]

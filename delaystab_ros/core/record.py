@@ -47,8 +47,12 @@ class ConvergenceTracker:
         lo, hi = self.window
         if lo <= t <= hi:
             y = np.log(np.maximum(norms, 1e-300))
-            self.sums += np.array([np.ones_like(y), np.full_like(y, t), np.full_like(y, t * t),
-                                   y, t * y])
+            sums = self.sums
+            sums[0] += 1.0
+            sums[1] += t
+            sums[2] += t * t
+            sums[3] += y
+            sums[4] += t * y
         signs = np.sign(self.system.y_part(states))
         switches = ()
         if self.prev_signs is not None:

@@ -75,9 +75,9 @@ class DelayRelay(GraphMember, Node):
                  range=(0.0, 1.0)),
             Spec('seed', 'integer', 0, 'wall mode: seed of jitter and drops (per run: seed + run)',
                  range=(0, 2 ** 31 - 1)),
-            Spec('release_period', 'double', 2e-4,
-                 'wall mode: how often due messages are released [s]', range=(1e-5, 0.1),
-                 read_only=True),
+            Spec('release_period', 'double', 5e-4,
+                 'wall mode: how often due messages are checked for release [s] (each input '
+                 'also releases what is due)', range=(1e-5, 0.1), read_only=True),
         ], on_change=self._on_param)
         self.mode = self.params['mode']
         self.queue = []          # wall mode: (due steady ns, sequence, message)
@@ -244,6 +244,7 @@ class DelayRelay(GraphMember, Node):
                                          cfg['run'], field=field), stamp_ns)
         self._enqueue(vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field),
                       stamp_ns + int(round(delay * NS)))
+        self._release_due()
 
     def _enqueue(self, msg, due_sys_ns):
         if self.params['drop_rate'] > 0 and self.rng.random() < self.params['drop_rate']:

@@ -235,9 +235,10 @@ class Plant(GraphMember, Node):
         self._advance()
 
     def _on_control(self, msg):
+        batch = self.state.shape[0] if self.state is not None else None
         try:
             u, source_ns, run = msg_to_vectors(msg, self.system.control_names, 'effort',
-                                               batch=self.state.shape[0] if self.state is not None else None)
+                                               batch=batch)
         except MessageError as exc:
             self.reject('control', str(exc))
             return
