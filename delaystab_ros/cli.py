@@ -209,6 +209,10 @@ def build_parser():
                                  'BAG_replay.png next to it)')
     p.add_argument('--json', action='store_true')
     p.set_defaults(func=cmd_replay)
+
+    from . import reproduce, sweeps
+    sweeps.add_subcommands(sub)      # rate, heatmap
+    reproduce.add_subcommands(sub)   # reproduce
     return parser
 
 

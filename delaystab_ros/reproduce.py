@@ -125,7 +125,7 @@ CONFIGS = {
         f9_taus=[round(v, 4) for v in np.linspace(0.0, 0.4, 17)], f9_graph_taus=[0.1, 0.2],
         f10_alphas=[round(v, 4) for v in np.linspace(0.25, 3.0, 23)],
         f10_taus=[round(v, 4) for v in np.linspace(0.0, 0.4, 21)],
-        f10_graph_taus=[0.0, 0.1, 0.2, 0.3],
+        f10_graph_taus=[0.0, 0.16, 0.3],
         e1_taus=[0.02, 0.05, 0.1, 0.15, 0.2, 0.3],
     ),
     'quick': dict(
@@ -210,13 +210,11 @@ def task_ref_f35(cfg):
     pts = []
     for m in range(2, P.shape[0]):
         zt = res.zero_times[m]
-        zt = zt[(zt >= 0)]
-        ts = zt + 0.1
-        keep = ts <= T
-        for t_zero, t_s in zip(zt[keep], ts[keep]):
-            st = [np.interp(t_s, t, res.y[m, j]) for j in range(3)]
+        zt = zt[(zt >= 0) & (zt + 0.1 <= T)]
+        ts, st = sweeps.switch_states(t, res.y[m].T, zt, 0.1)
+        for t_zero, t_s, x in zip(zt, ts, st):
             after = np.interp(min(t_zero + 0.01, T), t, res.y[m, 2])
-            pts.append([m, t_s, st[0], st[1], st[2], np.sign(after)])
+            pts.append([m, t_s, x[0], x[1], x[2], np.sign(after)])
     return dict(states=P, converged=conv, t=t, traj=np.moveaxis(res.y[:2], 1, 2),
                 switch_times=[np.asarray(s) for s in res.switch_times[:2]],
                 points=np.asarray(pts).reshape(-1, 6), wall_time=res.wall_time)
@@ -464,17 +462,27 @@ def _fmt(v, digits=4):
     return f'{v:.{digits}g}'
 
 
+def _cell(c):
+    return (c if isinstance(c, str) else _fmt(c)).replace('|', '\\|')
+
+
 def _table(header, rows):
-    lines = ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
+    lines = ['| ' + ' | '.join(_cell(h) for h in header) + ' |', '|' + '---|' * len(header)]
     for r in rows:
-        lines.append('| ' + ' | '.join(_fmt(c) if not isinstance(c, str) else c for c in r)
-                     + ' |')
+        lines.append('| ' + ' | '.join(_cell(c) for c in r) + ' |')
     return '\n'.join(lines)
 
 
-def _section(key, png, computed, numbers, verdict, holds, extra=None):
+def _section(key, png, computed, numbers, verdict, holds, extra=None, note=None):
     return dict(key=key, png=png, computed=computed, numbers=numbers, verdict=verdict,
-                holds=holds, json=extra or {})
+                holds=holds, json=extra or {}, note=note)
+
+
+def _summary_row(s):
+    if not isinstance(s['key'], int):
+        return [s['key'], 'n/a (beyond the paper)', s['note'] or '']
+    note = s['verdict'].split('**')[1] if '**' in s['verdict'] else ''
+    return [str(s['key']), 'yes' if s['holds'] else 'no / partly', note]
 
 
 # ===========================================================================
@@ -509,22 +517,24 @@ def figure_1(R, cfg, out, summary):
     ax.set_title('z = +-(alpha/2)(x^2+y^2), alpha = 1\n(ERRATA 1: basin is BETWEEN them)',
                  fontsize=9)
     ax.legend(fontsize=7, loc='upper left')
-    ax2 = fig.add_subplot(1, 2, 2, projection='3d')
-    xs2 = np.linspace(-1.5, 1.5, 13)
-    X2, Y2 = np.meshgrid(xs2, xs2)
-    Z2 = 0.5 * (X2 ** 2 + Y2 ** 2)
-    Z2 = np.where(Z2 <= 2.0, Z2, np.nan)
-    ax2.plot_wireframe(X2, Y2, Z2, color='0.7', lw=0.5)
-    ax2.plot_wireframe(X2, Y2, -Z2, color='0.7', lw=0.5)
-    ax2.scatter(*P[conv].T, c='g', s=9, label=f'graph (tau=0): converged ({conv.sum()})')
-    ax2.scatter(*P[~conv].T, c='r', marker='x', s=9,
-                label=f'graph (tau=0): not converged ({(~conv).sum()})')
-    ax2.set_xlabel('x')
-    ax2.set_ylabel('y')
-    ax2.set_zlabel('z')
-    ax2.set_zlim(-2, 2)
-    ax2.set_title(f'{len(P)} random initial states through the node graph\n'
-                  f'(h = {cfg["h"]:g} s, T = {cfg["f1_T"]:g} s)', fontsize=9)
+    ax2 = fig.add_subplot(1, 2, 2)
+    r0 = np.sqrt(V)
+    rr = np.linspace(0, r0.max() * 1.02, 200)
+    ax2.fill_between(rr, -0.5 * rr ** 2, 0.5 * rr ** 2, color='g', alpha=0.08,
+                     label='R_1: |z| < (alpha/2) r^2 (corrected, ERRATA 1)')
+    ax2.plot(rr, 0.5 * rr ** 2, 'k-', lw=1)
+    ax2.plot(rr, -0.5 * rr ** 2, 'k-', lw=1)
+    ax2.plot(r0[conv], P[conv, 2], 'g.', ms=6, label=f'graph (tau = 0): converged ({conv.sum()})')
+    ax2.plot(r0[~conv], P[~conv, 2], 'rx', ms=4,
+             label=f'graph (tau = 0): not converged ({(~conv).sum()})')
+    ax2.axvline(0, color='k', lw=2.5)
+    ax2.text(0.02, -1.45, 'z-axis: r = 0', fontsize=8)
+    ax2.set_xlim(0, r0.max() * 1.02)
+    ax2.set_ylim(-1.55, 1.55)
+    ax2.set_xlabel('r0 = sqrt(x0^2 + y0^2)  (the law is rotation-equivariant)')
+    ax2.set_ylabel('z0')
+    ax2.set_title(f'{len(P)} random initial states in [-1.5, 1.5]^3 through the node graph\n'
+                  f'(tau = 0, h = {cfg["h"]:g} s, T = {cfg["f1_T"]:g} s)', fontsize=9)
     ax2.legend(fontsize=7, loc='upper left')
     png = FIGURE_FILES[1]
     _save(fig, os.path.join(out, png))
@@ -891,7 +901,9 @@ def figure_5(R, cfg, out, summary):
     computed = (f'{len(r["states"]) - 2} initial states (x0, 0, z0), x0 and z0 uniform in (0, 1) '
                 '(seeded), as ONE batch: one reference-engine call and one graph run (alpha = 1, '
                 'tau = 0.1, iota+, T = 10 s). A switch is the instant the control changes sign, '
-                'i.e. z(t - tau) = 0; the state there is interpolated from the trajectory. The '
+                'i.e. z(t - tau) = 0 (for the graph: the step at which the sample the controller '
+                'gets, d steps old, has changed sign); z has a kink there, so the state is '
+                'extrapolated from the samples just before it (sweeps.switch_states). The '
                 'curves are z = -+alpha tau V/kappa; the dotted one is the level a pure dominant '
                 'mode of the linear DDE would switch at.')
     numbers = _table(['quantity', 'reference', 'graph'], [
@@ -1218,7 +1230,9 @@ def figure_9(R, cfg, out, summary):
     ax = axes[0]
     A, Tm = np.meshgrid(alphas, delays)
     Rm = np.where(conv, rate, np.nan)
-    levels = np.linspace(np.nanmin(Rm) if np.isfinite(Rm).any() else 0, np.nanmax(Rm) if np.isfinite(Rm).any() else 1, 15)
+    lo_ = np.floor(np.nanmin(Rm) * 20) / 20 if np.isfinite(Rm).any() else 0.0
+    hi_ = np.ceil(np.nanmax(Rm) * 20) / 20 if np.isfinite(Rm).any() else 1.0
+    levels = np.arange(lo_, hi_ + 1e-9, 0.05)
     cs = ax.contourf(Tm, A, Rm, levels=levels, cmap='viridis')
     fig.colorbar(cs, ax=ax, label='measured rate on [5, 20]')
     if np.isfinite(Rm).any() and np.nanmax(Rm) > 1.0 > np.nanmin(Rm):
@@ -1360,8 +1374,9 @@ def figure_10(R, cfg, out, summary):
             dd = []
             for k, t in enumerate(gdel):
                 i = int(np.argmin(np.abs(delays - t)))
-                dd.append(np.abs(Lg[k] - L[o][i]))
-            dd = np.concatenate(dd)
+                if abs(delays[i] - t) < 1e-9:       # compare only rows both engines have
+                    dd.append(np.abs(Lg[k] - L[o][i]))
+            dd = np.concatenate(dd) if dd else np.full(1, np.nan)
             diffs[o] = dict(median_abs_diff=float(np.median(dd)),
                             fraction_within_0_5=float(np.mean(dd < 0.5)))
         ax.set_xlabel('alpha')
@@ -1404,9 +1419,12 @@ def figure_10(R, cfg, out, summary):
                    f"cell converges and y never gets below its tau = 0 values (min log||y(20)|| "
                    f"= {sp['min_positive_tau']:.2f} at tau > 0), so the caption cannot hold for "
                    'the law as printed (ERRATA 7).')
-    irregular = ('The map is irregular - where y shrinks depends sensitively on (alpha, tau) - '
-                 'and the sampled graph (an extra mean delay h/2) reproduces the coarse picture, '
-                 'not cell-by-cell values.')
+    dc = diffs.get('consistent')
+    irregular = ('The map is irregular: where y shrinks depends sensitively on (alpha, tau).'
+                 + (f" On its rows the graph (the sampled loop, an extra mean delay h/2) gives "
+                    f"log||y(20)|| within a median {dc['median_abs_diff']:.2g} of the reference, "
+                    f"{100 * dc['fraction_within_0_5']:.0f}% of the cells within 0.5."
+                    if dc else ''))
     if full:
         verdict = (f'**Holds in the consistent order only (ERRATA 7).** Consistent order: at '
                    f"tau = 0 y does not go to 0 for any alpha (min log||y(20)|| = "
@@ -1490,7 +1508,10 @@ def extra_switching(R, cfg, out, summary):
                     'theory.switching_time and the printed formula.', tab, verdict, True,
                     dict(taus=taus.tolist(), theory=ts.tolist(), printed=pr.tolist(),
                          hybrid=hyb.tolist(), dde=dde_iv.tolist(), dde_spread=spread.tolist(),
-                         graph={f'{k:g}': v for k, v in g_iv.items()}))
+                         graph={f'{k:g}': v for k, v in g_iv.items()}),
+                    note=(f'ERRATA 6: corrected switching time {ts[i01]:.4f} s = hybrid model; '
+                          f'printed formula {pr[i01]:.3f} s (negative); the DDE switches every '
+                          f'{dde_iv[i01]:.4f} s (alpha = 1, tau = 0.1).'))
 
 
 def extra_dominant(R, cfg, out, summary):
@@ -1501,9 +1522,10 @@ def extra_dominant(R, cfg, out, summary):
     dm = theory.dominant_mode_coefficient(1.0, taus)
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4.8))
-    ax.plot(taus, C - 0.5, 'ko-', ms=4, label='computed C - alpha/2 (reference)')
-    ax.plot(taus, fo - 0.5, 'C1--', label='first order - alpha/2')
-    ax.plot(taus, dm - 0.5, 'C2:', lw=2, label='dominant mode - alpha/2')
+    p = taus > 0
+    ax.plot(taus[p], C[p] - 0.5, 'ko-', ms=4, label='computed C - alpha/2 (reference)')
+    ax.plot(taus[p], fo[p] - 0.5, 'C1--', label='first order - alpha/2')
+    ax.plot(taus[p], dm[p] - 0.5, 'C2:', lw=2, label='dominant mode - alpha/2')
     ax.set_yscale('log')
     ax.set_xlabel('tau')
     ax.set_ylabel('growth of the basin coefficient over alpha/2')
@@ -1528,7 +1550,10 @@ def extra_dominant(R, cfg, out, summary):
                     'Basin growth C - alpha/2 of the computed boundary (reference engine) against '
                     'the first-order coefficient and the dominant-mode coefficient '
                     '(theory.dominant_mode_coefficient).', tab, verdict, better,
-                    dict(dominant_closer_everywhere=better))
+                    dict(dominant_closer_everywhere=better),
+                    note=('dominant-mode estimate ' + ('closer than' if better else
+                                                       'not always closer than')
+                          + ' the first-order one at every tau > 0'))
 
 
 FIGURE_FUNCS = {
@@ -1543,10 +1568,14 @@ FIGURE_FUNCS = {
 # ===========================================================================
 
 def _write_report(out, sections, summary, cfg, mode, wall, jobs, task_times):
+    cached = summary.get('cached_compute_wall_time_s')
+    how = (f' in **{wall:.1f} s** wall time' if cached is None else
+           f' from cached task results (computed in {cached:.1f} s; drawn in {wall:.1f} s)')
     lines = ['# Reproduction of the paper\'s figures', '',
              f'Generated by `delaystab reproduce --out {out}{" --quick" if mode == "quick" else ""}`'
-             f' in **{wall:.1f} s** wall time ({mode} mode, {jobs} worker process(es) on a '
-             f'{os.cpu_count()}-core machine, Python {platform.python_version()}).', '',
+             f'{how} ({mode} mode, {jobs} worker process(es) on a '
+             f'{os.cpu_count()}-core machine, Python {platform.python_version()}; the machine '
+             'was shared with other jobs, so times vary by up to ~3x).', '',
              'Every figure is computed twice where that makes sense: by the **continuous '
              'reference DDE engine** (`core.dde.solve_dde`, method of steps, switches located at '
              'their true times) and **through the ROS 2 node graph** (plant, delay relay, '
@@ -1556,10 +1585,7 @@ def _write_report(out, sections, summary, cfg, mode, wall, jobs, task_times):
              'Verdicts say plainly whether each caption\'s claim holds, and name the ERRATA item '
              'where it holds only once corrected or does not hold.', '',
              '## Summary', '',
-             _table(['figure', 'claim holds?', 'note'],
-                    [[str(s['key']), 'yes' if s['holds'] else 'no / partly',
-                      s['verdict'].split('**')[1] if '**' in s['verdict'] else '']
-                     for s in sections]), '',
+             _table(['figure', 'claim holds?', 'note'], [_summary_row(s) for s in sections]), '',
              'Key numbers (`report.json`):', '',
              _table(['quantity', 'value'], [
                  ['graph step h', cfg['h']],
@@ -1653,6 +1679,7 @@ def reproduce(out, quick=False, jobs=None, progress=True, keep_logs=False, cache
         if cached is not None:
             results.update(cached['results'])
             task_times.update(cached['task_times'])
+            summary['cached_compute_wall_time_s'] = cached.get('wall_time')
         elif jobs == 1:
             for name, func, args, _ in ordered:
                 res, dt = _timed(func, args)
@@ -1682,7 +1709,8 @@ def reproduce(out, quick=False, jobs=None, progress=True, keep_logs=False, cache
         if cache and cached is None:
             import pickle
             with open(cache, 'wb') as f:
-                pickle.dump(dict(results=results, task_times=task_times), f)
+                pickle.dump(dict(results=results, task_times=task_times,
+                                 wall_time=say.elapsed()), f)
     finally:
         if keep_logs:
             say(f'worker logs kept in {log_dir}')

@@ -1,0 +1,136 @@
+"""Ensemble sweeps (delaystab rate / heatmap / basin-sweep) against independent computations.
+
+Graph runs here are short (h = 10 ms, a few hundred steps); the graph in sim
+mode is the sampled-data twin, so graph numbers are checked against
+``core.sampled.simulate_sampled`` to round-off, and reference-engine numbers
+against ``core.experiments``.
+"""
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from delaystab_ros import reproduce, sweeps
+from delaystab_ros.core import experiments, theory
+from delaystab_ros.core.sampled import simulate_sampled
+from delaystab_ros.core.systems import planar, so3
+
+H = 1e-2
+
+
+def test_graph_rate_equals_the_sampled_twin_rate_on_the_same_window():
+    window = (1.0, 4.0)
+    g = sweeps.rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), window=window,
+                    engine='ros', step=H)
+    tw = simulate_sampled(planar(), 0.5, 0.1, np.array([1.0, 0.0, 0.25]), window[1], H,
+                          history='iota+')
+    twin_rate, _ = sweeps.fit_rate(tw.t, np.linalg.norm(tw.y[0], axis=0), window)
+    assert abs(g['rate'] - twin_rate) < 1e-9
+    assert np.max(np.abs(np.asarray(g['final_state']) - tw.final_state[0])) < 1e-12
+    assert g['engine'] == 'ros' and g['step'] == H and g['effective_delay'] == pytest.approx(0.1)
+    assert g['rho_delay'] == pytest.approx(float(theory.rho_delay(0.5, 0.1)))
+    assert g['rho_0'] == 1.0
+    json.dumps(g, allow_nan=False)
+
+
+def test_reference_rate_equals_experiments_convergence_rate():
+    window = (2.0, 6.0)
+    r = sweeps.rate(alpha=0.5, delay=0.1, window=window, engine='reference', n_points=301)
+    e = experiments.convergence_rate(0.5, 0.1, window=window, n_points=301)
+    assert r['rate'] == pytest.approx(e['rate'], abs=1e-12)
+    assert r['final_state'] == pytest.approx(e['final_state'], abs=1e-15)
+    assert r['rho_delay'] == pytest.approx(e['rho_delay'], rel=1e-12)
+
+
+def test_rate_grid_through_the_graph_equals_the_twin_per_member():
+    alphas, window = [0.6, 1.2], (1.0, 3.0)
+    g = sweeps.rate_grid(alphas, [0.1], (1.0, 0.0, 0.25), window, history='constant',
+                         engine='ros', step=H)
+    tw = simulate_sampled(planar(), np.array(alphas), 0.1, np.tile([1.0, 0.0, 0.25], (2, 1)),
+                          window[1], H, history='constant')
+    rates, _ = sweeps.fit_rates(tw.t, np.linalg.norm(tw.y, axis=1), window)
+    assert np.allclose(g['rate'][0], rates, atol=1e-9)
+    ref = sweeps.rate_grid(alphas, [0.1], (1.0, 0.0, 0.25), window, history='constant',
+                           engine='reference')
+    # the twin acts like the DDE with delay tau + h/2: close, not equal
+    assert np.allclose(g['rate'][0], ref['rate'][0], atol=0.05)
+
+
+def test_heatmap_cell_equals_so3_final_log_norm():
+    h = sweeps.heatmap([1.5, 2.5], [0.1], T=3.0, order='both', engine='reference')
+    for order in ('consistent', 'printed'):
+        for j, a in enumerate((1.5, 2.5)):
+            e = experiments.so3_final_log_norm(a, 0.1, T=3.0, history='constant', order=order)
+            assert h['log_norm_y'][order][0][j] == pytest.approx(e['log_norm_y'], abs=1e-10)
+    single = sweeps.heatmap([1.5, 2.5], [0.1], T=3.0, order='printed', engine='reference')
+    assert single['log_norm_y']['printed'] == h['log_norm_y']['printed']
+
+
+def test_heatmap_through_the_graph_equals_the_twin_and_orders_as_one_ensemble():
+    both = sweeps.heatmap([1.0, 2.0], [0.0, 0.1], T=2.0, order='both', engine='ros', step=H)
+    printed = sweeps.heatmap([1.0, 2.0], [0.1], T=2.0, order='printed', engine='ros', step=H)
+    # the printed law with alpha is the consistent law with -alpha: bit for bit
+    assert printed['log_norm_y']['printed'][0] == both['log_norm_y']['printed'][1]
+    for i, tau in enumerate((0.0, 0.1)):
+        for order in ('consistent', 'printed'):
+            for j, a in enumerate((1.0, 2.0)):
+                e = experiments.so3_final_log_norm(a, tau, T=2.0, history='constant',
+                                                   order=order, engine='sampled', step=H)
+                assert both['log_norm_y'][order][i][j] == pytest.approx(e['log_norm_y'],
+                                                                       abs=1e-9)
+    assert both['history'] == 'constant' and both['orders'] == ['consistent', 'printed']
+    json.dumps(both, allow_nan=False)
+
+
+def test_alpha_ensemble_through_the_graph_refuses_an_iota_history():
+    with pytest.raises(ValueError, match='constant'):
+        sweeps.heatmap([1.0, 2.0], [0.1], T=1.0, engine='ros', history='iota', step=H)
+    with pytest.raises(ValueError, match='ONE alpha'):
+        sweeps.run_ensemble(np.tile([1.0, 0.0, 0.25], (2, 1)), delay=0.1, alphas=[0.5, 1.0],
+                            step=H, duration=0.1, history='iota+')
+
+
+def test_basin_bracket_through_the_graph_brackets_the_twin_boundary():
+    g = sweeps.basin_bracket_ros(1.0, 0.1, step=H, members=11)
+    twin = experiments.basin_boundary_coefficient(1.0, 0.1, engine='sampled', step=H,
+                                                  verify=False)['boundary_coefficient']
+    lo, hi = g['bracket']
+    assert lo <= twin <= hi
+    # z0 - z(T) misses only the fall of z after T, of order r(T)^2 ~ 1e-7
+    assert g["boundary_direct"] == pytest.approx(twin, abs=1e-6)
+    assert g['runs'] == 2 and g['monotone'] and g['exceeds_undelayed']
+    assert hi - lo <= (g['coarse_bracket'][1] - g['coarse_bracket'][0]) / 9
+
+
+def test_monitor_rule_in_numpy_matches_the_tracker():
+    from delaystab_ros.core.record import ConvergenceTracker
+    s = so3()
+    init = np.array([[0.2, 1.1, 1.1, 0.1, 0.2, 3.0], [1.0, 0.0, 0.0, 0.0, 0.0, 0.5]])
+    final = np.array([[1e-3, 0, 0, 1e-5, 0, 0], [1e-3, 0, 0, 0, 0, 0.4]])
+    tr = ConvergenceTracker(s, init, (0, 1))
+    tr.update(1.0, final)
+    assert sweeps.monitor_converged(s, init, final).tolist() == tr.converged().tolist()
+
+
+def test_cli_subcommands(capsys, tmp_path):
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest='command', required=True)
+    sweeps.add_subcommands(sub)
+    reproduce.add_subcommands(sub)
+    args = parser.parse_args(['rate', '--engine', 'reference', '--window', '1', '3', '--json',
+                              '--png', str(tmp_path / 'rate.png')])
+    args.func(args)
+    out = json.loads(capsys.readouterr().out)
+    assert out['engine'] == 'reference' and out['rate'] > 0 and out['rho_0'] == 1.0
+    assert (tmp_path / 'rate.png').stat().st_size > 10000
+    args = parser.parse_args(['heatmap', '--alphas', '1', '2', '--delays', '0.1', '--T', '1',
+                              '--order', 'both', '--json'])
+    args.func(args)
+    out = json.loads(capsys.readouterr().out)
+    assert set(out['log_norm_y']) == {'consistent', 'printed'}
+    assert len(out['log_norm_y']['printed'][0]) == 2
+    args = parser.parse_args(['reproduce', '--out', str(tmp_path), '--quick'])
+    assert args.quick and args.out == str(tmp_path) and args.func is reproduce.cmd_reproduce
+    args = parser.parse_args(['basin-sweep', '--delays', '0.05', '--json'])
+    assert args.func is sweeps.cmd_basin_sweep
