@@ -26,7 +26,7 @@ import numpy as np
 from .core.record import ConvergenceTracker
 from .core.systems import LieSystem
 from .ros import topics
-from .ros.conversions import NS, MessageError, msg_to_vectors, parse_event, parse_run_tag
+from .ros.conversions import NS, PRIME, MessageError, msg_to_vectors, parse_event, parse_tag
 
 
 class BagError(ValueError):
@@ -187,7 +187,10 @@ class _Run:
 
     def _vectors(self, msg, names, field='position'):
         try:
-            if parse_run_tag(msg.header.frame_id) != self.run:
+            run, step = parse_tag(msg.header.frame_id)
+            if step == PRIME:
+                return None  # wall mode's loop check before t = 0, not part of the run
+            if run != self.run:
                 self.other_runs += 1
                 return None
             return msg_to_vectors(msg, names, field, batch=self.batch)

@@ -60,7 +60,9 @@ class Controller(GraphMember, Node):
     def _on_state(self, msg):
         try:
             n = infer_dimension(msg.name)
-            system = self.systems.setdefault(n, LieSystem(n))
+            system = self.systems.get(n)
+            if system is None:  # built once per dimension: it is not cheap
+                system = self.systems[n] = LieSystem(n)
             states, stamp_ns, run = msg_to_vectors(msg, system.component_names)
             alpha = self._gain(states.shape[0])
         except MessageError as exc:

@@ -31,8 +31,8 @@ from ..core.sampled import delay_steps
 from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import (NS, MessageError, msg_to_vectors, parse_event, parse_run_tag,
-                               parse_tag, vectors_to_msg)
+from ..ros.conversions import (NS, PRIME, MessageError, msg_to_vectors, parse_event,
+                               parse_run_tag, parse_tag, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_PENDING = 64
@@ -188,7 +188,10 @@ class DelayRelay(GraphMember, Node):
             self.reject('input', str(exc))
             return
         if self.mode == 'wall':
-            self._wall_input(values, stamp_ns)
+            if parse_tag(msg.header.frame_id)[1] == PRIME:
+                self._answer_primer(stamp_ns)
+            else:
+                self._wall_input(values, stamp_ns)
             return
         k = parse_tag(msg.header.frame_id)[1]
         if k is None:
@@ -245,6 +248,19 @@ class DelayRelay(GraphMember, Node):
         self._enqueue(vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field),
                       stamp_ns + int(round(delay * NS)))
         self._release_due()
+
+    def _answer_primer(self, stamp_ns):
+        """The pre-history sample for t = 0, at once (no hold, jitter or loss): it only
+        proves the loop is up before the plant starts its clock."""
+        cfg = self.run
+        names, field = self._names()
+        if self.side == 'sensor':
+            values = cfg['phi'](-self.params['delay'])
+        else:
+            values = feedback(cfg['system'], cfg['phi'](-self.params['delay'] - cfg['upstream']),
+                              self.params['alpha'], self.params['order'])
+        self.pub.publish(vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field,
+                                        step=PRIME))
 
     def _enqueue(self, msg, due_sys_ns):
         if self.params['drop_rate'] > 0 and self.rng.random() < self.params['drop_rate']:

@@ -25,7 +25,7 @@ from ..core.record import ConvergenceTracker, DelayStats
 from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import NS, MessageError, msg_to_vectors, parse_event, parse_run_tag
+from ..ros.conversions import NS, PRIME, MessageError, msg_to_vectors, parse_event, parse_tag
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_EARLY = 10_000
@@ -255,10 +255,12 @@ class Monitor(GraphMember, Node):
     # -- data -------------------------------------------------------------------
     def _check_run(self, msg, handler):
         try:
-            run = parse_run_tag(msg.header.frame_id)
+            run, step = parse_tag(msg.header.frame_id)
         except MessageError as exc:
             self.reject('message', str(exc))
             return False
+        if step == PRIME:
+            return False  # wall mode's loop check before t = 0: not part of the run
         if self.run is not None and run == self.run['run']:
             return True
         if run not in self.finished_runs:

@@ -19,14 +19,15 @@ from std_srvs.srv import Trigger
 from ..core.systems import system_from_name
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import (NS, MessageError, clock_msg, msg_to_vectors, parse_event,
-                               parse_tag, vectors_to_msg)
+from ..ros.conversions import (NS, PRIME, MessageError, clock_msg, msg_to_vectors,
+                               parse_event, parse_tag, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 CLOCK_QOS = 10
-CLOCK_MIN_PERIOD_NS = 1_000_000
+CLOCK_MIN_PERIOD_NS = 10_000_000  # /clock at most 100 Hz of wall time
 OBSERVERS = ('monitor', 'bag_recorder')  # nodes that watch the loop without closing it
 AUTOSTART_SETTLE_NS = 300_000_000
+PRIME_RETRY_S = 0.05
 RETRY_S = 0.25  # re-offer a state whose answer has not come back after this long
 
 
@@ -222,7 +223,7 @@ class Plant(GraphMember, Node):
         if now - self.clock_sent_ns >= CLOCK_MIN_PERIOD_NS or self.k == 0 or \
                 self.k >= self.n_steps:
             # /clock is for ROS tools (the data path never reads it), and every
-            # node's time source takes each message: 1 kHz of wall time is plenty.
+            # node's time source takes each message: 100 Hz of wall time is plenty.
             self.clock_pub.publish(clock_msg(t_ns))
             self.clock_sent_ns = now
         self.state_pub.publish(vectors_to_msg(self.state, self.system.component_names,
@@ -242,10 +243,10 @@ class Plant(GraphMember, Node):
         except MessageError as exc:
             self.reject('control', str(exc))
             return
-        if self.mode == 'wall':
-            self._on_wall_control(u, source_ns, run)
-            return
         step = parse_tag(msg.header.frame_id)[1]
+        if self.mode == 'wall':
+            self._on_wall_control(u, source_ns, run, step)
+            return
         if run != self.run_id or not self.waiting or step != self.k:
             self.late_controls += 1  # an answer to an old run or step, or a repeat
             return
@@ -276,12 +277,17 @@ class Plant(GraphMember, Node):
         self.control_arrival_ns = None    # steady time it arrived
         self.control_arrival_sys = None
         self.fresh = False                # arrived since the last tick
+        self.primer = None                # wall mode: the loop's answer to the priming state
         self.wall_counts = {'missed_ticks': 0, 'late_ticks': 0, 'stale_ticks': 0,
                             'out_of_order_controls': 0} if self.mode == 'wall' else {}
 
-    def _on_wall_control(self, u, source_ns, run):
+    def _on_wall_control(self, u, source_ns, run, step=None):
         if run != self.run_id or not self.running:
             self.late_controls += 1
+            return
+        if step == PRIME:
+            if not self.started and self.primer is None:
+                self.primer = u
             return
         if self.control_source_ns is not None and source_ns <= self.control_source_ns:
             # Jitter reorders messages; the newest sample is the one to apply.
@@ -310,9 +316,27 @@ class Plant(GraphMember, Node):
                     self.diagnose('ERROR', f'missing peer: {text}', run=self.run_id)
                     self._end_run(error=f'peers missing at start: {text}')
                 return
+            if self.primer is None:
+                # Prime the loop before t = 0: the first messages over freshly
+                # matched DDS endpoints are slow (tens of ms), and a plant that
+                # ticked meanwhile would run open-loop. The relay answers a
+                # priming state at once with the pre-history phi(-tau).
+                if (now - self.offered_ns) / NS > PRIME_RETRY_S:
+                    self.state_pub.publish(vectors_to_msg(
+                        self.state, self.system.component_names,
+                        self.get_clock().now().nanoseconds, self.run_id, step=PRIME))
+                    self.offered_ns = now
+                if (now - self.sent_ns) / NS > self.params['peer_wait']:
+                    self.diagnose('ERROR', 'the loop never answered a priming state',
+                                  run=self.run_id)
+                    self._end_run(error='no answer to the priming state within peer_wait')
+                return
             self.started = True
             self.last_tick_ns = now
             self.t0_ns = self.get_clock().now().nanoseconds
+            # The answer to the primer is the control for t = 0: K(phi(-tau)).
+            self.control = self.primer
+            self.control_arrival_ns = now
             self.publish_event(event='wall_start', run=self.run_id, t0_ns=self.t0_ns)
             self._apply_and_publish(now)
             return

@@ -59,17 +59,26 @@ def clock_msg(ns: int) -> Clock:
     return Clock(clock=ns_to_time(ns))
 
 
+PRIME = -1  # the 'step' of a wall-mode priming message (run<id>@prime)
+
+
 def run_tag(run_id: int, step: int | None = None) -> str:
-    """``run<id>``, or ``run<id>@<step>`` for a sim-mode lockstep message of step k."""
-    return f'run{int(run_id)}' if step is None else f'run{int(run_id)}@{int(step)}'
+    """``run<id>``; ``run<id>@<k>`` for a sim-mode lockstep message of step k;
+    ``run<id>@prime`` for the wall-mode message that primes the loop before t = 0."""
+    if step is None:
+        return f'run{int(run_id)}'
+    return f'run{int(run_id)}@' + ('prime' if step == PRIME else str(int(step)))
 
 
 def parse_tag(frame_id: str):
-    """``(run id, step or None)`` from a run tag."""
+    """``(run id, step or None)`` from a run tag; a priming message has step PRIME."""
     run, sep, step = frame_id.partition('@')
-    if not run.startswith('run') or not run[3:].isdigit() or (sep and not step.isdigit()):
-        raise MessageError(f"frame_id {frame_id!r} is not a run tag 'run<id>[@<step>]'")
-    return int(run[3:]), (int(step) if sep else None)
+    if not run.startswith('run') or not run[3:].isdigit() or \
+            (sep and not (step.isdigit() or step == 'prime')):
+        raise MessageError(f"frame_id {frame_id!r} is not a run tag 'run<id>[@<step>|@prime]'")
+    if not sep:
+        return int(run[3:]), None
+    return int(run[3:]), (PRIME if step == 'prime' else int(step))
 
 
 def parse_run_tag(frame_id: str) -> int:
