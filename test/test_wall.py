@@ -113,7 +113,7 @@ def test_jitter_and_drops_are_recorded_and_heavy_loss_warns(install, tmp_path, d
                          relay={'jitter': 'uniform', 'jitter_scale': 0.003,
                                 'drop_rate': drop_rate, 'seed': 7})
     with reserved_domain_id() as domain, NodeGraph(install, params, domain, tmp_path) as graph:
-        graph.start(LOOP)
+        graph.start(tuple(reversed(LOOP)))  # any start order: the plant waits for its peers
         s = summary_of(graph, out)
     why = json.dumps(s)
     assert s['status'] == 'completed', why
@@ -129,7 +129,7 @@ def test_jitter_and_drops_are_recorded_and_heavy_loss_warns(install, tmp_path, d
         assert s['verdict']['level'] in ('OK', 'WARN'), why
 
 
-def _events(out: Path, run=1):
+def _events(out: Path, run=1):  # run: the record folder's suffix, 1 or '1_part2'
     path = out / f'run{run}' / 'events.jsonl'
     if not path.exists():
         return []
@@ -249,3 +249,75 @@ def test_the_loop_across_two_hosts_over_a_veth_pair(install, tmp_path):
     assert 'transport_latency' in s and s['transport_latency']['count'] > 500, why
     # The controls really came over the wire (a JointState is ~100 bytes).
     assert rx > 100 * s['carried_delay']['count'], (rx, why)
+
+
+def test_a_killed_monitor_is_reported_by_the_plant_and_a_new_one_records_on(install, tmp_path):
+    out = tmp_path / 'out'
+    params = wall_params(tmp_path, out, duration=8.0)
+    with reserved_domain_id() as domain, NodeGraph(install, params, domain, tmp_path) as graph:
+        graph.start(LOOP)
+        traj = out / 'run1' / 'trajectory.csv'
+        graph.wait_for(lambda: traj.exists() and traj.stat().st_size > 100_000, 'a running loop')
+        graph.kill('monitor')
+        t_kill = read_trajectory(str(out / 'run1'))[0][-1]   # the last row on disk
+        graph.start(['monitor'])
+        part2 = out / 'run1_part2'
+        graph.wait_for((part2 / 'summary.json').exists, 'the second monitor\'s summary',
+                       timeout=60.0, expect_exit=('monitor',))
+        s = json.loads((part2 / 'summary.json').read_text())
+    lost = [e for e in _events(out, run='1_part2') if e['event'] == 'peer_missing'
+            and 'monitor' in e['peer']]
+    assert lost, 'the plant did not report the monitor'
+    assert lost[0]['t'] - t_kill < 2.0, (lost[0], t_kill)
+    assert s['status'].startswith('completed') and s['t_end'] > t_kill + 1.0, json.dumps(s)
+    # The first monitor's record up to the kill is intact.
+    t, y = read_trajectory(str(out / 'run1'))
+    assert np.all(np.diff(t) > 0) and np.all(np.isfinite(y)) and len(t) > 100
+
+
+def test_a_plant_without_peers_ends_its_run_with_an_error_naming_them(tmp_path):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from delaystab_ros.nodes.plant import Plant
+    from delaystab_ros.runner import reserve_domain_id
+    with contextlib.ExitStack() as stack:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))
+        stack.callback(rclpy.shutdown, context=ctx)
+        plant = Plant(context=ctx, parameter_overrides=[
+            Parameter('mode', value='wall'), Parameter('autostart', value=False),
+            Parameter('peer_wait', value=0.5), Parameter('use_sim_time', value=False)])
+        ended = []
+        plant.on_finish = ended.append
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(plant)
+        plant.new_run()
+        deadline = time.monotonic() + 10
+        while not ended:
+            assert time.monotonic() < deadline, 'the plant kept waiting'
+            ex.spin_once(timeout_sec=0.05)
+        assert plant.k == 0 and plant.finished
+        missing = '; '.join(plant.peers_missing(by_name=True))
+        for who in ('delay_relay', 'controller', 'monitor'):
+            assert who in missing
+        plant.destroy_node()
+
+
+def test_delaystab_run_in_wall_mode_prints_the_reference_at_the_measured_delay(tmp_path):
+    import sys
+    out = subprocess.run(
+        [sys.executable, '-m', 'delaystab_ros.cli', 'run', '--mode', 'wall', '--duration', '2',
+         '--step', '0.002', '--alpha', '1', '--delay', '0.1', '--initial-state', '1', '0', '0.3',
+         '--out', str(tmp_path), '--json'], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    s = json.loads(out.stdout)
+    cmp = s['reference_at_measured_delay']
+    assert s['mode'] == 'wall' and s['status'] == 'completed'
+    assert abs(cmp['measured_mean_delay'] - s['carried_delay']['mean']) < 1e-12
+    assert 0.1 <= cmp['measured_mean_delay'] < 0.15
+    for key in ('reference_converged', 'graph_converged', 'reference_final_z', 'graph_final_z',
+                'reference_rate', 'graph_rate', 'max_z_deviation'):
+        assert key in cmp
+    assert (tmp_path / 'run.png').stat().st_size > 10_000

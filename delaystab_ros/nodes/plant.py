@@ -10,6 +10,7 @@ allows.  ``wall`` mode ticks on the steady clock instead (see README).
 from __future__ import annotations
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -103,6 +104,10 @@ class Plant(GraphMember, Node):
         self.create_subscription(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
         self.autostart_at = None
         self.pending_autostart = bool(self.params['autostart'])
+        self.monitor_seen_ns = None
+        self.monitor_lost = False
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
+                                 topics.DIAGNOSTICS_QOS)
 
     # -- parameters ---------------------------------------------------------
     def _check_initial_state(self, value):
@@ -399,6 +404,7 @@ class Plant(GraphMember, Node):
                 # The plant keeps ticking on the held control; a silent control
                 # topic is still a lost peer, said once until it answers again.
                 self._report_missing(steady_ns() - (self.control_arrival_ns or self.sent_ns))
+                self._watch_monitor()
             return
         if not self.waiting:
             if not self.holding:
@@ -417,6 +423,29 @@ class Plant(GraphMember, Node):
             self.offered_ns = steady_ns()
             self.reoffers += 1
         self._report_missing(silent)
+
+    def _on_diagnostics(self, msg):
+        now = steady_ns()
+        for status in msg.status:
+            if status.name.startswith('delaystab/monitor'):
+                self.monitor_seen_ns = now
+
+    def _watch_monitor(self):
+        """The monitor sends nothing to the plant but its diagnostics (2 Hz during a
+        run); their silence is how a killed monitor shows within peer_timeout, long
+        before DDS drops its endpoints."""
+        if not self.params['require_monitor'] or self.monitor_seen_ns is None:
+            return
+        silent = (steady_ns() - self.monitor_seen_ns) / NS
+        if silent > self.params['peer_timeout'] and not self.monitor_lost:
+            self.monitor_lost = True
+            text = f'the monitor (no diagnostics for {silent:.1f} s)'
+            self.get_logger().error(f'wall loop at t = {self.t_now():.6f}: missing {text}')
+            self.diagnose('ERROR', f'missing peer: {text}', t=self.t_now(), run=self.run_id)
+            self.publish_event(event='peer_missing', run=self.run_id, peer=text, t=self.t_now())
+        elif silent <= self.params['peer_timeout'] and self.monitor_lost:
+            self.monitor_lost = False
+            self.diagnose('OK', f'the monitor is back; run {self.run_id} continues')
 
     def _report_missing(self, silent_ns):
         """Say once (until it answers again) which peer is gone, if silent too long."""

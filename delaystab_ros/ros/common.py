@@ -18,7 +18,6 @@ from .conversions import event_msg
 LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR, 'STALE': DiagnosticStatus.STALE}
 
-STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 SPIN_POLL_S = 0.1   # run_node: longest wait before a Ctrl-C/SIGTERM is acted on
 
 
@@ -76,7 +75,8 @@ class GraphMember:
     def wall_timer(self, period_s: float, callback):
         # Steady time: with use_sim_time a default timer would follow /clock,
         # which only moves when the plant steps, so a watchdog would never fire.
-        return self.create_timer(period_s, callback, clock=STEADY)
+        # A clock of its own: EventsExecutor warns (on stdout) when many timers share one.
+        return self.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 def _type_name(msg_type) -> str:
