@@ -15,33 +15,10 @@ from delaystab_ros.core import theory as T
 from delaystab_ros.core.feedback import feedback
 from delaystab_ros.core.history import is_consistent, make_history
 from delaystab_ros.core.systems import planar, so3, so3_to_state, state_to_so3
+from first_order_reference import (coupled_uv_residual, first_order_flow,
+                                   solve_coupled_uv)
 
 RNG = np.random.default_rng(7)
-
-
-def coupled_uv_residual(u, v, x, y, z, alpha, tau, sign=None):
-    """Residual of (eq:coupled_uv); sign defaults to sign(z - tau (x v - y u))."""
-    if sign is None:
-        sign = np.sign(z - tau * (x * v - y * u))
-    ru = u - (-x + tau * u + alpha * (y - tau * v) * sign)
-    rv = v - (-y + tau * v - alpha * (x - tau * u) * sign)
-    return np.array([ru, rv])
-
-
-def solve_coupled_uv(x, y, alpha, tau, sign):
-    """(u, v) of (eq:coupled_uv) with its sign held; the affine map is probed, not derived."""
-    r0 = coupled_uv_residual(0.0, 0.0, x, y, 0.0, alpha, tau, sign)
-    J = np.column_stack([coupled_uv_residual(1.0, 0.0, x, y, 0.0, alpha, tau, sign) - r0,
-                         coupled_uv_residual(0.0, 1.0, x, y, 0.0, alpha, tau, sign) - r0])
-    return np.linalg.solve(J, -r0)
-
-
-def first_order_flow(alpha, tau, sign):
-    def rhs(t, p):
-        x, y, _ = p
-        u, v = solve_coupled_uv(x, y, alpha, tau, sign)
-        return [u, v, x * v - y * u]
-    return rhs
 
 
 def run_undelayed(system, states, alpha, T_end=8.0, h=1e-3, order='consistent'):

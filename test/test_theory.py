@@ -15,39 +15,9 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import newton
 
 from delaystab_ros.core import theory as T
+from first_order_reference import first_order_flow, solve_coupled_uv
 
 RNG = np.random.default_rng(20240611)
-
-
-# -- independent reference: (eq:coupled_uv) solved numerically --------------
-
-def coupled_uv_residual(u, v, x, y, z, alpha, tau, sign=None):
-    """u - RHS_u, v - RHS_v of (eq:coupled_uv); ``sign`` overrides the sign() term."""
-    if sign is None:
-        sign = np.sign(z - tau * (x * v - y * u))
-    ru = u - (-x + tau * u + alpha * (y - tau * v) * sign)
-    rv = v - (-y + tau * v - alpha * (x - tau * u) * sign)
-    return np.array([ru, rv])
-
-
-def solve_coupled_uv(x, y, alpha, tau, sign):
-    """(u, v) solving (eq:coupled_uv) with the sign held at ``sign``.
-
-    The residual is affine in (u, v), so its matrix is read off by probing it,
-    without any hand algebra.
-    """
-    r0 = coupled_uv_residual(0.0, 0.0, x, y, 0.0, alpha, tau, sign)
-    J = np.column_stack([coupled_uv_residual(1.0, 0.0, x, y, 0.0, alpha, tau, sign) - r0,
-                         coupled_uv_residual(0.0, 1.0, x, y, 0.0, alpha, tau, sign) - r0])
-    return np.linalg.solve(J, -r0)
-
-
-def reference_flow(alpha, tau, sign):
-    def rhs(t, p):
-        x, y, _ = p
-        u, v = solve_coupled_uv(x, y, alpha, tau, sign)
-        return [u, v, x * v - y * u]
-    return rhs
 
 
 PARAMS = [(1.0, 0.1), (0.5, 0.1), (2.0, 0.05), (0.3, 0.3), (1.0, 0.0)]
@@ -132,10 +102,10 @@ def test_rates_by_finite_differences_of_the_flow(alpha, tau):
     V0 = p0[0] ** 2 + p0[1] ** 2
     for q in (1, -1):
         h = 1e-5
-        sol = solve_ivp(reference_flow(alpha, tau, float(q)), (0, h), p0, rtol=1e-12, atol=1e-14,
+        sol = solve_ivp(first_order_flow(alpha, tau, float(q)), (0, h), p0, rtol=1e-12, atol=1e-14,
                         dense_output=True)
         pm = sol.sol(h)
-        sol_b = solve_ivp(reference_flow(alpha, tau, float(q)), (0, -h), p0, rtol=1e-12,
+        sol_b = solve_ivp(first_order_flow(alpha, tau, float(q)), (0, -h), p0, rtol=1e-12,
                           atol=1e-14)
         pb = sol_b.y[:, -1]
         dV = ((pm[0] ** 2 + pm[1] ** 2) - (pb[0] ** 2 + pb[1] ** 2)) / (2 * h)
@@ -172,10 +142,10 @@ def test_closed_form_flow_matches_solve_ivp(alpha, tau):
     p0 = np.array([0.9, 0.4, 0.2])
     t = np.linspace(0, 2.0, 9)
     for q in (1, -1):
-        sol = solve_ivp(reference_flow(alpha, tau, float(q)), (0, 2.0), p0, t_eval=t,
+        sol = solve_ivp(first_order_flow(alpha, tau, float(q)), (0, 2.0), p0, t_eval=t,
                         rtol=1e-11, atol=1e-13)
         assert np.allclose(m.flow_map(p0, q, t), sol.y.T, rtol=1e-8, atol=1e-10)
-        assert np.allclose(m.flow(p0, q), reference_flow(alpha, tau, float(q))(0, p0))
+        assert np.allclose(m.flow(p0, q), first_order_flow(alpha, tau, float(q))(0, p0))
 
 
 def guard_event(alpha, tau, q):
@@ -194,7 +164,7 @@ def test_time_to_guard_matches_event_location(z0):
     alpha, tau = 1.0, 0.1
     m = T.HybridModel(alpha, tau)
     p0 = np.array([1.0, 0.2, z0])
-    sol = solve_ivp(reference_flow(alpha, tau, 1.0), (0, 20), p0,
+    sol = solve_ivp(first_order_flow(alpha, tau, 1.0), (0, 20), p0,
                     events=guard_event(alpha, tau, 1), rtol=1e-12, atol=1e-14)
     assert m.time_to_guard(p0, 1) == pytest.approx(sol.t_events[0][0], rel=1e-8)
 
@@ -212,7 +182,7 @@ def test_simulate_switches_on_guards_with_constant_interval():
     # Guard-to-guard intervals from an independent event-located integration.
     p = res.switch_states[0]
     q = int(res.modes[1])
-    sol = solve_ivp(reference_flow(alpha, tau, float(q)), (0, 5), p,
+    sol = solve_ivp(first_order_flow(alpha, tau, float(q)), (0, 5), p,
                     events=guard_event(alpha, tau, q), rtol=1e-12, atol=1e-14)
     assert np.allclose(res.switch_intervals, sol.t_events[0][0], rtol=1e-8)
     # The dense trajectory is continuous and matches the closed form between jumps.
@@ -258,7 +228,7 @@ def test_switching_time_matches_hybrid_simulation(alpha, tau):
     m = T.HybridModel(alpha, tau)
     k = T.kappa(alpha, tau)
     p0 = np.array([1.0, 0.0, alpha * tau / k])
-    sol = solve_ivp(reference_flow(alpha, tau, 1.0), (0, 10), p0,
+    sol = solve_ivp(first_order_flow(alpha, tau, 1.0), (0, 10), p0,
                     events=guard_event(alpha, tau, 1), rtol=1e-12, atol=1e-14)
     assert T.switching_time(alpha, tau) == pytest.approx(sol.t_events[0][0], rel=1e-8)
     assert m.time_to_guard(p0, 1) == pytest.approx(sol.t_events[0][0], rel=1e-8)
@@ -271,7 +241,7 @@ def test_switching_time_infinite_when_guard_unreachable():
     assert K < tau
     assert np.isinf(T.switching_time(alpha, tau))
     p0 = np.array([1.0, 0.0, alpha * tau / k])
-    sol = solve_ivp(reference_flow(alpha, tau, 1.0), (0, 40), p0,
+    sol = solve_ivp(first_order_flow(alpha, tau, 1.0), (0, 40), p0,
                     events=guard_event(alpha, tau, 1), rtol=1e-10, atol=1e-12)
     assert sol.t_events[0].size == 0
     assert T.switching_time(1.0, 0.0) == 0.0

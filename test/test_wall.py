@@ -25,7 +25,7 @@ from delaystab_ros.graph_experiments import compare_with_reference
 from delaystab_ros.ros import topics
 from delaystab_ros.ros.conversions import time_to_ns
 from delaystab_ros.runner import read_trajectory
-from test_processes import NodeGraph, install, node_env, reserved_domain_id  # noqa: F401
+from test_processes import NodeGraph, install, reserved_domain_id  # noqa: F401 (fixture)
 
 DELAY = 0.1
 LOOP = ('monitor', 'delay_relay', 'controller', 'plant')

@@ -650,7 +650,6 @@ def solve_dde(system: LieSystem, alpha, delay, initial_states, t_final, *, histo
         return res
 
     q = int(degree)
-    ops = _operators(q)
     m = default_steps_per_delay(tau) if steps_per_delay is None else int(steps_per_delay)
     if m < 1:
         raise ValueError(f'steps_per_delay must be >= 1, got {m}')

@@ -31,7 +31,7 @@ from ..core.sampled import delay_steps
 from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import (NS, PRIME, MessageError, msg_to_vectors, parse_event,
+from ..ros.conversions import (NS, PRIME, MessageError, msg_to_vectors,
                                parse_run_tag, parse_tag, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
@@ -118,10 +118,8 @@ class DelayRelay(GraphMember, Node):
 
     # -- runs ---------------------------------------------------------------
     def _on_event(self, msg):
-        try:
-            event = parse_event(msg)
-        except MessageError as exc:
-            self.reject('run event', str(exc))
+        event = self.read_event(msg)
+        if event is None:
             return
         if event['event'] == 'end' and self.run is not None and event['run'] == self.run['run']:
             self._publish_stats()

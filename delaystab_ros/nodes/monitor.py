@@ -25,7 +25,7 @@ from ..core.record import ConvergenceTracker, DelayStats
 from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import NS, PRIME, MessageError, msg_to_vectors, parse_event, parse_tag
+from ..ros.conversions import NS, PRIME, MessageError, msg_to_vectors, parse_tag
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_EARLY = 10_000
@@ -128,10 +128,8 @@ class Monitor(GraphMember, Node):
 
     # -- run lifecycle ----------------------------------------------------------
     def _on_event(self, msg):
-        try:
-            event = parse_event(msg)
-        except MessageError as exc:
-            self.reject('run event', str(exc))
+        event = self.read_event(msg)
+        if event is None:
             return
         kind, run = event['event'], event['run']
         if kind == 'start':

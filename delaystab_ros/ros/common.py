@@ -13,7 +13,7 @@ from rclpy.executors import ExternalShutdownException
 from std_msgs.msg import String
 
 from . import topics
-from .conversions import event_msg
+from .conversions import MessageError, event_msg, parse_event
 
 LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR, 'STALE': DiagnosticStatus.STALE}
@@ -45,6 +45,14 @@ class GraphMember:
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
+
+    def read_event(self, msg):
+        """The run event in ``msg``, or None (rejected with its reason) if malformed."""
+        try:
+            return parse_event(msg)
+        except MessageError as exc:
+            self.reject('run event', str(exc))
+            return None
 
     def reject(self, kind: str, reason: str):
         """Bad input: log it, count it, say it on /diagnostics; never use it."""
