@@ -283,6 +283,8 @@ class Plant(GraphMember, Node):
         self.control_arrival_sys = None
         self.fresh = False                # arrived since the last tick
         self.primer = None                # wall mode: the loop's answer to the priming state
+        self.ticks_reported_ns = 0
+        self.ticks_reported = (0, 0)
         self.wall_counts = {'missed_ticks': 0, 'late_ticks': 0, 'stale_ticks': 0,
                             'out_of_order_controls': 0} if self.mode == 'wall' else {}
 
@@ -405,6 +407,7 @@ class Plant(GraphMember, Node):
                 # topic is still a lost peer, said once until it answers again.
                 self._report_missing(steady_ns() - (self.control_arrival_ns or self.sent_ns))
                 self._watch_monitor()
+                self._report_ticks()
             return
         if not self.waiting:
             if not self.holding:
@@ -423,6 +426,19 @@ class Plant(GraphMember, Node):
             self.offered_ns = steady_ns()
             self.reoffers += 1
         self._report_missing(silent)
+
+    def _report_ticks(self):
+        """Once a second in wall mode: ticks missed or late since the last report."""
+        now = steady_ns()
+        if now - self.ticks_reported_ns < NS:
+            return
+        self.ticks_reported_ns = now
+        counts = (self.wall_counts['missed_ticks'], self.wall_counts['late_ticks'])
+        missed, late = (c - r for c, r in zip(counts, self.ticks_reported))
+        self.ticks_reported = counts
+        if missed or late:
+            self.diagnose('WARN', f'{missed} tick(s) missed and {late} late in the last second',
+                          missed_ticks=counts[0], late_ticks=counts[1], t=self.t_now())
 
     def _on_diagnostics(self, msg):
         now = steady_ns()
