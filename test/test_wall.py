@@ -149,10 +149,11 @@ def test_a_killed_loop_node_is_reported_within_2s_and_the_run_continues(install,
         graph.kill(victim)
 
         def reported():
-            return [e for e in _events(out) if e['event'] == 'peer_missing']
+            # The plant names the peer it misses, or says a live one has stalled.
+            return [e for e in _events(out) if e['event'] == 'peer_missing'
+                    and (victim in e['peer'] or 'stalled' in e['peer'])]
         graph.wait_for(reported, 'a peer_missing event', timeout=5.0, expect_exit=(victim,))
         assert time.monotonic() - killed < 2.0 + 0.5  # + one poll and a file flush
-        assert victim in reported()[0]['peer'] or 'stalled' in reported()[0]['peer']
         graph.start([victim])
         s = summary_of(graph, out)
     why = json.dumps(s)

@@ -29,6 +29,8 @@ from ..ros.conversions import NS, PRIME, MessageError, msg_to_vectors, parse_tag
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_EARLY = 10_000
+# Diagnostics during a run, 4 Hz: the plant takes their silence for a lost monitor.
+HEARTBEAT_S = 0.25
 
 
 class RunRecord:
@@ -123,7 +125,7 @@ class Monitor(GraphMember, Node):
         self.last_seen_ns = steady_ns()
         self.lost = False
         self.on_finish = None  # in-process runner hook
-        self.wall_timer(0.5, self._watch)
+        self.wall_timer(HEARTBEAT_S, self._watch)
         self.watch_types()
 
     # -- run lifecycle ----------------------------------------------------------
