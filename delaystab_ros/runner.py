@@ -162,7 +162,7 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
         plant.hold_at = pending[0][0] if pending else None
         t0 = time.perf_counter()
         plant.new_run()
-        last_print = 0.0
+        last_print, shown = 0.0, None
         while 'summary' not in done:
             # Spin until a hook fires (or for a progress tick): far cheaper per
             # message than returning to Python after every callback.
@@ -185,13 +185,14 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
                 plant.release()
             now = time.perf_counter()
             if progress and now - last_print > 0.5:
-                last_print = now
+                last_print, shown = now, plant.k
                 _progress(plant.k, plant.n_steps)
             if now - t0 > timeout:
                 raise RunError(f'run did not finish within {timeout} s (at step {plant.k} of '
                                f'{plant.n_steps}); missing: {plant.peers_missing()}')
         if progress:
-            _progress(plant.n_steps, plant.n_steps)
+            if shown != plant.n_steps:  # close the bar at 100 %
+                _progress(plant.n_steps, plant.n_steps)
             sys.stderr.write('\n')
         wall = time.perf_counter() - t0
         summary = done['summary']

@@ -1,11 +1,8 @@
 """Bad input on the wire is rejected with a reason, counted, and leaves the record intact."""
 import contextlib
-import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -19,26 +16,17 @@ from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
 from delaystab_ros.ros import topics
+from graph_helpers import new_context, spin_until
 from delaystab_ros.ros.conversions import seconds_to_ns, vectors_to_msg
 from delaystab_ros.runner import read_trajectory, reserve_domain_id
-
-
-def spin_until(ex, cond, seconds):
-    deadline = time.monotonic() + seconds
-    while not cond():
-        assert time.monotonic() < deadline, 'condition not reached in time'
-        ex.spin_once(timeout_sec=0.05)
 
 
 def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path):
     with contextlib.ExitStack() as stack:
         domain = reserve_domain_id(stack)
-        ctx, other = Context(), Context()
-        rclpy.init(context=ctx, domain_id=domain)
-        stack.callback(rclpy.shutdown, context=ctx)
+        ctx = new_context(stack, domain)
         # A foreign participant: a publisher of another type on the state topic.
-        rclpy.init(context=other, domain_id=domain)
-        stack.callback(rclpy.shutdown, context=other)
+        other = new_context(stack, domain)
         foreign = Node('foreign', context=other)
         foreign_pub = foreign.create_publisher(String, topics.STATE, 10)
         init = [1.0, 0.0, 0.3]

@@ -3,9 +3,7 @@ import contextlib
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -16,26 +14,18 @@ from delaystab_ros.nodes.controller import Controller
 from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
-from delaystab_ros.runner import read_trajectory, reserve_domain_id
+from delaystab_ros.runner import read_trajectory
 from delaystab_ros.ros import topics
+from graph_helpers import new_context, spin_until
 
 
 def _params(d):
     return [Parameter(k, value=v) for k, v in d.items()]
 
 
-def spin_until(ex, cond, seconds):
-    deadline = time.monotonic() + seconds
-    while not cond():
-        assert time.monotonic() < deadline, 'condition not reached in time'
-        ex.spin_once(timeout_sec=0.05)
-
-
 def test_controller_loss_is_reported_and_the_run_continues(tmp_path):
     with contextlib.ExitStack() as stack:
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))
-        stack.callback(rclpy.shutdown, context=ctx)
+        ctx = new_context(stack)
         init = [1.0, 0.0, 0.3]
         plant = Plant(context=ctx, parameter_overrides=_params(
             {'autostart': False, 'initial_state': init, 'duration': 1.0, 'peer_timeout': 0.3}))
@@ -83,9 +73,7 @@ def test_controller_loss_is_reported_and_the_run_continues(tmp_path):
 def test_reset_service_starts_a_new_run_that_every_node_follows(tmp_path):
     from std_srvs.srv import Trigger
     with contextlib.ExitStack() as stack:
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))
-        stack.callback(rclpy.shutdown, context=ctx)
+        ctx = new_context(stack)
         init = [1.0, 0.0, 0.3]
         plant = Plant(context=ctx, parameter_overrides=_params(
             {'autostart': False, 'initial_state': init, 'duration': 0.6}))
