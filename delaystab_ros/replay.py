@@ -30,13 +30,16 @@ def recompute_summary(directory):
     if data.size == 0:
         raise ValueError(f'{directory}: trajectory.csv holds no rows')
     members = int(data[:, 1].max()) + 1
-    times = np.unique(data[:, 0])
-    complete = [t for t in times if np.count_nonzero(data[:, 0] == t) == members]
+    # One sort by (t, member), then whole groups: a row cut by the kill is left
+    # out, not guessed.
+    data = data[np.lexsort((data[:, 1], data[:, 0]))]
+    times, start, count = np.unique(data[:, 0], return_index=True, return_counts=True)
     initial = np.reshape(cfg['initial_state'], (-1, system.dim))[:members]
-    tracker = ConvergenceTracker(system, initial, (0.5 * cfg['duration'], cfg['duration']))
-    for t in complete:  # a row cut by the kill is left out, not guessed
-        rows = data[data[:, 0] == t]
-        tracker.update(float(t), rows[np.argsort(rows[:, 1]), 2:])
+    window = cfg.get('fit_window') or (0.5 * cfg['duration'], cfg['duration'])
+    tracker = ConvergenceTracker(system, initial, window)
+    for t, i, c in zip(times, start, count):
+        if c == members:
+            tracker.update(float(t), data[i:i + c, 2:])
     out = {'run': cfg['run'], 'system': cfg['system'], 'step': cfg['step'],
            'duration_planned': cfg['duration'], 'recorded_members': members,
            'complete': bool(os.path.exists(os.path.join(directory, 'summary.json')))}

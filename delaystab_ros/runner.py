@@ -196,7 +196,7 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
             sys.stderr.write('\n')
         wall = time.perf_counter() - t0
         summary = done['summary']
-        directory = os.path.join(monitor.params['out_dir'], f"run{summary['run']}")
+        directory = summary['record']  # run<id>, or run<id>_part<n> if that folder existed
         return RunResult(summary, directory, wall, plant.n_steps, params)
     finally:
         for n in nodes:

@@ -206,3 +206,29 @@ def test_demo_config_is_a_valid_scenario(tmp_path):
     assert result.summary['states_received'] == 501
     with open(os.path.join(result.directory, 'run.json')) as f:
         assert json.load(f)['initial_state'] == [1.0, 0.0, 0.55]
+
+
+def test_a_second_run_into_the_same_folder_gets_its_own_record(tmp_path):
+    first = run_graph(graph_params(1.0, 0.1, [1.0, 0.0, 0.3], duration=0.2,
+                                   out_dir=str(tmp_path)))
+    second = run_graph(graph_params(1.0, 0.1, [1.0, 0.0, 0.7], duration=0.2,
+                                    out_dir=str(tmp_path)))
+    assert first.directory != second.directory
+    assert second.directory.endswith('run1_part2')
+    t, y = graph_trajectory(second, 1)
+    assert y[0, 0, 2] == 0.7 and graph_trajectory(first, 1)[1][0, 0, 2] == 0.3
+
+
+def test_an_atomic_set_with_one_bad_value_changes_nothing(tmp_path):
+    from delaystab_ros.nodes.delay_relay import DelayRelay
+    import contextlib
+    from graph_helpers import new_context
+    with contextlib.ExitStack() as stack:
+        ctx = new_context(stack)
+        relay = DelayRelay(context=ctx)
+        result = relay.set_parameters_atomically([Parameter('delay', value=0.05),
+                                                  Parameter('alpha', value=float('nan'))])
+        assert not result.successful and 'alpha' in result.reason
+        assert relay.get_parameter('delay').value == 0.1
+        assert relay.changed == []      # no event will claim a change that never happened
+        relay.destroy_node()

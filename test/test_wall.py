@@ -179,7 +179,11 @@ def test_a_killed_plant_is_reported_by_the_monitor_and_its_record_kept(install, 
         # A restarted plant starts a new run with a fresh id; the old record stays.
         graph.start(['plant'])
         graph.wait_for(lambda: (out / 'run2' / 'run.json').exists(), 'run 2', timeout=20.0)
-        assert (out / 'run1' / 'summary.json').exists() or traj.exists()
+        # Run 1's record is closed, not overwritten: the same rows as at the kill, or more
+        # (rows still in flight), and still the consecutive, finite trajectory.
+        t_after, y_after = read_trajectory(str(out / 'run1'))
+        assert len(t_after) >= len(t) and np.array_equal(t_after[:len(t)], t)
+        assert np.array_equal(y_after[:len(t)], y)
 
 
 @contextlib.contextmanager

@@ -167,6 +167,9 @@ class DelayRelay(GraphMember, Node):
         except MessageError as exc:
             self.reject('input', str(exc))
             return
+        if self.run is not None and run < self.run['run']:
+            self.late_inputs = getattr(self, 'late_inputs', 0) + 1
+            return  # a straggler of a finished run must not wipe the current one
         if self.run is None or run != self.run['run']:
             if run not in self.runs:
                 if len(self.pending) >= MAX_PENDING:

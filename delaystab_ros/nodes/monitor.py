@@ -188,7 +188,8 @@ class Monitor(GraphMember, Node):
             # A monitor restarted mid-run keeps what its predecessor wrote.
             part += 1
             directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}_part{part}")
-        self.record = RunRecord(directory, cfg, self.params['record_members'])
+        self.record = RunRecord(directory, dict(cfg, fit_window=list(window)),
+                                self.params['record_members'])
         self.get_logger().info(f"recording run {cfg['run']} to {directory}")
         early, self.early = self.early, deque()
         for run, handler, msg in early:
@@ -215,7 +216,7 @@ class Monitor(GraphMember, Node):
 
     def summary(self, how='running'):
         s = {'run': self.run['run'], 'status': how, 'system': self.run['system'],
-             'step': self.h, 'mode': self.run.get('mode', 'sim')}
+             'step': self.h, 'mode': self.run.get('mode', 'sim'), 'record': self.record.dir}
         s.update(self.tracker.summary())
         s['carried_delay'] = self.delays.summary()
         s['relay_delay'] = sum(self.relay_delays.values())
@@ -328,7 +329,7 @@ class Monitor(GraphMember, Node):
         if self.pending_changes:
             keep = []
             for ev in self.pending_changes:
-                if abs(ev['source_t'] - t_source) < 0.5 * self.h:
+                if abs(ev['source_t'] - t_source_abs) < 0.5 * self.h:
                     self.record.event(dict(ev, t=t_applied, step=int(round(t_applied / self.h))))
                 else:
                     keep.append(ev)
@@ -359,7 +360,9 @@ class Monitor(GraphMember, Node):
                 self.params['peer_timeout']:
             self._finish_if_complete(grace_over=True)
             return
-        if (steady_ns() - self.last_seen_ns) / NS > self.params['peer_timeout'] and not self.lost:
+        if (steady_ns() - self.last_seen_ns) / NS > self.params['peer_timeout']:
+            if self.lost:
+                return  # said once; the state callback says when it is back
             self.lost = True
             self.record.event({'event': 'peer_missing', 'peer': 'plant', 'run': self.run['run'],
                                't': self.tracker.last_t})

@@ -122,6 +122,9 @@ class Plant(GraphMember, Node):
         return self.get_parameter(name).value if self.has_parameter(name) else default
 
     def _on_param(self, name, value):
+        if name == 'duration' and self.running:
+            # A live change moves the end of this run (never before the current step).
+            self.n_steps = max(int(round(value / self.h)), self.k)
         if self.running:
             self.publish_event(event='parameter', run=self.run_id, name=name,
                                value=_jsonable(value), t=self.t_now(), step=self.k)
@@ -447,7 +450,7 @@ class Plant(GraphMember, Node):
                 self.monitor_seen_ns = now
 
     def _watch_monitor(self):
-        """The monitor sends nothing to the plant but its diagnostics (2 Hz during a
+        """The monitor sends nothing to the plant but its diagnostics (4 Hz during a
         run); their silence is how a killed monitor shows within peer_timeout, long
         before DDS drops its endpoints."""
         if not self.params['require_monitor'] or self.monitor_seen_ns is None:

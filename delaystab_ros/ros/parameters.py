@@ -95,9 +95,9 @@ class Spec:
 class ParameterSet:
     """Declares ``specs`` on ``node`` and validates every later change.
 
-    ``on_change(name, value)`` is called for each accepted change, after
-    validation; it may itself refuse by returning a reason (a rule that
-    depends on other parameters, such as ``delay <= max_delay``).
+    ``on_change(name, value)`` is called for each change once the whole set
+    has passed validation (rules across parameters, such as
+    ``delay <= max_delay``, belong in the specs' ``check``).
     """
 
     def __init__(self, node, specs: Sequence[Spec],
@@ -120,14 +120,15 @@ class ParameterSet:
         return self.node.get_parameter(name).value
 
     def _on_set(self, params):
-        for p in params:
-            spec = self.specs.get(p.name)
-            if spec is None:
-                continue  # use_sim_time and friends are rclpy's own
-            reason = spec.validate(p)
-            if reason is None and self._on_change is not None:
-                reason = self._on_change(p.name, p.value)
+        # Every value is checked before any takes effect: a set is atomic, and a
+        # node must not act on half of a set that is then refused.
+        ours = [p for p in params if p.name in self.specs]  # use_sim_time etc. are rclpy's
+        for p in ours:
+            reason = self.specs[p.name].validate(p)
             if reason:
                 self.node.get_logger().warning(f'rejected parameter change: {reason}')
                 return SetParametersResult(successful=False, reason=reason)
+        if self._on_change is not None:
+            for p in ours:
+                self._on_change(p.name, p.value)
         return SetParametersResult(successful=True)
