@@ -20,11 +20,14 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <exec_depend>domain_coordinator</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
+  <!-- bag_recorder also needs the `rosbags` library, which has no rosdep key:
+       `pip install rosbags` (the venv install of requirements.txt has it). -->
   <test_depend>python3-pytest</test_depend>
 
   <export>
