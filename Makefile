@@ -20,6 +20,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	touch $(STAMP)
 
 demo: $(STAMP)
+	rm -rf $(OUT)
 	$(BIN)/delaystab run --params-file config/demo.yaml --out $(OUT)
 
 test: $(STAMP)
