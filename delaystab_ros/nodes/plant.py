@@ -28,6 +28,7 @@ CLOCK_QOS = 10
 CLOCK_MIN_PERIOD_NS = 10_000_000  # /clock at most 100 Hz of wall time
 OBSERVERS = ('monitor', 'bag_recorder')  # nodes that watch the loop without closing it
 AUTOSTART_SETTLE_NS = 300_000_000
+WALL_SETTLE_NS = 2_000_000_000
 PRIME_RETRY_S = 0.05
 RETRY_S = 0.25  # re-offer a state whose answer has not come back after this long
 
@@ -226,7 +227,12 @@ class Plant(GraphMember, Node):
         self.sent_ns = self.offered_ns = steady_ns()
 
     def _publish_state(self):
-        t_ns = self.k * self.h_ns if self.mode == 'sim' else self.t0_ns + self.run_ns
+        # Wall mode stamps ROS (system) time, the clock the relay and the monitor read:
+        # t0 + the steady time integrated would drift from it by the clock's slew.
+        if self.mode == 'sim':
+            t_ns = self.k * self.h_ns
+        else:  # state 0 is the run's t0 exactly, so every reader agrees on t = 0
+            t_ns = self.t0_ns if self.k == 0 else self.get_clock().now().nanoseconds
         now = steady_ns()
         if now - self.clock_sent_ns >= CLOCK_MIN_PERIOD_NS or self.k == 0 or \
                 self.k >= self.n_steps:
@@ -372,7 +378,7 @@ class Plant(GraphMember, Node):
             self.wall_counts['stale_ticks'] += 1
         zero = stale and self.params['stale_control'] == 'zero'
         self.applied_u = np.zeros_like(self.control) if zero else self.control
-        t_sys = self.t0_ns + self.run_ns
+        t_sys = self.get_clock().now().nanoseconds
         if self.fresh:
             self.fresh = False
             self.applied_pub.publish(vectors_to_msg(
@@ -393,8 +399,11 @@ class Plant(GraphMember, Node):
             return
         now = steady_ns()
         if self.autostart_at is None:
-            # Give the run-event history of the peers a moment to arrive.
-            self.autostart_at = now + AUTOSTART_SETTLE_NS
+            # Give the run-event history of the peers a moment to arrive; in wall mode
+            # also let DDS finish matching the other endpoints (parameter services,
+            # logging, events): that burst stalls every process for tens of ms.
+            self.autostart_at = now + (AUTOSTART_SETTLE_NS if self.mode == 'sim'
+                                       else WALL_SETTLE_NS)
         elif now >= self.autostart_at:
             self.pending_autostart = False
             self.new_run()

@@ -1,6 +1,7 @@
 """What every delaystab node shares: run events, diagnostics, wall clock, main()."""
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -121,6 +122,11 @@ def run_node(node_class, args=None):
     code = 0
     try:
         node = node_class()
+        # Everything built so far (modules, rclpy, numpy) lives for the whole run:
+        # keep it out of the collector, whose full passes over it stall a 1 kHz loop
+        # for tens of milliseconds.
+        gc.collect()
+        gc.freeze()
         executor = make_executor(os.environ.get('DELAYSTAB_EXECUTOR', 'events'),
                                  node.context)
         executor.add_node(node)
