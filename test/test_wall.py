@@ -158,7 +158,9 @@ def _events(out: Path, run=1):  # run: the record folder's suffix, 1 or '1_part2
 def test_a_killed_loop_node_is_reported_within_2s_and_the_run_continues(install, tmp_path,
                                                                          victim):
     out = tmp_path / 'out'
-    params = wall_params(tmp_path, out, duration=10.0)
+    # Zero, not hold, while the loop is broken: a control held through the ~2 s a
+    # node takes to restart would push x far off (that is what 'hold' means).
+    params = wall_params(tmp_path, out, duration=10.0, plant={'stale_control': 'zero'})
     with reserved_domain_id() as domain, NodeGraph(install, params, domain, tmp_path) as graph:
         graph.start(LOOP)
         traj = out / 'run1' / 'trajectory.csv'
@@ -172,11 +174,18 @@ def test_a_killed_loop_node_is_reported_within_2s_and_the_run_continues(install,
                     and (victim in e['peer'] or 'stalled' in e['peer'])]
         graph.wait_for(reported, 'a peer_missing event', timeout=5.0, expect_exit=(victim,))
         assert time.monotonic() - killed < 2.0 + 0.5  # + one poll and a file flush
+        t_restart = read_trajectory(str(out / 'run1'))[0][-1]
         graph.start([victim])
         s = summary_of(graph, out)
     why = json.dumps(s)
     assert s['status'] == 'completed', why
-    assert s['converged'], why
+    # The run went on with the new node: fresh controls were applied again after the
+    # restart (a node takes 1-3 s to start here), up to the end of the run.
+    applied = np.loadtxt(out / 'run1' / 'controls.csv', delimiter=',', skiprows=1, ndmin=2)
+    after = applied[applied[:, 0] > t_restart]
+    assert len(after) > 500, (len(after), why)
+    assert after[-1, 0] > s['t_end'] - 0.1, why
+    assert s['final_norm'] < 0.5, why
 
 
 def test_a_killed_plant_is_reported_by_the_monitor_and_its_record_kept(install, tmp_path):

@@ -124,6 +124,16 @@ class DelayRelay(GraphMember, Node):
         if event['event'] == 'end' and self.run is not None and event['run'] == self.run['run']:
             self._publish_stats()
             return
+        if event['event'] == 'wall_start':
+            # The run's t = 0: a relay (re)started mid-run must not take its first
+            # input for t = 0 and serve the pre-history again.
+            t0 = int(event['t0_ns'])
+            if event['run'] in self.runs:
+                self.runs[event['run']]['wall_t0_ns'] = t0
+            if self.run is not None and self.run['run'] == event['run'] and \
+                    self.run['t0_ns'] is None:
+                self.run['t0_ns'] = t0
+            return
         if event['event'] != 'start':
             return
         self.runs[event['run']] = event
@@ -152,7 +162,7 @@ class DelayRelay(GraphMember, Node):
         self.queue = []
         self.stats = {'released': 0, 'dropped': 0, 'prehistory': 0}
         self.rng = np.random.default_rng(self.params['seed'] + int(cfg['run']))
-        self.run['t0_ns'] = None if cfg.get('mode') == 'wall' else 0
+        self.run['t0_ns'] = cfg.get('wall_t0_ns') if cfg.get('mode') == 'wall' else 0
         self.last_stamp = None
         self.publish_event(event='relay', run=cfg['run'], side=self.side, mode=self.mode,
                            delay=self.params['delay'],
