@@ -26,7 +26,8 @@ import numpy as np
 from .core.record import ConvergenceTracker
 from .core.systems import LieSystem
 from .ros import topics
-from .ros.conversions import NS, PRIME, MessageError, msg_to_vectors, parse_event, parse_tag
+from .ros.conversions import (NS, PRIME, MessageError, msg_to_applied, msg_to_vectors,
+                              parse_event, parse_tag)
 
 
 class BagError(ValueError):
@@ -221,24 +222,34 @@ class _Run:
         self.count += 1
 
     def applied_control(self, msg):
-        got = self._vectors(msg, self.system.control_names, 'effort')
-        if got is None or len(msg.position) != 2:
+        try:
+            run, step = parse_tag(msg.header.frame_id)
+            if step == PRIME:
+                return
+            if run != self.run:
+                self.other_runs += 1
+                return
+            times, controls, _ = msg_to_applied(
+                msg, self.system.control_names,
+                int(self.cfg.get('applied_members', self.batch)))
+        except MessageError:
+            self.rejected += 1
             return
-        u, stamp_ns, _ = got
         t0 = (self.t0_ns or 0) / NS
-        t_applied = stamp_ns / NS - t0
-        t_source, t_arrival = float(msg.position[0]) - t0, float(msg.position[1]) - t0
-        if self.record is not None:
-            if self.applied % self.record_every == 0:
-                self.record.control(t_applied, t_source, t_arrival, u)
-            keep = []
-            for ev in self.pending_changes:  # as the monitor: a change's time is its first use
-                if abs(ev['source_t'] - t_source) < 0.5 * self.h:
-                    self.record.event(dict(ev, t=t_applied, step=int(round(t_applied / self.h))))
-                else:
-                    keep.append(ev)
-            self.pending_changes = keep
-        self.applied += 1
+        for (t_applied, t_source, t_arrival), u in zip((times - t0).tolist(), controls):
+            if self.record is not None:
+                if self.applied % self.record_every == 0:
+                    self.record.control(t_applied, t_source, t_arrival, u)
+                keep = []
+                for ev in self.pending_changes:  # as the monitor: a change's time is its first use
+                    # source_t is the controller's stamp: absolute, as t_source + t0
+                    if abs(ev['source_t'] - (t_source + t0)) < 0.5 * self.h:
+                        self.record.event(dict(ev, t=t_applied,
+                                               step=int(round(t_applied / self.h))))
+                    else:
+                        keep.append(ev)
+                self.pending_changes = keep
+            self.applied += 1
 
     def event(self, msg):
         if self.record is None:
@@ -320,13 +331,13 @@ def bag_to_record(path, out_dir, record_members=16, record_every=1) -> dict:
     """Write the bag's run as a monitor record folder (``run.json``, ``trajectory.csv``,
     ``controls.csv``, ``switches.csv``, ``events.jsonl``, and ``summary.json`` with the
     rebuilt summary); return that summary."""
-    import json
+    from . import jsonfile
     run, custom = _rebuild(path, record_dir=out_dir, record_members=record_members,
                            record_every=record_every)
     summary = run.summary(custom)
     from .cli import _clean
     with open(os.path.join(out_dir, 'summary.json'), 'w') as f:
-        json.dump(_clean(summary), f, indent=1, allow_nan=False)
+        jsonfile.dump(_clean(summary), f)
     return summary
 
 

@@ -17,6 +17,8 @@ import sys
 
 import numpy as np
 
+from . import jsonfile
+
 
 def _clean(value):
     """JSON-safe: numpy to Python, inf/nan to None (strict JSON has neither)."""
@@ -127,7 +129,7 @@ def cmd_run(args):
             history=params['delay_relay'].get('history', 'iota+'),
             order=params['controller'].get('order', 'consistent'))
     with open(os.path.join(args.out, 'summary.json'), 'w') as f:
-        json.dump(_clean(summary), f, indent=1, allow_nan=False)
+        jsonfile.dump(_clean(summary), f)
     if args.json:
         _emit(summary, True)
     else:

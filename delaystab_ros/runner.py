@@ -27,7 +27,7 @@ from .nodes.delay_relay import DelayRelay
 from .nodes.monitor import Monitor
 from .nodes.plant import Plant
 from .ros import topics
-from .ros.common import EXECUTORS, make_executor  # noqa: F401 (re-exported)
+from .ros.common import EXECUTORS, keep_large_buffers, make_executor  # noqa: F401
 
 PLACEMENTS = ('sensor', 'actuator', 'split')
 
@@ -105,6 +105,7 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
         params[name].setdefault('use_sim_time', not wall)
         if name in ('plant', 'delay_relay'):
             params[name].setdefault('mode', 'wall' if wall else 'sim')
+    keep_large_buffers()  # an ensemble's messages are large: see ros.common
     stack = contextlib.ExitStack()
     ctx = Context()
     rclpy.init(context=ctx,
@@ -130,6 +131,8 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
                                                         delay=delay - d1, history_delay=delay)))
             plant_args += ['-r', f'{topics.CONTROL}:={topics.DELAYED_CONTROL}']
         plant_p = dict(params['plant'], autostart=False)
+        # The plant repeats the applied controls the monitor is asked to write.
+        plant_p.setdefault('applied_members', int(params['monitor'].get('record_members', 16)))
         monitor = Monitor(context=ctx, parameter_overrides=_overrides(params['monitor']))
         nodes.append(monitor)
         for name, p in relays:

@@ -17,7 +17,7 @@ from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
 from delaystab_ros.ros import topics
 from graph_helpers import new_context, spin_until
-from delaystab_ros.ros.conversions import seconds_to_ns, vectors_to_msg
+from delaystab_ros.ros.conversions import applied_to_msg, seconds_to_ns, vectors_to_msg
 from delaystab_ros.runner import read_trajectory, reserve_domain_id
 
 
@@ -39,6 +39,7 @@ def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path
         nodes = [plant, relay, Controller(context=ctx), monitor]
         injector = Node('injector', context=ctx)
         bad_pub = injector.create_publisher(JointState, topics.STATE, topics.DATA_QOS)
+        bad_applied_pub = injector.create_publisher(JointState, topics.APPLIED, topics.DATA_QOS)
         diags = []
         injector.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
                                      lambda m: diags.extend(m.status), topics.DIAGNOSTICS_QOS)
@@ -53,17 +54,27 @@ def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path
         back = vectors_to_msg(np.array([[1.0, 0.0, 0.1]]), names, seconds_to_ns(0.05), 1)
         for msg in (nan, short, back):
             bad_pub.publish(msg)
+        # Applied records: times that are not whole records, and a NaN control.
+        torn = vectors_to_msg(np.zeros((1, 2)), ['u', 'v'], seconds_to_ns(0.5), 1,
+                              field='effort', extra_position=[0.5, 0.4, 0.5, 0.6])
+        nan_u = applied_to_msg([0.5, 0.4, 0.5], np.array([[[np.nan, 0.0]]]), ['u', 'v'], 1)
+        for msg in (torn, nan_u):
+            bad_applied_pub.publish(msg)
         foreign_pub.publish(String(data='not a state'))
         spin_until(ex, lambda: 1 in monitor.summaries, 60)
         summary = monitor.summaries[1]
         assert summary['status'] == 'completed'
         assert summary['rejected'].get('state', 0) == 3
+        assert summary['rejected'].get('applied control', 0) == 2
+        assert summary['controls_applied'] == 1000   # every real record, none of the bad
         assert relay.rejected.get('input', 0) == 3
         spin_until(ex, lambda: relay.rejected.get('foreign publisher', 0) >= 1, 5)
         texts = [d.message for d in diags]
         assert any('NaN' in t for t in texts)
         assert any('not a positive multiple' in t or 'do not match' in t for t in texts)
         assert any('backwards' in t or 'not after' in t for t in texts)
+        assert any('[t_applied, t_source, t_arrival] per record, got 4 values' in t
+                   for t in texts)
         assert any('std_msgs/msg/String' in t and topics.STATE in t for t in texts)
         # Nothing bad reached the record: it is still the sampled-data twin.
         t, y = read_trajectory(str(tmp_path / 'run1'))

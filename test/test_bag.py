@@ -136,8 +136,18 @@ def test_independent_reader_sees_the_csv_record_exactly(recorded):
     t_csv, y_csv = read_trajectory(result.directory)
     assert np.array_equal(np.asarray(t_bag), t_csv)     # exactly, not to a tolerance
     assert np.array_equal(np.asarray(y_bag), y_csv)
-    # One control per step; /clock was recorded.
-    assert counts[topics.APPLIED] == STEPS == result.summary['controls_applied']
+    # One applied-control record per step, sent applied_every (50) to a message,
+    # each [t_applied, t_source, t_arrival] at consecutive steps; /clock was recorded.
+    applied = [deserialize_message(m[5], JointState) for m in messages
+               if m[0] == topics.APPLIED]
+    assert counts[topics.APPLIED] == -(-STEPS // 50)
+    records = np.concatenate([np.reshape(msg.position, (-1, 3)) for msg in applied])
+    assert len(records) == STEPS == result.summary['controls_applied']
+    k = np.arange(STEPS)
+    assert np.array_equal(records[:, 0], k * 1_000_000 / NS)          # applied at t_k,
+    assert np.array_equal(records[:, 2], records[:, 0])                # arriving then (sim),
+    assert np.array_equal(records[:, 1], (k - 100) * 1_000_000 / NS)  # from t_k - tau
+    assert all(len(msg.effort) == 2 * len(msg.position) // 3 for msg in applied)  # 1 member
     assert counts[topics.CONTROL] == STEPS
     assert counts['/clock'] >= 1
     clocks = [time_to_ns(deserialize_message(m[5], Clock).clock) for m in messages

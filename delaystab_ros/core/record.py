@@ -9,6 +9,8 @@ import numpy as np
 from .systems import LieSystem
 
 RESERVOIR = 100_000
+# log||state|| is floored where ||state||^2 would underflow (||state|| < 1.5e-154).
+_SQ_FLOOR = np.finfo(float).tiny
 
 
 class ConvergenceTracker:
@@ -32,31 +34,69 @@ class ConvergenceTracker:
         self.batch = self.initial.shape[0]
         self.window = tuple(fit_window)
         self.x_tol, self.y_factor = x_tol, y_factor
-        self.sums = np.zeros((5, self.batch))  # n, t, t^2, y, t y
+        # Least-squares sums of y = log||state|| against t. Every member is sampled
+        # at the same times, so n, sum t and sum t^2 are scalars.
+        self._n = self._st = self._stt = 0.0
+        self._sy = np.zeros(self.batch)
+        self._sty = np.zeros(self.batch)
         self.prev_signs = None
         self.switch_count = np.zeros(self.batch, dtype=np.int64)
         self.last_state = self.initial.copy()
         self.last_t = 0.0
-        self.max_norm = system.norm(self.initial)
+        # Scratch for the per-sample arithmetic: the monitor runs it on the whole
+        # batch at every step, so it allocates nothing.
+        self._products = np.empty_like(self.initial)
+        self._sq = np.empty(self.batch)
+        self._y = np.empty(self.batch)
+        self._max_sq = self._squared_norms(self.initial).copy()
         self.samples = 0
+
+    def _squared_norms(self, states):
+        """||state||^2 per member, into scratch.
+
+        Squares summed column by column: ~10x faster than np.linalg.norm over
+        (batch, dim) for the small dims of the paper's systems, and no BLAS call
+        (a threaded BLAS would spin on the core the other nodes need).
+        """
+        p = self._products
+        if states.shape != p.shape or p.shape[-1] > 8:
+            return np.einsum('...i,...i->...', states, states)
+        np.multiply(states, states, out=p)
+        sq = self._sq
+        np.copyto(sq, p[:, 0])
+        for j in range(1, p.shape[1]):
+            np.add(sq, p[:, j], out=sq)
+        return sq
+
+    @property
+    def max_norm(self):
+        """Largest ||state|| of each member seen so far."""
+        return np.sqrt(self._max_sq)
 
     def update(self, t, states):
         """Add the states at time ``t``; return (member, entry, new sign) of switches."""
-        norms = self.system.norm(states)
-        self.max_norm = np.maximum(self.max_norm, norms)
+        states = np.asarray(states, dtype=float)
+        sq = self._squared_norms(states)
+        np.maximum(self._max_sq, sq, out=self._max_sq)
         lo, hi = self.window
         if lo <= t <= hi:
-            y = np.log(np.maximum(norms, 1e-300))
-            sums = self.sums
-            sums[0] += 1.0
-            sums[1] += t
-            sums[2] += t * t
-            sums[3] += y
-            sums[4] += t * y
+            y = np.maximum(sq, _SQ_FLOOR, out=self._y)
+            np.log(y, out=y)
+            y *= 0.5
+            self._n += 1.0
+            self._st += t
+            self._stt += t * t
+            self._sy += y
+            y *= t
+            self._sty += y
         signs = np.sign(self.system.y_part(states))
         switches = ()
         if self.prev_signs is not None:
-            changed = (signs != self.prev_signs) & (self.prev_signs != 0)
+            changed = signs != self.prev_signs
+            # Most steps switch nothing: the test for a zero before is only paid
+            # when something changed.
+            if changed.any():
+                changed &= self.prev_signs != 0
             if changed.any():
                 m, e = np.nonzero(changed)
                 self.switch_count += changed.sum(axis=1)
@@ -67,11 +107,11 @@ class ConvergenceTracker:
         return switches
 
     def rates(self):
-        n, st, stt, sy, sty = self.sums
+        n, st, stt = self._n, self._st, self._stt
         denom = n * stt - st * st
-        with np.errstate(invalid='ignore', divide='ignore'):
-            slope = np.where((n >= 2) & (denom > 0), (n * sty - st * sy) / denom, np.nan)
-        return -slope
+        if n < 2 or not denom > 0:
+            return np.full(self.batch, np.nan)
+        return -(n * self._sty - st * self._sy) / denom
 
     def converged(self):
         x = np.linalg.norm(self.system.x_part(self.last_state), axis=-1)

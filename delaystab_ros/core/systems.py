@@ -36,11 +36,21 @@ class LieSystem:
 
     n: int
     _iu: tuple = field(init=False, repr=False, compare=False)
+    _names: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if not isinstance(self.n, (int, np.integer)) or self.n < 2:
             raise ValueError(f'n must be an integer >= 2, got {self.n!r}')
         object.__setattr__(self, '_iu', tuple(np.triu_indices(int(self.n), k=1)))
+        # Built once: the nodes name every message they send and check every one
+        # they take.
+        if self.n == 2:
+            names = (('x', 'y', 'z'), ('u', 'v'))
+        else:
+            xs = tuple(f'x{i + 1}' for i in range(self.n))
+            ys = tuple(f'Y{i + 1}{j + 1}' for i, j in zip(*self._iu))
+            names = (xs + ys, tuple(f'u{i + 1}' for i in range(self.n)))
+        object.__setattr__(self, '_names', names)
 
     @property
     def n_y(self) -> int:
@@ -59,15 +69,11 @@ class LieSystem:
     @property
     def component_names(self) -> list[str]:
         """Names of the flat state components (the paper's for n = 2)."""
-        if self.n == 2:
-            return ['x', 'y', 'z']
-        xs = [f'x{i + 1}' for i in range(self.n)]
-        ys = [f'Y{i + 1}{j + 1}' for i, j in zip(*self._iu)]
-        return xs + ys
+        return list(self._names[0])
 
     @property
     def control_names(self) -> list[str]:
-        return ['u', 'v'] if self.n == 2 else [f'u{i + 1}' for i in range(self.n)]
+        return list(self._names[1])
 
     @property
     def upper_indices(self) -> tuple[np.ndarray, np.ndarray]:

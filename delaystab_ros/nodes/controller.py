@@ -17,7 +17,8 @@ from ..core.feedback import ORDERS, feedback
 from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node
-from ..ros.conversions import NS, MessageError, infer_dimension, msg_to_vectors, vectors_to_msg
+from ..ros.conversions import (NS, MessageError, infer_dimension, msg_to_vectors, outgoing,
+                               vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 
@@ -39,6 +40,7 @@ class Controller(GraphMember, Node):
         self.sub = self.create_subscription(JointState, topics.DELAYED_STATE,
                                             self._on_state, topics.DATA_QOS)
         self.pub = self.create_publisher(JointState, topics.CONTROL, topics.DATA_QOS)
+        self.control_msg = outgoing()
         self.watch_types()
         self.systems = {}
         self.changed = []        # parameter changes waiting for their first use
@@ -69,7 +71,8 @@ class Controller(GraphMember, Node):
             self.reject('state', str(exc))
             return
         u = feedback(system, states, alpha, self.params['order'])
-        out = vectors_to_msg(u, system.control_names, stamp_ns, run, field='effort')
+        out = vectors_to_msg(u, system.control_names, stamp_ns, run, field='effort',
+                             out=self.control_msg)
         out.header.frame_id = msg.header.frame_id  # the run tag (and lockstep step) it answers
         self.pub.publish(out)
         self.computed += 1

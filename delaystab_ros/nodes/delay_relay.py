@@ -32,7 +32,7 @@ from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
 from ..ros.conversions import (NS, PRIME, MessageError, msg_to_vectors,
-                               parse_run_tag, parse_tag, vectors_to_msg)
+                               outgoing, parse_run_tag, parse_tag, retag, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_PENDING = 64
@@ -90,6 +90,7 @@ class DelayRelay(GraphMember, Node):
         in_topic, out_topic = ((topics.STATE, topics.DELAYED_STATE) if self.side == 'sensor'
                                else (topics.CONTROL, topics.DELAYED_CONTROL))
         self.pub = self.create_publisher(JointState, out_topic, topics.DATA_QOS)
+        self.out_msg = outgoing()
         self.sub = self.create_subscription(JointState, in_topic, self._on_input,
                                             topics.DATA_QOS)
         self.events_sub = self.create_subscription(String, topics.RUN_EVENT, self._on_event,
@@ -191,10 +192,10 @@ class DelayRelay(GraphMember, Node):
         cfg = self.run
         system = cfg['system']
         names = system.component_names if self.side == 'sensor' else system.control_names
-        try:
-            values, stamp_ns, _ = msg_to_vectors(msg, names,
-                                                 'position' if self.side == 'sensor' else 'effort',
-                                                 batch=cfg['batch'])
+        try:  # checked here, then passed on as it came (retag): no copy of the values
+            _, stamp_ns, _ = msg_to_vectors(msg, names,
+                                            'position' if self.side == 'sensor' else 'effort',
+                                            batch=cfg['batch'])
         except MessageError as exc:
             self.reject('input', str(exc))
             return
@@ -202,7 +203,7 @@ class DelayRelay(GraphMember, Node):
             if parse_tag(msg.header.frame_id)[1] == PRIME:
                 self._answer_primer(stamp_ns)
             else:
-                self._wall_input(values, stamp_ns)
+                self._wall_input(msg, stamp_ns)
             return
         k = parse_tag(msg.header.frame_id)[1]
         if k is None:
@@ -220,7 +221,7 @@ class DelayRelay(GraphMember, Node):
                 what = 'went backwards' if k < self.last[0] else 'skipped steps'
                 self.reject('input', f'stamp {what}: step {k} after step {self.last[0]}')
                 return
-        self.buffer.append((k, values, stamp_ns))
+        self.buffer.append((k, msg))
         out = self._release(k)
         if out is None:
             return
@@ -233,7 +234,7 @@ class DelayRelay(GraphMember, Node):
         self.changed.clear()
 
     # -- wall mode --------------------------------------------------------------
-    def _wall_input(self, values, stamp_ns):
+    def _wall_input(self, msg, stamp_ns):
         cfg = self.run
         if self.last_stamp is not None and stamp_ns <= self.last_stamp:
             self.reject('input', f'stamp went backwards: {stamp_ns / NS:.9f} s after '
@@ -256,8 +257,7 @@ class DelayRelay(GraphMember, Node):
             self.stats['prehistory'] += 1
             self._enqueue(vectors_to_msg(pre, names, cfg['t0_ns'] + int(round(pre_t * NS)),
                                          cfg['run'], field=field), stamp_ns)
-        self._enqueue(vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field),
-                      stamp_ns + int(round(delay * NS)))
+        self._enqueue(retag(msg, cfg['run'], field), stamp_ns + int(round(delay * NS)))
         self._release_due()
 
     def _answer_primer(self, stamp_ns):
@@ -315,13 +315,16 @@ class DelayRelay(GraphMember, Node):
         j = k - cfg['d']
         oldest = self.buffer[0][0]
         if j >= oldest:
-            _, values, stamp_ns = self.buffer[j - oldest]
-        elif j >= 0:
+            # One outgoing message for every step: self.last is re-sent only
+            # before the next release.
+            return retag(self.buffer[j - oldest][1], cfg['run'], self._names()[1], step=k,
+                         out=self.out_msg)
+        if j >= 0:
             # Only after a restart mid-run: the samples the delay needs are gone.
             self.diagnose('ERROR', f'no sample for step {j} (relay started mid-run at step {k}); '
                                    'reset the plant for a new run', run=cfg['run'])
             return None
-        elif self.side == 'sensor':
+        if self.side == 'sensor':
             values, stamp_ns = cfg['phi'](j * cfg['h']), j * h_ns
         else:
             # The controller's answer to the pre-history, computed here because
@@ -330,8 +333,7 @@ class DelayRelay(GraphMember, Node):
             values = feedback(system, cfg['phi'](source * cfg['h']), self.params['alpha'],
                               self.params['order'])
             stamp_ns = source * h_ns
-        names, field = ((system.component_names, 'position') if self.side == 'sensor'
-                        else (system.control_names, 'effort'))
+        names, field = self._names()
         return vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field, step=k)
 
 

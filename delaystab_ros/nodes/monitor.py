@@ -21,11 +21,12 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from .. import jsonfile
 from ..core.record import ConvergenceTracker, DelayStats
 from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import NS, PRIME, MessageError, msg_to_vectors, parse_tag
+from ..ros.conversions import NS, PRIME, MessageError, msg_to_applied, msg_to_vectors, parse_tag
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_EARLY = 10_000
@@ -42,7 +43,7 @@ class RunRecord:
         self.system = LieSystem(int(cfg['n']))
         self.members = min(int(record_members), int(cfg['batch']))
         with open(os.path.join(directory, 'run.json'), 'w') as f:
-            json.dump(cfg, f, indent=1)
+            jsonfile.dump(cfg, f)
         comps = self.system.component_names
         self.traj = self._open('trajectory.csv', 't,member,' + ','.join(comps))
         self.ctrl = self._open('controls.csv', 't_applied,t_source,carried_delay,t_arrival,member,'
@@ -67,11 +68,17 @@ class RunRecord:
         self._rows(self.traj, [repr(t)], states[:self.members])
 
     def control(self, t_applied, t_source, t_arrival, u):
+        # u holds the plant's applied_members, which may be fewer than self.members.
         self._rows(self.ctrl, [repr(t_applied), repr(t_source), repr(t_applied - t_source),
                                repr(t_arrival)], u[:self.members])
 
     def switches(self, t, m, e, s):
-        self.sw.write(''.join(f'{t!r},{mi},{ei},{int(si)}\n' for mi, ei, si in zip(m, e, s)))
+        # Plain ints, not numpy scalars: an ensemble switching together writes
+        # thousands of rows at once, and formatting numpy scalars is ~4x slower.
+        prefix = f'{t!r},'
+        self.sw.write(''.join([f'{prefix}{mi},{ei},{si}\n' for mi, ei, si in
+                               zip(np.asarray(m).tolist(), np.asarray(e).tolist(),
+                                   np.asarray(s).astype(np.int64).tolist())]))
         self.sw.flush()
 
     def event(self, event):
@@ -82,7 +89,7 @@ class RunRecord:
         if summary is not None:
             tmp = os.path.join(self.dir, 'summary.json.tmp')
             with open(tmp, 'w') as f:
-                json.dump(summary, f, indent=1, allow_nan=False)
+                jsonfile.dump(summary, f)
             os.replace(tmp, os.path.join(self.dir, 'summary.json'))  # never a half-written file
         for f in (self.traj, self.ctrl, self.sw, self.events):
             f.close()
@@ -180,6 +187,8 @@ class Monitor(GraphMember, Node):
         self.wall = cfg.get('mode') == 'wall'
         self.t0_ns = None if self.wall else 0
         self.rejected = {}
+        # Records from before applied_members existed carry the whole batch.
+        self.applied_members = int(cfg.get('applied_members', cfg['batch']))
         self.last_seen_ns = steady_ns()
         self.lost = False
         directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}")
@@ -191,6 +200,11 @@ class Monitor(GraphMember, Node):
         self.record = RunRecord(directory, dict(cfg, fit_window=list(window)),
                                 self.params['record_members'])
         self.get_logger().info(f"recording run {cfg['run']} to {directory}")
+        if self.record.members > self.applied_members:
+            self.get_logger().warning(
+                f'controls.csv holds the controls of {self.applied_members} member(s): the '
+                f"plant's applied_members = {self.applied_members} is below record_members = "
+                f'{self.record.members} (trajectory.csv has all {self.record.members})')
         early, self.early = self.early, deque()
         for run, handler, msg in early:
             if run == cfg['run']:
@@ -309,31 +323,30 @@ class Monitor(GraphMember, Node):
         if not self._check_run(msg, self._on_applied):
             return
         try:
-            u, stamp_ns, _ = msg_to_vectors(msg, self.tracker.system.control_names, 'effort',
-                                            batch=self.tracker.batch)
-            if len(msg.position) != 2:
-                raise MessageError('applied control needs position = [t_source, t_arrival]')
+            times, controls, _ = msg_to_applied(msg, self.tracker.system.control_names,
+                                                self.applied_members)
         except MessageError as exc:
             self.reject('applied control', str(exc))
             return
         t0 = (self.t0_ns or 0) / NS
-        t_applied_abs = stamp_ns / NS
-        t_source_abs, t_arrival_abs = float(msg.position[0]), float(msg.position[1])
-        self.delays.add(t_applied_abs - t_source_abs)
-        self.transport.add(t_arrival_abs - t_source_abs - sum(self.relay_delays.values()))
-        t_applied, t_source, t_arrival = (t_applied_abs - t0, t_source_abs - t0,
-                                          t_arrival_abs - t0)
-        if self.count_applied % self.params['record_every'] == 0:
-            self.record.control(t_applied, t_source, t_arrival, u)
-        self.count_applied += 1
-        if self.pending_changes:
-            keep = []
-            for ev in self.pending_changes:
-                if abs(ev['source_t'] - t_source_abs) < 0.5 * self.h:
-                    self.record.event(dict(ev, t=t_applied, step=int(round(t_applied / self.h))))
-                else:
-                    keep.append(ev)
-            self.pending_changes = keep
+        relay_delay = sum(self.relay_delays.values())
+        every = self.params['record_every']
+        for (t_applied_abs, t_source_abs, t_arrival_abs), u in zip(times.tolist(), controls):
+            self.delays.add(t_applied_abs - t_source_abs)
+            self.transport.add(t_arrival_abs - t_source_abs - relay_delay)
+            t_applied = t_applied_abs - t0
+            if self.count_applied % every == 0:
+                self.record.control(t_applied, t_source_abs - t0, t_arrival_abs - t0, u)
+            self.count_applied += 1
+            if self.pending_changes:
+                keep = []
+                for ev in self.pending_changes:
+                    if abs(ev['source_t'] - t_source_abs) < 0.5 * self.h:
+                        self.record.event(dict(ev, t=t_applied,
+                                               step=int(round(t_applied / self.h))))
+                    else:
+                        keep.append(ev)
+                self.pending_changes = keep
         self._finish_if_complete()
 
     def _finish_if_complete(self, grace_over=False):

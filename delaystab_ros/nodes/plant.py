@@ -20,8 +20,9 @@ from std_srvs.srv import Trigger
 from ..core.systems import system_from_name
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import (NS, PRIME, MessageError, clock_msg, msg_to_vectors,
-                               parse_event, parse_tag, vectors_to_msg)
+from ..ros.conversions import (NS, PRIME, MessageError, applied_to_msg, clock_msg,
+                               msg_to_vectors, outgoing, parse_event, parse_tag,
+                               vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 CLOCK_QOS = 10
@@ -64,6 +65,14 @@ class Plant(GraphMember, Node):
             Spec('stale_control', 'string', 'hold',
                  'wall mode, when no fresh control has arrived: hold the last one, or zero',
                  choices=('hold', 'zero')),
+            Spec('applied_members', 'integer', 16,
+                 'members whose control /delaystab/applied repeats (the monitor writes at most '
+                 'these to controls.csv; /delaystab/control carries all); used from the next run',
+                 range=(1, 1_000_000)),
+            Spec('applied_every', 'integer', 50,
+                 'sim mode: applied-control records sent together on /delaystab/applied '
+                 '(1: a message per step; the rest of a run, a hold or a reset flushes them); '
+                 'wall mode sends each at once', range=(1, 100_000)),
             Spec('stale_after', 'double', 0.01,
                  'wall mode: a control older than this (since its arrival) is stale [s]',
                  range=(0.0, 3600.0)),
@@ -73,6 +82,7 @@ class Plant(GraphMember, Node):
         self.h = float(self.params['step'])
         self.h_ns = int(round(self.h * NS))
         self.state_pub = self.create_publisher(JointState, topics.STATE, topics.DATA_QOS)
+        self.state_msg = outgoing()
         self.applied_pub = self.create_publisher(JointState, topics.APPLIED, topics.DATA_QOS)
         self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self.control_sub = self.create_subscription(JointState, topics.CONTROL,
@@ -95,6 +105,11 @@ class Plant(GraphMember, Node):
         self.offered_ns = 0
         self.clock_sent_ns = 0
         self.on_hold = self.on_finish = None  # in-process runner hooks
+        # Sim mode: applied-control records waiting to go out together (one message
+        # per step would be a fifth message per step for bookkeeping only).
+        self.applied_times, self.applied_controls = [], []
+        self.applied_members = 1
+        self.applied_step = None
         self.watchdog = self.wall_timer(0.02, self._watchdog)
         self.t0_ns = 0
         if self.mode == 'wall':
@@ -136,9 +151,13 @@ class Plant(GraphMember, Node):
         """Reset to the initial state at t = 0; the run starts once the peers are matched."""
         init = np.asarray(self.params['initial_state'], dtype=float).reshape(-1, self.system.dim)
         self.system.check_state(init)
+        self.flush_applied()  # a reset mid-run: the old run's records first
         self.run_id = max(self.run_id, self.seen_run) + 1
         self.initial = init
         self.state = init.copy()
+        # The record of what was applied repeats a few members' controls: the whole
+        # batch again would double the control traffic of a large ensemble.
+        self.applied_members = min(int(self.params['applied_members']), init.shape[0])
         self.k = 0
         self.n_steps = int(round(self.params['duration'] / self.h))
         self.waiting = False
@@ -151,6 +170,7 @@ class Plant(GraphMember, Node):
                            n=self.system.n, dim=self.system.dim, batch=int(init.shape[0]),
                            step=self.h, step_ns=self.h_ns, duration=self.n_steps * self.h,
                            steps=self.n_steps, mode=self.params['mode'],
+                           applied_members=self.applied_members,
                            names=self.system.component_names,
                            initial_state=init.ravel().tolist())
         self._advance()
@@ -193,7 +213,17 @@ class Plant(GraphMember, Node):
             missing.append(f'the monitor subscribed to {topics.APPLIED}')
         return missing
 
+    def flush_applied(self):
+        """Send the applied-control records not sent yet (sim mode), in one message."""
+        if not self.applied_times:
+            return
+        self.applied_pub.publish(applied_to_msg(
+            self.applied_times, np.stack(self.applied_controls), self.system.control_names,
+            self.run_id, step=self.applied_step))
+        self.applied_times, self.applied_controls = [], []
+
     def _end_run(self, **extra):
+        self.flush_applied()
         self.running, self.finished = False, True
         if self.on_finish is not None:
             self.on_finish(self.run_id)
@@ -215,6 +245,7 @@ class Plant(GraphMember, Node):
             self._end_run()
             return
         if self.hold_at is not None and self.k >= self.hold_at:
+            self.flush_applied()
             self.holding = True
             if self.on_hold is not None:
                 self.on_hold(self.k)
@@ -242,7 +273,8 @@ class Plant(GraphMember, Node):
             self.clock_sent_ns = now
         self.state_pub.publish(vectors_to_msg(self.state, self.system.component_names,
                                               t_ns, self.run_id,
-                                              step=self.k if self.mode == 'sim' else None))
+                                              step=self.k if self.mode == 'sim' else None,
+                                              out=self.state_msg))
 
     def release(self):
         """Runner hook: continue after a hold."""
@@ -269,9 +301,12 @@ class Plant(GraphMember, Node):
             self.reject('control', f'source stamp {source_ns / NS:.9f} s is after the '
                                    f'application time {t_ns / NS:.9f} s')
             return
-        self.applied_pub.publish(vectors_to_msg(
-            u, self.system.control_names, t_ns, self.run_id, field='effort',
-            extra_position=[source_ns / NS, t_ns / NS], step=self.k))
+        # In sim mode a control arrives at the time it is applied.
+        self.applied_times.append((t_ns / NS, source_ns / NS, t_ns / NS))
+        self.applied_controls.append(u[:self.applied_members].copy())
+        self.applied_step = self.k
+        if len(self.applied_times) >= self.params['applied_every']:
+            self.flush_applied()
         self.state = self.system.step_held(self.state, u, self.h)
         self.k += 1
         self.waiting = False
@@ -381,9 +416,10 @@ class Plant(GraphMember, Node):
         t_sys = self.get_clock().now().nanoseconds
         if self.fresh:
             self.fresh = False
-            self.applied_pub.publish(vectors_to_msg(
-                self.control, self.system.control_names, t_sys, self.run_id, field='effort',
-                extra_position=[self.control_source_ns / NS, self.control_arrival_sys / NS]))
+            self.applied_pub.publish(applied_to_msg(
+                [t_sys / NS, self.control_source_ns / NS, self.control_arrival_sys / NS],
+                self.control[None, :self.applied_members], self.system.control_names,
+                self.run_id))
         self._publish_state()
 
     def _on_event(self, msg):

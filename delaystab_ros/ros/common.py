@@ -26,6 +26,33 @@ def steady_ns() -> int:
     return time.monotonic_ns()
 
 
+# glibc gives a large freed buffer back to the kernel (an mmap above its mmap
+# threshold, or the heap top above its trim threshold), so the next one of the
+# same size page-faults its way in again: a 240 kB message of a 10,000-member
+# ensemble, built or deserialized at every step, then costs ~6x its copy.
+# Raised thresholds keep such buffers on the heap, reused from step to step.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+LARGE_BUFFER_BYTES = 64 << 20
+
+
+def keep_large_buffers() -> bool:
+    """Raise glibc's mmap and trim thresholds for this process; False where not glibc.
+
+    Memory stays bounded: freed buffers are reused, only the kernel no longer
+    reclaims up to ``2 * LARGE_BUFFER_BYTES`` of free heap at once.
+    """
+    import ctypes
+    import platform
+    if platform.system() != 'Linux' or platform.libc_ver()[0] != 'glibc':
+        return False
+    try:
+        libc = ctypes.CDLL(None)
+        return bool(libc.mallopt(_M_MMAP_THRESHOLD, LARGE_BUFFER_BYTES) and
+                    libc.mallopt(_M_TRIM_THRESHOLD, 2 * LARGE_BUFFER_BYTES))
+    except (OSError, AttributeError):
+        return False
+
+
 class GraphMember:
     """Mixin for the four nodes: events on /delaystab/run_event, diagnostics, counters."""
 
@@ -127,6 +154,7 @@ def run_node(node_class, args=None):
         # for tens of milliseconds.
         gc.collect()
         gc.freeze()
+        keep_large_buffers()
         executor = make_executor(os.environ.get('DELAYSTAB_EXECUTOR', 'events'),
                                  node.context)
         executor.add_node(node)

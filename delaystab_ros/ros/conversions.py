@@ -15,10 +15,15 @@ Layout (documented in the README, "Topics and messages"):
 * A control travels the same way with the control names (``u, v``) and the
   values in ``effort``: the actuator command.  Its stamp is the stamp of the
   state it was computed from.
-* The plant's record of an applied control (``/delaystab/applied``) stamps
-  the application time; ``position`` is ``[source stamp, arrival time]`` in
-  seconds, so the monitor measures the delay each control carried without
-  pairing messages across topics.
+* The plant's record of the applied controls (``/delaystab/applied``) holds
+  one or more records: ``position`` is ``[t_applied, t_source, t_arrival]``
+  in seconds per record (application time, the stamp of the state the
+  control was computed from, its arrival at the plant), ``effort`` the
+  controls of the first ``applied_members`` members per record, and the
+  stamp is the last record's application time.  The monitor measures the
+  delay each control carried without pairing messages across topics.  (A
+  record written before records were batched has ``position = [t_source,
+  t_arrival]`` and the application time in its stamp; it is still read.)
 
 Stamps may be negative (the pre-history lives on [-tau, 0]); they are carried
 as integer nanoseconds to keep the sim-mode arithmetic exact.
@@ -86,23 +91,61 @@ def parse_run_tag(frame_id: str) -> int:
 
 
 def vectors_to_msg(values, names, stamp_ns: int, run_id: int, field: str = 'position',
-                   extra_position=None, step: int | None = None) -> JointState:
-    """A (batch, k) array to a JointState with the values in ``field``."""
-    msg = JointState()
-    msg.header.stamp = ns_to_time(stamp_ns)
+                   extra_position=None, step: int | None = None, out=None) -> JointState:
+    """A (batch, k) array to a JointState with the values in ``field``.
+
+    ``out``: a message from :func:`outgoing` to fill in place instead of a new
+    one (a node that publishes at every step keeps one per publisher).
+    """
+    msg = JointState() if out is None else out
+    sec, nanosec = divmod(int(stamp_ns), NS)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
     msg.header.frame_id = run_tag(run_id, step)
-    msg.name = list(names)
+    if out is None or msg.name != names:
+        msg.name = list(names)
     setattr(msg, field, _as_array(values))
     if extra_position is not None:
         msg.position = _as_array(extra_position)
     return msg
 
 
+def outgoing() -> JointState:
+    """A message for ``out=`` of :func:`vectors_to_msg` and :func:`retag`.
+
+    Publishing copies the message, so one object serves every step.  It is
+    built with ``check_fields``: the generated setters then take an
+    array.array as it is (the unchecked ones copy it, 240 kB per step for a
+    10,000-member batch).
+    """
+    return JointState(check_fields=True)
+
+
+def retag(msg: JointState, run_id: int, field: str = 'position',
+          step: int | None = None, out=None) -> JointState:
+    """A message checked by :func:`msg_to_vectors`, passed on under a new run tag.
+
+    Same stamp, names and ``field`` values (no other field): the value array is
+    shared, not copied (a relay holding a 10,000-member batch would otherwise
+    copy 240 kB per step); the header is the new message's own, so ``msg`` is
+    never changed.  ``out`` as in :func:`vectors_to_msg`.
+    """
+    out = outgoing() if out is None else out
+    stamp = msg.header.stamp
+    out.header.stamp.sec, out.header.stamp.nanosec = stamp.sec, stamp.nanosec
+    out.header.frame_id = run_tag(run_id, step)
+    if out.name != msg.name:
+        out.name = msg.name
+    setattr(out, field, getattr(msg, field))
+    return out
+
+
 def _as_array(values) -> array.array:
     # The generated setter checks a plain sequence element by element; an
     # array.array('d') is taken as it is, which keeps a 10,000-member batch cheap.
+    # Copied through a memoryview: a bytes temporary of a large batch is a fresh
+    # mmap (page faults) on every call, ~15x the cost of the copy itself.
     out = array.array('d')
-    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    out.frombytes(memoryview(np.ascontiguousarray(values, dtype=np.float64)).cast('B'))
     return out
 
 
@@ -129,6 +172,45 @@ def msg_to_vectors(msg: JointState, names, field: str = 'position', batch: int |
         bad = int(np.count_nonzero(~np.isfinite(flat)))
         raise MessageError(f'{field} contains {bad} NaN or infinite value(s)')
     return flat.reshape(-1, k), time_to_ns(msg.header.stamp), parse_run_tag(msg.header.frame_id)
+
+
+def applied_to_msg(times, controls, names, run_id: int, step: int | None = None) -> JointState:
+    """Applied-control records to one message (layout in the module docstring).
+
+    ``times`` is (m, 3) ``[t_applied, t_source, t_arrival]`` in seconds,
+    ``controls`` (m, members, n); the stamp is the last record's application time.
+    """
+    times = np.asarray(times, dtype=np.float64).reshape(-1, 3)
+    msg = vectors_to_msg(np.asarray(controls, dtype=np.float64).reshape(-1, len(names)), names,
+                         seconds_to_ns(times[-1, 0]), run_id, field='effort',
+                         extra_position=times, step=step)
+    return msg
+
+
+def msg_to_applied(msg: JointState, names, members: int):
+    """Inverse of :func:`applied_to_msg`: ``(times (m, 3), controls (m, members, n), run_id)``.
+
+    Raises
+    ------
+    MessageError
+        A ``position`` that is not whole records, controls that do not match
+        them, or a non-finite value.
+    """
+    pos = np.frombuffer(msg.position, dtype=np.float64) if isinstance(msg.position, array.array) \
+        else np.asarray(msg.position, dtype=np.float64)
+    if pos.size == 2:  # one record from before records were batched
+        pos = np.array([time_to_ns(msg.header.stamp) / NS, pos[0], pos[1]])
+    if pos.size == 0 or pos.size % 3:
+        raise MessageError(f'applied record needs position = [t_applied, t_source, t_arrival] '
+                           f'per record, got {pos.size} values')
+    if not np.isfinite(pos).all():
+        raise MessageError('applied record times contain NaN or infinite values')
+    m, k = pos.size // 3, len(names)
+    if len(msg.effort) != m * members * k:
+        raise MessageError(f'applied record has {len(msg.effort)} control values, expected '
+                           f'{m} record(s) x {members} member(s) x {k}')
+    u, _, run = msg_to_vectors(msg, names, 'effort')
+    return pos.reshape(m, 3), u.reshape(m, members, len(names)), run
 
 
 def infer_dimension(names) -> int:

@@ -1,0 +1,25 @@
+"""The JSON files of a record (run.json, summary.json): one top-level key per line.
+
+``json.dump(indent=...)`` falls back to the pure-Python encoder and puts every
+list element on a line of its own: the summary of a 10,000-member ensemble
+took 0.15 s to write and ran to 60,000 lines.  One key per line, each value in
+compact JSON from the C encoder, keeps a small file as readable and a large
+one fast.
+"""
+from __future__ import annotations
+
+import json
+
+
+def dumps(obj, allow_nan=False) -> str:
+    """``obj`` as JSON; a non-empty dict with one ``"key": value`` per line."""
+    if not isinstance(obj, dict) or not obj:
+        return json.dumps(obj, allow_nan=allow_nan) + '\n'
+    lines = [f' {json.dumps(str(k))}: {json.dumps(v, allow_nan=allow_nan)}'
+             for k, v in obj.items()]
+    return '{\n' + ',\n'.join(lines) + '\n}\n'
+
+
+def dump(obj, f, allow_nan=False):
+    """Write :func:`dumps` of ``obj`` to the open text file ``f``."""
+    f.write(dumps(obj, allow_nan=allow_nan))
