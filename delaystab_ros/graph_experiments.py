@@ -6,7 +6,7 @@ import tempfile
 import numpy as np
 
 from .core import theory
-from .runner import run_graph
+from .runner import GraphSession
 
 
 def graph_params(alpha, delay, initial_state, *, step=1e-3, duration=20.0, history='iota+',
@@ -42,18 +42,17 @@ def basin_boundary_ros(alpha, delay, *, step=1e-3, history='iota+', duration=Non
     if duration is None:
         # r^2 ~ exp(-rate t): stop when it is 1e-12 of c, far below the digits asked for.
         duration = min(60.0, max(10.0, np.log(1e12) / max(rate, 1e-3)))
-    with tempfile.TemporaryDirectory(prefix='delaystab_basin_') as tmp:
-        run = run_graph(graph_params(alpha, delay, [1.0, 0.0, z0], step=step,
-                                     duration=duration, history=history, out_dir=tmp,
-                                     record_every=1000),
-                        executor=executor, progress=progress)
+    with tempfile.TemporaryDirectory(prefix='delaystab_basin_') as tmp, \
+            GraphSession(graph_params(alpha, delay, [1.0, 0.0, z0], step=step,
+                                      duration=duration, history=history, out_dir=tmp,
+                                      record_every=1000), executor=executor) as session:
+        run = session.run(progress=progress)
         z_end = run.summary['z_final']
         c = z0 - z_end
         lo, hi = c * (1 - eps), c * (1 + eps)
-        check = run_graph(graph_params(alpha, delay, [1.0, 0.0, lo, 1.0, 0.0, hi], step=step,
-                                       duration=duration, history=history, out_dir=tmp,
-                                       record_every=1000),
-                          executor=executor, progress=progress)
+        # The same graph again, over the plant's reset service.
+        check = session.run({'plant': {'initial_state': [1.0, 0.0, lo, 1.0, 0.0, hi]}},
+                            progress=progress)
     conv = check.summary['converged']
     return {
         'alpha': float(alpha), 'delay': float(delay), 'history': history,

@@ -1,10 +1,12 @@
-"""The experiment runner: the whole graph in one process, one run, its record.
+"""The experiment runner: the whole graph in one process, its runs, their records.
 
 ``run_graph`` builds plant, controller, delay relay(s) and monitor in one
 rclpy Context (its own domain id), spins them on the chosen executor until the
 plant's run is over and the monitor has written its summary, and returns the
-record.  A schedule of parameter changes ``(time, node, parameter, value)`` is
-applied at step boundaries by holding the plant there, through the nodes' own
+record.  ``GraphSession`` keeps one graph for successive runs, each started
+over the plant's reset service after its parameter changes (a tau sweep).
+A schedule of parameter changes ``(time, node, parameter, value)`` is applied
+at step boundaries by holding the plant there, through the nodes' own
 parameter validation: replaying the schedule the monitor recorded gives the
 same run bit for bit.
 """
@@ -19,8 +21,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.task import Future
+from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.task import Future
+from std_srvs.srv import Trigger
 
 from .nodes.controller import Controller
 from .nodes.delay_relay import DelayRelay
@@ -66,6 +70,15 @@ def read_events(directory):
         return [json.loads(line) for line in f if line.strip()]
 
 
+def _same(current, value):
+    if isinstance(current, (str, bool, int, float)) or current is None:
+        return type(current) is type(value) and current == value
+    try:
+        return list(current) == list(value)
+    except TypeError:
+        return False
+
+
 def _overrides(values: dict):
     return [Parameter(k, value=v) for k, v in values.items()]
 
@@ -95,23 +108,51 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
     extra_nodes : sequence of callables ``context -> Node``
         More nodes spun with the graph (a parameter client, a recorder).
     """
-    if placement not in PLACEMENTS:
-        raise ValueError(f'placement must be one of {PLACEMENTS}, got {placement!r}')
-    params = {k: dict(v) for k, v in params.items()}
-    wall = params.get('plant', {}).get('mode', 'sim') == 'wall'
-    for name in ('plant', 'controller', 'delay_relay', 'monitor'):
-        params.setdefault(name, {})
-        # Sim mode: every node on the plant's /clock. Wall mode: ROS time is system time.
-        params[name].setdefault('use_sim_time', not wall)
-        if name in ('plant', 'delay_relay'):
-            params[name].setdefault('mode', 'wall' if wall else 'sim')
-    keep_large_buffers()  # an ensemble's messages are large: see ros.common
-    stack = contextlib.ExitStack()
-    ctx = Context()
-    rclpy.init(context=ctx,
-               domain_id=reserve_domain_id(stack) if domain_id is None else domain_id)
-    nodes = []
-    try:
+    with GraphSession(params, executor=executor, placement=placement, split=split,
+                      domain_id=domain_id, extra_nodes=extra_nodes) as session:
+        return session.run(schedule=schedule, progress=progress, timeout=timeout)
+
+
+class GraphSession:
+    """One graph for successive runs, each started over the plant's reset service.
+
+    What changes between runs (a delay, gains, initial states, a fit window)
+    is set through the nodes' parameters, validated as any other change, before
+    the reset; read-only parameters (``step``, ``system``, ``max_delay``,
+    ``out_dir``) hold for the whole session.  Each run is recorded by the
+    monitor as ``run<id>`` in its ``out_dir``.  Building the graph (DDS
+    discovery, matching) is paid once, not per run.
+
+    Use as a context manager; :func:`run_graph` is a session of one run.
+    """
+
+    def __init__(self, params: dict, *, executor='events', placement='sensor', split=0.5,
+                 domain_id=None, extra_nodes=()):
+        if placement not in PLACEMENTS:
+            raise ValueError(f'placement must be one of {PLACEMENTS}, got {placement!r}')
+        keep_large_buffers()  # an ensemble's messages are large: see ros.common
+        params = {k: dict(v) for k, v in params.items()}
+        wall = params.get('plant', {}).get('mode', 'sim') == 'wall'
+        for name in ('plant', 'controller', 'delay_relay', 'monitor'):
+            params.setdefault(name, {})
+            # Sim mode: every node on the plant's /clock. Wall mode: ROS time is system time.
+            params[name].setdefault('use_sim_time', not wall)
+            if name in ('plant', 'delay_relay'):
+                params[name].setdefault('mode', 'wall' if wall else 'sim')
+        self.params = params
+        self._stack = contextlib.ExitStack()
+        self.ctx = ctx = Context()
+        rclpy.init(context=ctx, domain_id=reserve_domain_id(self._stack)
+                   if domain_id is None else domain_id)
+        self.nodes = []
+        try:
+            self._build(params, placement, split, executor, extra_nodes)
+        except BaseException:
+            self.close()
+            raise
+
+    def _build(self, params, placement, split, executor, extra_nodes):
+        ctx = self.ctx
         relay_p = params['delay_relay']
         delay = float(relay_p.get('delay', 0.1))
         relays = []
@@ -133,53 +174,107 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
         plant_p = dict(params['plant'], autostart=False)
         # The plant repeats the applied controls the monitor is asked to write.
         plant_p.setdefault('applied_members', int(params['monitor'].get('record_members', 16)))
-        monitor = Monitor(context=ctx, parameter_overrides=_overrides(params['monitor']))
-        nodes.append(monitor)
+        self.monitor = Monitor(context=ctx, parameter_overrides=_overrides(params['monitor']))
+        self.nodes.append(self.monitor)
         for name, p in relays:
-            nodes.append(DelayRelay(context=ctx, parameter_overrides=_overrides(p),
-                                    cli_args=['--ros-args', '-r', f'__node:={name}']))
-        ctrl = Controller(context=ctx, parameter_overrides=_overrides(params['controller']),
-                          cli_args=['--ros-args', *ctrl_args] if ctrl_args else None)
-        nodes.append(ctrl)
-        plant = Plant(context=ctx, parameter_overrides=_overrides(plant_p),
-                      cli_args=['--ros-args', *plant_args] if plant_args else None)
-        nodes.append(plant)
-        by_name = {n.get_name(): n for n in nodes}
-        nodes.extend(factory(ctx) for factory in extra_nodes)
-        ex = make_executor(executor, ctx)
-        for n in nodes:
-            ex.add_node(n)
-        done = {}
-        wake = [Future()]
+            self.nodes.append(DelayRelay(context=ctx, parameter_overrides=_overrides(p),
+                                         cli_args=['--ros-args', '-r', f'__node:={name}']))
+        self.nodes.append(Controller(context=ctx,
+                                     parameter_overrides=_overrides(params['controller']),
+                                     cli_args=['--ros-args', *ctrl_args] if ctrl_args else None))
+        self.plant = Plant(context=ctx, parameter_overrides=_overrides(plant_p),
+                           cli_args=['--ros-args', *plant_args] if plant_args else None)
+        self.nodes.append(self.plant)
+        self.by_name = {n.get_name(): n for n in self.nodes}
+        self._client_node = Node('runner', context=ctx)
+        self.nodes.append(self._client_node)
+        self._reset = self._client_node.create_client(Trigger, '/plant/reset')
+        self.nodes.extend(factory(ctx) for factory in extra_nodes)
+        self.ex = make_executor(executor, ctx)
+        for n in self.nodes:
+            self.ex.add_node(n)
+        self._done = {}
+        self._wake = [Future()]
+        self.monitor.on_finish = self._note('summary')
+        self.plant.on_hold = self._note('held')
 
-        def note(key):
-            def hook(value):
-                done.setdefault(key, value)
-                wake[0].set_result(key)
-            return hook
-        monitor.on_finish = note('summary')
-        plant.on_hold = note('held')
+    def _note(self, key):
+        def hook(value):
+            self._done.setdefault(key, value)
+            self._wake[0].set_result(key)
+        return hook
+
+    def _spin(self, future, timeout):
+        deadline = time.perf_counter() + timeout
+        while not future.done() and time.perf_counter() < deadline:
+            self.ex.spin_until_future_complete(future, timeout_sec=min(1.0, timeout))
+        return future.done()
+
+    def set(self, node, **values):
+        """Set parameters of ``node`` (through its validation); RunError with the reason.
+
+        Values equal to the current ones are left alone; a read-only one that
+        differs cannot change within a session.
+        """
+        target = self.by_name.get(node)
+        if target is None:
+            raise RunError(f'no node {node!r} in the graph; it has {sorted(self.by_name)}')
+        changed = {}
+        for name, value in values.items():
+            if target.has_parameter(name) and _same(target.get_parameter(name).value, value):
+                continue
+            if target.has_parameter(name) and target.describe_parameter(name).read_only:
+                raise RunError(f'{node}.{name} is read-only: it holds for the whole session '
+                               f'(now {target.get_parameter(name).value!r}, asked {value!r})')
+            changed[name] = value
+        if changed:
+            results = target.set_parameters_atomically(_overrides(changed))
+            if not results.successful:
+                raise RunError(f'{node}: {changed!r} refused: {results.reason}')
+
+    def run(self, changes=None, *, schedule=(), progress=False, timeout=600.0) -> RunResult:
+        """One run: apply ``changes`` (``{node: {parameter: value}}``), reset the plant
+        over its service, spin until the monitor has the run's summary."""
+        changes = {k: dict(v) for k, v in (changes or {}).items()}
+        if 'record_members' in changes.get('monitor', {}) and \
+                'applied_members' not in changes.get('plant', {}):
+            changes.setdefault('plant', {})['applied_members'] = \
+                int(changes['monitor']['record_members'])
+        for node, values in changes.items():
+            self.set(node, **values)
+        plant, done = self.plant, self._done
+        done.clear()
         h = plant.h
         pending = sorted(((int(round(t / h)), node, name, value)
                           for t, node, name, value in schedule), key=lambda c: c[0])
         plant.hold_at = pending[0][0] if pending else None
+        if not self._spin_until_ready(min(timeout, 30.0)):
+            raise RunError('the plant reset service did not come up within 30 s')
         t0 = time.perf_counter()
-        plant.new_run()
+        answer = self._reset.call_async(Trigger.Request())
+        if not self._spin(answer, min(timeout, 30.0)):
+            raise RunError('the plant did not answer its reset service within 30 s')
+        if not answer.result().success:
+            raise RunError(f'plant reset refused: {answer.result().message}')
+        run_id = plant.run_id
         last_print, shown = 0.0, None
-        while 'summary' not in done:
+        while done.get('summary', {}).get('run') != run_id:
             # Spin until a hook fires (or for a progress tick): far cheaper per
             # message than returning to Python after every callback.
-            ex.spin_until_future_complete(wake[0], timeout_sec=0.5 if progress else 5.0)
-            if wake[0].done():
-                wake[0] = Future()
+            self.ex.spin_until_future_complete(self._wake[0],
+                                               timeout_sec=0.5 if progress else 5.0)
+            if self._wake[0].done():
+                self._wake[0] = Future()
+            if done.get('summary', {}).get('run', run_id) != run_id:
+                done.pop('summary')  # a straggler of an earlier run
             if 'held' in done:
                 k = done.pop('held')
                 while pending and pending[0][0] <= k:
                     _, node, name, value = pending.pop(0)
-                    target = by_name.get(node)
+                    target = self.by_name.get(node)
                     if target is None:
                         raise RunError(f'schedule names node {node!r}; the graph has '
-                                       f'{sorted(by_name)}')
+                                       f'{sorted(self.by_name)}')
                     result = target.set_parameters([Parameter(name, value=value)])[0]
                     if not result.successful:
                         raise RunError(f'schedule change {node}.{name} = {value!r} at step {k} '
@@ -198,14 +293,37 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
                 _progress(plant.n_steps, plant.n_steps)
             sys.stderr.write('\n')
         wall = time.perf_counter() - t0
-        summary = done['summary']
+        summary = done.pop('summary')
         directory = summary['record']  # run<id>, or run<id>_part<n> if that folder existed
+        params = {k: dict(v) for k, v in self.params.items()}
+        for node, values in changes.items():
+            params.setdefault(node, {}).update(values)
         return RunResult(summary, directory, wall, plant.n_steps, params)
-    finally:
-        for n in nodes:
+
+    def _spin_until_ready(self, timeout):
+        deadline = time.perf_counter() + timeout
+        while not self._reset.service_is_ready():
+            if time.perf_counter() > deadline:
+                return False
+            self.ex.spin_once(timeout_sec=0.01)
+        return True
+
+    def close(self):
+        ex = getattr(self, 'ex', None)
+        if ex is not None:
+            ex.shutdown()
+        for n in self.nodes:
             n.destroy_node()
-        rclpy.shutdown(context=ctx)
-        stack.close()
+        self.nodes = []
+        if self.ctx.ok():
+            rclpy.shutdown(context=self.ctx)
+        self._stack.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def _progress(k, n):

@@ -27,8 +27,11 @@ which computes the sampled-data twin with a zero-order hold of step ``step``.
 Through the graph an ensemble costs about as much as one member (one
 JointState carries the whole batch), so every sweep puts what it can into one
 run: initial states are plant batch members, gains are the controller's
-per-member ``alphas``.  The relay has ONE delay, so tau sweeps are successive
-runs.  The relay also builds the iota slopes of the pre-history with ONE
+per-member ``alphas``.  The relay has ONE delay (one link: a message carries
+one stamp, the time its samples were taken), so a tau sweep is successive
+runs of ONE graph (:func:`graph_sessions`): the delay is set on the relay and
+the plant is reset over its service, without building the graph again.  The
+relay also builds the iota slopes of the pre-history with ONE
 alpha: an alpha ensemble with an iota history would give every member whose
 alpha differs from the relay's a history that is not its own iota.  Alpha
 ensembles through the graph therefore use the ``'constant'`` history (which
@@ -43,6 +46,7 @@ sample in the window, as the monitor fits them.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -248,17 +252,20 @@ def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, du
                 f"history {history!r} with an alpha ensemble: the relay builds the iota slopes "
                 "with ONE alpha, so members with another alpha would not get their own iota "
                 "history; use history 'constant' for alpha ensembles")
+    in_session = out_dir is None and _SESSIONS is not None
     tmp = None
-    if out_dir is None:
+    if out_dir is None and not in_session:
         tmp = out_dir = tempfile.mkdtemp(prefix='delaystab_sweep_')
+    res = None
     try:
         params = graph_params(alpha, delay, P.ravel(), step=step, duration=duration,
                               history=history, system=system, order=order, out_dir=out_dir,
                               record_every=record_every, fit_window=fit_window)
         params['monitor']['record_members'] = int(max(1, min(record_members, P.shape[0])))
-        if alphas is not None:
-            params['controller']['alphas'] = alphas
-        res = run_graph(params, executor=executor)
+        # Set even when empty: in a session the last run's gains would stay otherwise.
+        params['controller']['alphas'] = alphas if alphas is not None else []
+        res = _session_run(params, executor) if in_session else run_graph(params,
+                                                                          executor=executor)
         out = GraphRun(summary=_per_member_summary(res.summary), directory=res.directory,
                        wall_time=float(res.wall_time), steps=int(res.steps), step=float(step),
                        delay=float(delay), batch=int(P.shape[0]), params=params)
@@ -268,6 +275,53 @@ def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, du
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
+        elif in_session and res is not None:
+            shutil.rmtree(res.directory, ignore_errors=True)  # read; disk stays bounded
+
+
+# One graph per (system, n, step, executor) while graph_sessions() is active.
+_SESSIONS = None
+
+
+@contextlib.contextmanager
+def graph_sessions():
+    """Within the block, the graph runs of the sweeps share one graph per (system,
+    step, executor): successive runs over the plant's reset service, the delay,
+    gains and initial states set as parameters before each reset, instead of a
+    new graph (discovery, matching) per run.  Re-entrant."""
+    global _SESSIONS
+    if _SESSIONS is not None:
+        yield
+        return
+    _SESSIONS = {}
+    try:
+        yield
+    finally:
+        sessions, _SESSIONS = _SESSIONS, None
+        for session, tmp in sessions.values():
+            session.close()
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _session_run(params, executor):
+    from .runner import GraphSession
+    plant = params['plant']
+    key = (plant['system'], plant['n'], plant['step'], executor)
+    delay = params['delay_relay']['delay']
+    entry = _SESSIONS.get(key)
+    if entry is not None and entry[0].params['delay_relay']['max_delay'] < delay:
+        entry[0].close()  # the relay keeps max_delay of history: a longer delay needs more
+        shutil.rmtree(entry[1], ignore_errors=True)
+        entry = None
+    if entry is None:
+        tmp = tempfile.mkdtemp(prefix='delaystab_session_')
+        first = {k: dict(v) for k, v in params.items()}
+        first['monitor']['out_dir'] = tmp
+        _SESSIONS[key] = entry = (GraphSession(first, executor=executor), tmp)
+        return entry[0].run()
+    changes = {k: dict(v) for k, v in params.items()}
+    del changes['monitor']['out_dir'], changes['delay_relay']['max_delay']
+    return entry[0].run(changes)
 
 
 def switch_states(t, traj, switch_t, shift):
@@ -415,21 +469,22 @@ def rate_grid(alphas, delays, initial=(1.0, 0.0, 0.25), window=(5.0, 20.0), *,
     R = np.full((delays.size, alphas.size), np.nan)
     C = np.zeros((delays.size, alphas.size), dtype=bool)
     wall0 = time.perf_counter()
-    for i, tau in enumerate(delays):
-        if engine == 'ros':
-            run = run_ensemble(P, delay=tau, alpha=float(alphas[0]), alphas=alphas, step=step,
-                               duration=t1, history=history, fit_window=(t0, t1), read=False,
-                               record_members=1, record_every=1000)
-            R[i] = [np.nan if v is None else v for v in run.summary['rate']]
-            C[i] = run.summary['converged']
-        else:
-            from .core.dde import solve_dde
-            t = np.linspace(0.0, t1, int(round(t1 / dt)) + 1)
-            res = solve_dde(sysobj, alphas, tau, P, t1, history=history, t_eval=t,
-                            **_ref_options(tau, max_step))
-            norms = np.linalg.norm(res.y, axis=1)
-            R[i] = fit_rates(t, norms, (t0, t1))[0]
-            C[i] = monitor_converged(sysobj, P, res.final_state, norms.max(axis=1))
+    with graph_sessions():  # one graph for every tau (reset service)
+        for i, tau in enumerate(delays):
+            if engine == 'ros':
+                run = run_ensemble(P, delay=tau, alpha=float(alphas[0]), alphas=alphas, step=step,
+                                   duration=t1, history=history, fit_window=(t0, t1), read=False,
+                                   record_members=1, record_every=1000)
+                R[i] = [np.nan if v is None else v for v in run.summary['rate']]
+                C[i] = run.summary['converged']
+            else:
+                from .core.dde import solve_dde
+                t = np.linspace(0.0, t1, int(round(t1 / dt)) + 1)
+                res = solve_dde(sysobj, alphas, tau, P, t1, history=history, t_eval=t,
+                                **_ref_options(tau, max_step))
+                norms = np.linalg.norm(res.y, axis=1)
+                R[i] = fit_rates(t, norms, (t0, t1))[0]
+                C[i] = monitor_converged(sysobj, P, res.final_state, norms.max(axis=1))
     rho = theory.rho_delay(alphas[None, :], delays[:, None])
     return _jsonable(dict(alphas=alphas, delays=delays, initial=p, window=[t0, t1],
                           history=history, engine=engine, rate=R, converged=C, rho_delay=rho,
@@ -498,31 +553,32 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
     conv = np.zeros((delays.size, gains.size), dtype=bool)
     sampled_delays = []
     wall0 = time.perf_counter()
-    for i, tau in enumerate(delays):
-        if engine == 'ros':
-            run = run_ensemble(P, delay=tau, alpha=float(gains[0]), alphas=gains, step=step,
-                               duration=T, system='so3', history=history, order=run_order,
-                               read=False, record_members=1, record_every=1000)
-            Y = np.asarray(run.summary['Y_final'], dtype=float)
-            fs = np.asarray(run.summary['final_state'], dtype=float)
-            conv[i] = run.summary['converged']
-        elif tau == 0.0:
-            from .core.sampled import simulate_sampled
-            res = simulate_sampled(sysobj, gains, 0.0, P, T, step, history=history,
-                                   order=run_order, record_every=10 ** 9)
-            fs = res.final_state
-            Y = sysobj.y_part(fs)
-            conv[i] = monitor_converged(sysobj, P, fs)
-            sampled_delays.append(float(tau))
-        else:
-            from .core.dde import solve_dde
-            res = solve_dde(sysobj, gains, tau, P, T, history=history, order=run_order,
-                            record_every=10 ** 9, **_ref_options(tau, max_step))
-            fs = res.final_state
-            Y = sysobj.y_part(fs)
-            conv[i] = monitor_converged(sysobj, P, fs)
-        with np.errstate(divide='ignore'):
-            L[i] = np.log(np.linalg.norm(Y, axis=-1))
+    with graph_sessions():  # one graph for every tau (reset service)
+        for i, tau in enumerate(delays):
+            if engine == 'ros':
+                run = run_ensemble(P, delay=tau, alpha=float(gains[0]), alphas=gains, step=step,
+                                   duration=T, system='so3', history=history, order=run_order,
+                                   read=False, record_members=1, record_every=1000)
+                Y = np.asarray(run.summary['Y_final'], dtype=float)
+                fs = np.asarray(run.summary['final_state'], dtype=float)
+                conv[i] = run.summary['converged']
+            elif tau == 0.0:
+                from .core.sampled import simulate_sampled
+                res = simulate_sampled(sysobj, gains, 0.0, P, T, step, history=history,
+                                       order=run_order, record_every=10 ** 9)
+                fs = res.final_state
+                Y = sysobj.y_part(fs)
+                conv[i] = monitor_converged(sysobj, P, fs)
+                sampled_delays.append(float(tau))
+            else:
+                from .core.dde import solve_dde
+                res = solve_dde(sysobj, gains, tau, P, T, history=history, order=run_order,
+                                record_every=10 ** 9, **_ref_options(tau, max_step))
+                fs = res.final_state
+                Y = sysobj.y_part(fs)
+                conv[i] = monitor_converged(sysobj, P, fs)
+            with np.errstate(divide='ignore'):
+                L[i] = np.log(np.linalg.norm(Y, axis=-1))
     out = dict(alphas=alphas, delays=delays, T=float(T), engine=engine, history=history,
                step=float(step) if (engine == 'ros' or sampled_delays) else None,
                x=list(x), y=list(y), orders=list(orders), sampled_cells_delays=sampled_delays,
@@ -637,34 +693,35 @@ def basin_bracket_ros(alpha, delay, *, step=DEFAULT_STEP, history='iota+', membe
     runs = []
     wall = 0.0
     bracket = None
-    for attempt in range(max_widen + 1):
-        z0 = np.linspace(lo_f * guess, hi_f * guess, int(members))
-        run = _bracket_run(alpha, delay, z0, step, history, T)
-        runs.append(run)
-        wall += run['wall_time']
-        conv = np.asarray(run['converged'])
-        if conv[0] and not conv[-1]:
-            first_non = int(np.flatnonzero(~conv)[0])     # > 0 since conv[0]
-            bracket = [float(z0[first_non - 1]), float(z0[first_non])]
-            break
-        # widen the span the way the boundary missed it
-        if not conv[0]:
-            lo_f *= 0.6
-        if conv[-1]:
-            hi_f *= 1.8
-    if bracket is None:
-        raise RuntimeError(f'no converging/non-converging pair found for alpha={alpha}, '
-                           f'tau={delay} over z0 in [{lo_f * guess}, {hi_f * guess}]')
-    coarse = list(bracket)
-    if refine:
-        z0 = np.linspace(bracket[0], bracket[1], int(members))
-        run = _bracket_run(alpha, delay, z0, step, history, T)
-        runs.append(run)
-        wall += run['wall_time']
-        conv = np.asarray(run['converged'])
-        first_non = np.flatnonzero(~conv)
-        if first_non.size and first_non[0] > 0:
-            bracket = [float(z0[first_non[0] - 1]), float(z0[first_non[0]])]
+    with graph_sessions():  # one graph for every tau (reset service)
+        for attempt in range(max_widen + 1):
+            z0 = np.linspace(lo_f * guess, hi_f * guess, int(members))
+            run = _bracket_run(alpha, delay, z0, step, history, T)
+            runs.append(run)
+            wall += run['wall_time']
+            conv = np.asarray(run['converged'])
+            if conv[0] and not conv[-1]:
+                first_non = int(np.flatnonzero(~conv)[0])     # > 0 since conv[0]
+                bracket = [float(z0[first_non - 1]), float(z0[first_non])]
+                break
+            # widen the span the way the boundary missed it
+            if not conv[0]:
+                lo_f *= 0.6
+            if conv[-1]:
+                hi_f *= 1.8
+        if bracket is None:
+            raise RuntimeError(f'no converging/non-converging pair found for alpha={alpha}, '
+                               f'tau={delay} over z0 in [{lo_f * guess}, {hi_f * guess}]')
+        coarse = list(bracket)
+        if refine:
+            z0 = np.linspace(bracket[0], bracket[1], int(members))
+            run = _bracket_run(alpha, delay, z0, step, history, T)
+            runs.append(run)
+            wall += run['wall_time']
+            conv = np.asarray(run['converged'])
+            first_non = np.flatnonzero(~conv)
+            if first_non.size and first_non[0] > 0:
+                bracket = [float(z0[first_non[0] - 1]), float(z0[first_non[0]])]
     last = runs[-1]
     direct = np.asarray(last['direct'], dtype=float)
     direct = direct[np.isfinite(direct)]
@@ -717,17 +774,18 @@ def basin_sweep(alpha, delays, engine='reference', *, history='iota+', members=4
     delays = [float(d) for d in np.ravel(delays)]
     rows = []
     wall0 = time.perf_counter()
-    for tau in delays:
-        if engine == 'ros':
-            r = basin_bracket_ros(alpha, tau, step=step, history=history, members=members,
-                                  refine=refine)
-        elif tau == 0.0:
-            r = dict(boundary_coefficient=alpha / 2.0, verified=True, exact=True)
-        else:
-            from .core.experiments import basin_boundary_coefficient
-            r = basin_boundary_coefficient(alpha, tau, history=history, verify=verify,
-                                           **_ref_options(tau, max_step))
-        rows.append(r)
+    with graph_sessions():  # one graph for every tau (reset service)
+        for tau in delays:
+            if engine == 'ros':
+                r = basin_bracket_ros(alpha, tau, step=step, history=history, members=members,
+                                      refine=refine)
+            elif tau == 0.0:
+                r = dict(boundary_coefficient=alpha / 2.0, verified=True, exact=True)
+            else:
+                from .core.experiments import basin_boundary_coefficient
+                r = basin_boundary_coefficient(alpha, tau, history=history, verify=verify,
+                                               **_ref_options(tau, max_step))
+            rows.append(r)
     C = np.array([r['boundary_coefficient'] for r in rows], dtype=float)
     d = np.array(delays)
     out = dict(alpha=alpha, delays=delays, engine=engine, history=history,

@@ -16,7 +16,7 @@ from delaystab_ros.core.systems import planar, so3, so3_to_state
 from delaystab_ros.graph_experiments import graph_params
 from delaystab_ros.params_file import ParamsFileError, load_params_file
 from delaystab_ros.ros import topics
-from delaystab_ros.runner import RunError, run_graph
+from delaystab_ros.runner import GraphSession, RunError, run_graph
 
 
 def twin_trajectory(system, alpha, delay, init, duration, step, history):
@@ -58,6 +58,27 @@ def test_so3_graph_equals_sampled_twin(tmp_path):
     np.testing.assert_allclose(t, tt, rtol=0, atol=1e-12)
     assert np.max(np.abs(y - ty)) <= 1e-12
     assert y.shape[-1] == 6
+
+
+def test_successive_runs_over_the_reset_service_each_equal_their_twin(tmp_path):
+    # A tau sweep in one graph: the relay's delay and the gains change between runs.
+    init = [1.0, 0.0, 0.3, 0.5, -0.4, -0.2]
+    params = graph_params(1.0, 0.1, init, step=1e-3, duration=0.6, out_dir=str(tmp_path))
+    cases = [(1.0, 0.1), (1.0, 0.03), (0.7, 0.25)]
+    with GraphSession(params) as session:
+        results = [session.run({'delay_relay': {'delay': tau, 'alpha': alpha},
+                                'controller': {'alpha': alpha}}) for alpha, tau in cases]
+        with pytest.raises(RunError, match='delay'):
+            session.run({'delay_relay': {'delay': 5.0}})   # beyond max_delay: refused
+    for (alpha, tau), result in zip(cases, results):
+        t, y = graph_trajectory(result, 2)
+        tt, ty = twin_trajectory(planar(), alpha, tau, init, 0.6, 1e-3, 'iota+')
+        assert len(t) == 601 and np.max(np.abs(y - ty)) <= 1e-12, (alpha, tau)
+        assert result.summary['carried_delay']['mean'] == pytest.approx(tau, abs=1e-12)
+    assert [r.summary['run'] for r in results] == [1, 2, 3]
+    assert [os.path.basename(r.directory) for r in results] == ['run1', 'run2', 'run3']
+    # The runs differ (a test that could not tell them apart would prove nothing).
+    assert results[0].summary['final_state'] != results[1].summary['final_state']
 
 
 def _spinner(seconds):

@@ -57,6 +57,30 @@ def test_rate_grid_through_the_graph_equals_the_twin_per_member():
     assert np.allclose(g['rate'][0], ref['rate'][0], atol=0.05)
 
 
+def test_a_tau_sweep_is_successive_runs_of_one_graph_equal_to_fresh_graphs(monkeypatch):
+    from delaystab_ros import runner
+    built = []
+    original = runner.GraphSession.__init__
+
+    def counting(self, *args, **kwargs):
+        built.append(1)
+        original(self, *args, **kwargs)
+    monkeypatch.setattr(runner.GraphSession, '__init__', counting)
+    alphas, delays, window = [0.6, 1.2], [0.0, 0.05, 0.2], (1.0, 2.0)
+    grid = sweeps.rate_grid(alphas, delays, (1.0, 0.0, 0.25), window, history='constant',
+                            engine='ros', step=H)
+    assert len(built) == 1          # one graph, three runs over the plant's reset service
+    # each tau's run is exactly the run a graph of its own gives
+    for i, tau in enumerate(delays):
+        alone = sweeps.run_ensemble(np.tile([1.0, 0.0, 0.25], (2, 1)), delay=tau,
+                                    alpha=0.6, alphas=alphas, step=H, duration=window[1],
+                                    history='constant', fit_window=window, read=False)
+        assert grid['rate'][i] == alone.summary['rate']
+        assert grid['converged'][i] == alone.summary['converged']
+    assert len(built) == 1 + len(delays)
+    assert grid['rate'][0] != grid['rate'][2]   # tau changed between the runs
+
+
 def test_heatmap_cell_equals_so3_final_log_norm():
     h = sweeps.heatmap([1.5, 2.5], [0.1], T=3.0, order='both', engine='reference')
     for order in ('consistent', 'printed'):
