@@ -71,7 +71,11 @@ def read_events(directory):
 
 
 def _same(current, value):
-    if isinstance(current, (str, bool, int, float)) or current is None:
+    if isinstance(current, bool) or isinstance(value, bool):
+        return current is value
+    if isinstance(current, (int, float)) and isinstance(value, (int, float)):
+        return current == value  # 1 and 1.0 alike: nothing to set (the node checks types)
+    if isinstance(current, str) or current is None:
         return type(current) is type(value) and current == value
     try:
         return list(current) == list(value)
@@ -119,9 +123,13 @@ class GraphSession:
     What changes between runs (a delay, gains, initial states, a fit window)
     is set through the nodes' parameters, validated as any other change, before
     the reset; read-only parameters (``step``, ``system``, ``max_delay``,
-    ``out_dir``) hold for the whole session.  Each run is recorded by the
-    monitor as ``run<id>`` in its ``out_dir``.  Building the graph (DDS
-    discovery, matching) is paid once, not per run.
+    ``out_dir``) hold for the whole session.  A value stays until it is set
+    again, a schedule's changes included.  Changes are keyed by node name
+    (with ``placement='split'`` the relays are ``delay_relay_sensor`` and
+    ``delay_relay_actuator``).  Each run is recorded by the monitor as
+    ``run<id>`` in its ``out_dir``; :attr:`RunResult.parameters` holds the
+    values it started with.  Building the graph (DDS discovery, matching) is
+    paid once, not per run.
 
     Use as a context manager; :func:`run_graph` is a session of one run.
     """
@@ -188,7 +196,8 @@ class GraphSession:
         self.by_name = {n.get_name(): n for n in self.nodes}
         self._client_node = Node('runner', context=ctx)
         self.nodes.append(self._client_node)
-        self._reset = self._client_node.create_client(Trigger, '/plant/reset')
+        self._reset = self._client_node.create_client(
+            Trigger, f'{self.plant.get_fully_qualified_name()}/reset')
         self.nodes.extend(factory(ctx) for factory in extra_nodes)
         self.ex = make_executor(executor, ctx)
         for n in self.nodes:
@@ -231,6 +240,7 @@ class GraphSession:
             results = target.set_parameters_atomically(_overrides(changed))
             if not results.successful:
                 raise RunError(f'{node}: {changed!r} refused: {results.reason}')
+            self.params.setdefault(node, {}).update(changed)
 
     def run(self, changes=None, *, schedule=(), progress=False, timeout=600.0) -> RunResult:
         """One run: apply ``changes`` (``{node: {parameter: value}}``), reset the plant
@@ -248,12 +258,14 @@ class GraphSession:
         pending = sorted(((int(round(t / h)), node, name, value)
                           for t, node, name, value in schedule), key=lambda c: c[0])
         plant.hold_at = pending[0][0] if pending else None
-        if not self._spin_until_ready(min(timeout, 30.0)):
-            raise RunError('the plant reset service did not come up within 30 s')
+        wait = min(timeout, 30.0)
+        if not self._spin_until_ready(wait):
+            raise RunError(f'the plant reset service did not come up within {wait:g} s')
+        started = {k: dict(v) for k, v in self.params.items()}  # what this run starts with
         t0 = time.perf_counter()
         answer = self._reset.call_async(Trigger.Request())
-        if not self._spin(answer, min(timeout, 30.0)):
-            raise RunError('the plant did not answer its reset service within 30 s')
+        if not self._spin(answer, wait):
+            raise RunError(f'the plant did not answer its reset service within {wait:g} s')
         if not answer.result().success:
             raise RunError(f'plant reset refused: {answer.result().message}')
         run_id = plant.run_id
@@ -279,6 +291,7 @@ class GraphSession:
                     if not result.successful:
                         raise RunError(f'schedule change {node}.{name} = {value!r} at step {k} '
                                        f'rejected: {result.reason}')
+                    self.params.setdefault(node, {})[name] = value
                 plant.hold_at = pending[0][0] if pending else None
                 plant.release()
             now = time.perf_counter()
@@ -295,10 +308,7 @@ class GraphSession:
         wall = time.perf_counter() - t0
         summary = done.pop('summary')
         directory = summary['record']  # run<id>, or run<id>_part<n> if that folder existed
-        params = {k: dict(v) for k, v in self.params.items()}
-        for node, values in changes.items():
-            params.setdefault(node, {}).update(values)
-        return RunResult(summary, directory, wall, plant.n_steps, params)
+        return RunResult(summary, directory, wall, plant.n_steps, started)
 
     def _spin_until_ready(self, timeout):
         deadline = time.perf_counter() + timeout

@@ -259,7 +259,8 @@ def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, du
     res = None
     try:
         params = graph_params(alpha, delay, P.ravel(), step=step, duration=duration,
-                              history=history, system=system, order=order, out_dir=out_dir,
+                              history=history, system=system, order=order,
+                              out_dir=_SESSION_DIR if in_session else out_dir,
                               record_every=record_every, fit_window=fit_window)
         params['monitor']['record_members'] = int(max(1, min(record_members, P.shape[0])))
         # Set even when empty: in a session the last run's gains would stay otherwise.
@@ -281,12 +282,13 @@ def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, du
 
 # One graph per (system, n, step, executor) while graph_sessions() is active.
 _SESSIONS = None
+_SESSION_DIR = '<the session folder>'  # stands in for out_dir until the session's is known
 
 
 @contextlib.contextmanager
 def graph_sessions():
     """Within the block, the graph runs of the sweeps share one graph per (system,
-    step, executor): successive runs over the plant's reset service, the delay,
+    n, step, executor): successive runs over the plant's reset service, the delay,
     gains and initial states set as parameters before each reset, instead of a
     new graph (discovery, matching) per run.  Re-entrant."""
     global _SESSIONS
@@ -315,10 +317,10 @@ def _session_run(params, executor):
         entry = None
     if entry is None:
         tmp = tempfile.mkdtemp(prefix='delaystab_session_')
-        first = {k: dict(v) for k, v in params.items()}
-        first['monitor']['out_dir'] = tmp
-        _SESSIONS[key] = entry = (GraphSession(first, executor=executor), tmp)
+        params['monitor']['out_dir'] = tmp
+        _SESSIONS[key] = entry = (GraphSession(params, executor=executor), tmp)
         return entry[0].run()
+    params['monitor']['out_dir'] = entry[1]
     changes = {k: dict(v) for k, v in params.items()}
     del changes['monitor']['out_dir'], changes['delay_relay']['max_delay']
     return entry[0].run(changes)

@@ -70,6 +70,13 @@ def test_successive_runs_over_the_reset_service_each_equal_their_twin(tmp_path):
                                 'controller': {'alpha': alpha}}) for alpha, tau in cases]
         with pytest.raises(RunError, match='delay'):
             session.run({'delay_relay': {'delay': 5.0}})   # beyond max_delay: refused
+        with pytest.raises(RunError, match='read-only'):
+            session.run({'plant': {'step': 2e-3}})
+        again = session.run()                               # the last values stay
+    assert again.parameters['delay_relay']['delay'] == 0.25
+    assert again.parameters['controller']['alpha'] == 0.7
+    assert again.summary['final_state'] == results[2].summary['final_state']
+    assert all(r.summary['late_controls'] == 0 for r in results + [again])
     for (alpha, tau), result in zip(cases, results):
         t, y = graph_trajectory(result, 2)
         tt, ty = twin_trajectory(planar(), alpha, tau, init, 0.6, 1e-3, 'iota+')
@@ -170,6 +177,12 @@ def test_runtime_changes_take_effect_at_a_recorded_step_and_replay_bitwise(tmp_p
     assert set(by_name) == {'alpha', 'delay'}
     t_alpha, t_delay = by_name['alpha']['t'], by_name['delay']['t']
     assert 0.3 <= t_alpha < 2.0 and 0.3 <= t_delay < 2.0
+    # Sim mode has no transport: what a control carried beyond the relay's hold is 0,
+    # also for records sent after the change in one message with earlier ones.
+    latency = live.summary['transport_latency']
+    assert max(abs(latency['min']), abs(latency['max'])) < 1e-9, latency
+    assert live.summary['carried_delay']['min'] == pytest.approx(0.05, abs=1e-9)
+    assert live.summary['carried_delay']['max'] == pytest.approx(0.1, abs=1e-9)
     # The live run differs from an unchanged run after the changes ...
     t, y_live = graph_trajectory(live, 1)
     _, y_plain = twin_trajectory(planar(), 1.0, 0.1, init, 2.0, 1e-3, 'iota+')

@@ -43,8 +43,9 @@ class ConvergenceTracker:
         self.switch_count = np.zeros(self.batch, dtype=np.int64)
         self.last_state = self.initial.copy()
         self.last_t = 0.0
-        # Scratch for the per-sample arithmetic: the monitor runs it on the whole
-        # batch at every step, so it allocates nothing.
+        # Scratch for the norms and the fit: the monitor runs them on the whole
+        # batch at every step, and fresh (batch, dim) temporaries cost as much as
+        # the arithmetic.
         self._products = np.empty_like(self.initial)
         self._sq = np.empty(self.batch)
         self._y = np.empty(self.batch)
@@ -55,8 +56,9 @@ class ConvergenceTracker:
         """||state||^2 per member, into scratch.
 
         Squares summed column by column: ~10x faster than np.linalg.norm over
-        (batch, dim) for the small dims of the paper's systems, and no BLAS call
-        (a threaded BLAS would spin on the core the other nodes need).
+        (batch, dim) for the small dims of the paper's systems.  Not a mat-vec
+        with ones, which is faster alone but a BLAS call: a threaded BLAS spins
+        on the core the other nodes need.
         """
         p = self._products
         if states.shape != p.shape or p.shape[-1] > 8:

@@ -153,7 +153,10 @@ class Monitor(GraphMember, Node):
                 ('delay' in event or 'value' in event) and 'node' in event and \
                 event['node'] != 'controller':
             value = event.get('effective_delay', event.get('value', event.get('delay')))
-            self.relay_delays[event['node']] = float(value)
+            # From the step it took effect on (sim mode says which); the applied
+            # records that come 50 to a message may predate the event.
+            since = float(event['t']) if 't' in event else -np.inf
+            self.relay_delays.setdefault(event['node'], []).append((since, float(value)))
         if kind == 'relay_stats':
             self.relay_stats[event.get('node', 'delay_relay')] = event
         if kind == 'wall_start' and self.t0_ns is None:
@@ -182,7 +185,7 @@ class Monitor(GraphMember, Node):
         self.count_applied = 0
         self.repeats = 0
         self.end_seen_ns = None
-        self.relay_delays = {}    # relay node -> delay it holds (transport = the rest)
+        self.relay_delays = {}    # relay node -> [(since t, delay it holds)] (transport = rest)
         self.relay_stats = {}     # relay node -> its latest counts (drops, releases)
         self.wall = cfg.get('mode') == 'wall'
         self.t0_ns = None if self.wall else 0
@@ -233,7 +236,7 @@ class Monitor(GraphMember, Node):
              'step': self.h, 'mode': self.run.get('mode', 'sim'), 'record': self.record.dir}
         s.update(self.tracker.summary())
         s['carried_delay'] = self.delays.summary()
-        s['relay_delay'] = sum(self.relay_delays.values())
+        s['relay_delay'] = sum(v[-1][1] for v in self.relay_delays.values())
         s['fresh_control_fraction'] = self.count_applied / max(self.count_states, 1)
         if self.relay_stats:
             s['dropped'] = sum(int(e.get('dropped', 0)) for e in self.relay_stats.values())
@@ -329,12 +332,11 @@ class Monitor(GraphMember, Node):
             self.reject('applied control', str(exc))
             return
         t0 = (self.t0_ns or 0) / NS
-        relay_delay = sum(self.relay_delays.values())
         every = self.params['record_every']
         for (t_applied_abs, t_source_abs, t_arrival_abs), u in zip(times.tolist(), controls):
-            self.delays.add(t_applied_abs - t_source_abs)
-            self.transport.add(t_arrival_abs - t_source_abs - relay_delay)
             t_applied = t_applied_abs - t0
+            self.delays.add(t_applied_abs - t_source_abs)
+            self.transport.add(t_arrival_abs - t_source_abs - self._relay_delay_at(t_applied))
             if self.count_applied % every == 0:
                 self.record.control(t_applied, t_source_abs - t0, t_arrival_abs - t0, u)
             self.count_applied += 1
@@ -348,6 +350,16 @@ class Monitor(GraphMember, Node):
                         keep.append(ev)
                 self.pending_changes = keep
         self._finish_if_complete()
+
+    def _relay_delay_at(self, t):
+        """The delay the relays held for a control applied at run time ``t``."""
+        total = 0.0
+        for changes in self.relay_delays.values():
+            for since, value in reversed(changes):
+                if since <= t + 0.5 * self.h:
+                    total += value
+                    break
+        return total
 
     def _finish_if_complete(self, grace_over=False):
         """End the record once the last state and (sim mode) every applied control are in.

@@ -153,6 +153,9 @@ class Plant(GraphMember, Node):
         self.system.check_state(init)
         self.flush_applied()  # a reset mid-run: the old run's records first
         self.run_id = max(self.run_id, self.seen_run) + 1
+        # Counts reported with this run's end, not since the node started.
+        self.late_controls = self.reoffers = 0
+        self.rejected = {}
         self.initial = init
         self.state = init.copy()
         # The record of what was applied repeats a few members' controls: the whole
@@ -293,8 +296,11 @@ class Plant(GraphMember, Node):
         if self.mode == 'wall':
             self._on_wall_control(u, source_ns, run, step)
             return
-        if run != self.run_id or not self.waiting or step != self.k:
-            self.late_controls += 1  # an answer to an old run or step, or a repeat
+        if run != self.run_id:
+            return  # an answer to an earlier run (its closing state, a re-offer): not ours
+        if not self.waiting or step != self.k:
+            if not (self.finished and step == self.n_steps):  # the closing state's answer
+                self.late_controls += 1  # an answer to an old step, or a repeat
             return
         t_ns = self.k * self.h_ns
         if source_ns > t_ns:
@@ -523,6 +529,12 @@ class Plant(GraphMember, Node):
             self.get_logger().error(f'{self.mode} loop at t = {self.t_now():.6f}: missing {text}')
             self.diagnose('ERROR', f'missing peer: {text}', t=self.t_now(), run=self.run_id)
             self.publish_event(event='peer_missing', run=self.run_id, peer=text, t=self.t_now())
+
+
+    def close(self):
+        """At shutdown: send the applied-control records not sent yet."""
+        if self.context.ok():
+            self.flush_applied()
 
 
 def _whole_nanoseconds(value):

@@ -32,14 +32,15 @@ def steady_ns() -> int:
 # ensemble, built or deserialized at every step, then costs ~6x its copy.
 # Raised thresholds keep such buffers on the heap, reused from step to step.
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-LARGE_BUFFER_BYTES = 64 << 20
+LARGE_BUFFER_BYTES = 32 << 20   # glibc's largest mmap threshold on 64-bit
 
 
 def keep_large_buffers() -> bool:
-    """Raise glibc's mmap and trim thresholds for this process; False where not glibc.
+    """Raise glibc's mmap and trim thresholds for this (whole) process.
 
-    Memory stays bounded: freed buffers are reused, only the kernel no longer
-    reclaims up to ``2 * LARGE_BUFFER_BYTES`` of free heap at once.
+    Returns False where that is not glibc or a value was refused.  Freed
+    buffers are reused by later allocations; the kernel only gets free heap
+    back once more than ``2 * LARGE_BUFFER_BYTES`` of it sits at the top.
     """
     import ctypes
     import platform
@@ -47,8 +48,9 @@ def keep_large_buffers() -> bool:
         return False
     try:
         libc = ctypes.CDLL(None)
-        return bool(libc.mallopt(_M_MMAP_THRESHOLD, LARGE_BUFFER_BYTES) and
-                    libc.mallopt(_M_TRIM_THRESHOLD, 2 * LARGE_BUFFER_BYTES))
+        mmap_ok = libc.mallopt(_M_MMAP_THRESHOLD, LARGE_BUFFER_BYTES)
+        trim_ok = libc.mallopt(_M_TRIM_THRESHOLD, 2 * LARGE_BUFFER_BYTES)
+        return bool(mmap_ok and trim_ok)
     except (OSError, AttributeError):
         return False
 
