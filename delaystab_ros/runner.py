@@ -34,6 +34,7 @@ from .ros import topics
 from .ros.common import EXECUTORS, keep_large_buffers, make_executor  # noqa: F401
 
 PLACEMENTS = ('sensor', 'actuator', 'split')
+CLOSING_WAIT_S = 2.0  # GraphSession.run: longest wait for the last run's loop to drain
 
 
 class RunError(RuntimeError):
@@ -219,6 +220,18 @@ class GraphSession:
             self.ex.spin_until_future_complete(future, timeout_sec=min(1.0, timeout))
         return future.done()
 
+    def _check(self, node, values):
+        """RunError with the node's own reason if ``values`` would be refused."""
+        target = self.by_name.get(node)
+        if target is None:
+            raise RunError(f'no node {node!r} in the graph; it has {sorted(self.by_name)}')
+        specs = getattr(getattr(target, 'params', None), 'specs', {})
+        for name, value in values.items():
+            if name in specs:
+                reason = specs[name].validate(Parameter(name, value=value))
+                if reason:
+                    raise RunError(f'{node}: refused: {reason}')
+
     def set(self, node, **values):
         """Set parameters of ``node`` (through its validation); RunError with the reason.
 
@@ -246,10 +259,18 @@ class GraphSession:
         """One run: apply ``changes`` (``{node: {parameter: value}}``), reset the plant
         over its service, spin until the monitor has the run's summary."""
         changes = {k: dict(v) for k, v in (changes or {}).items()}
+        # The last run's closing state is still going round the loop right after
+        # its summary; a change made before its answer is back would be announced
+        # (and timed) under that run.
+        deadline = time.perf_counter() + CLOSING_WAIT_S
+        while not self.plant.closing_answered and time.perf_counter() < deadline:
+            self.ex.spin_once(timeout_sec=0.01)
         if 'record_members' in changes.get('monitor', {}) and \
                 'applied_members' not in changes.get('plant', {}):
             changes.setdefault('plant', {})['applied_members'] = \
                 int(changes['monitor']['record_members'])
+        for node, values in changes.items():   # refuse a bad set before changing anything
+            self._check(node, values)
         for node, values in changes.items():
             self.set(node, **values)
         plant, done = self.plant, self._done

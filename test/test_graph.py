@@ -72,11 +72,20 @@ def test_successive_runs_over_the_reset_service_each_equal_their_twin(tmp_path):
             session.run({'delay_relay': {'delay': 5.0}})   # beyond max_delay: refused
         with pytest.raises(RunError, match='read-only'):
             session.run({'plant': {'step': 2e-3}})
+        with pytest.raises(RunError, match='max_delay'):   # checked before anything is set
+            session.run({'controller': {'alpha': 0.3}, 'delay_relay': {'delay': 5.0}})
         again = session.run()                               # the last values stay
     assert again.parameters['delay_relay']['delay'] == 0.25
     assert again.parameters['controller']['alpha'] == 0.7
     assert again.summary['final_state'] == results[2].summary['final_state']
     assert all(r.summary['late_controls'] == 0 for r in results + [again])
+    # A change between runs is on the record of the run it belongs to, from t = 0.
+    changes = [(e['node'], e['name'], e['value'], e['t']) for e in results[2].events()
+               if e['event'] == 'parameter']
+    assert ('controller', 'alpha', 0.7, 0.0) in changes
+    assert ('delay_relay', 'delay', 0.25, 0.0) in changes
+    assert not [e for e in results[1].events() if e['event'] == 'parameter'
+                and e.get('value') in (0.7, 0.25)]
     for (alpha, tau), result in zip(cases, results):
         t, y = graph_trajectory(result, 2)
         tt, ty = twin_trajectory(planar(), alpha, tau, init, 0.6, 1e-3, 'iota+')

@@ -110,6 +110,7 @@ class Plant(GraphMember, Node):
         self.applied_times, self.applied_controls = [], []
         self.applied_members = 1
         self.applied_step = None
+        self.closing_answered = True  # no run yet, nothing in flight
         self.watchdog = self.wall_timer(0.02, self._watchdog)
         self.t0_ns = 0
         if self.mode == 'wall':
@@ -155,6 +156,7 @@ class Plant(GraphMember, Node):
         self.run_id = max(self.run_id, self.seen_run) + 1
         # Counts reported with this run's end, not since the node started.
         self.late_controls = self.reoffers = 0
+        self.closing_answered = False
         self.rejected = {}
         self.initial = init
         self.state = init.copy()
@@ -299,7 +301,9 @@ class Plant(GraphMember, Node):
         if run != self.run_id:
             return  # an answer to an earlier run (its closing state, a re-offer): not ours
         if not self.waiting or step != self.k:
-            if not (self.finished and step == self.n_steps):  # the closing state's answer
+            if self.finished and step == self.n_steps:
+                self.closing_answered = True  # the loop has answered the closing state
+            else:
                 self.late_controls += 1  # an answer to an old step, or a repeat
             return
         t_ns = self.k * self.h_ns
