@@ -227,6 +227,11 @@ class GraphSession:
             raise RunError(f'no node {node!r} in the graph; it has {sorted(self.by_name)}')
         specs = getattr(getattr(target, 'params', None), 'specs', {})
         for name, value in values.items():
+            if target.has_parameter(name) and _same(target.get_parameter(name).value, value):
+                continue
+            if target.has_parameter(name) and target.describe_parameter(name).read_only:
+                raise RunError(f'{node}.{name} is read-only: it holds for the whole session '
+                               f'(now {target.get_parameter(name).value!r}, asked {value!r})')
             if name in specs:
                 reason = specs[name].validate(Parameter(name, value=value))
                 if reason:
@@ -238,17 +243,11 @@ class GraphSession:
         Values equal to the current ones are left alone; a read-only one that
         differs cannot change within a session.
         """
-        target = self.by_name.get(node)
-        if target is None:
-            raise RunError(f'no node {node!r} in the graph; it has {sorted(self.by_name)}')
-        changed = {}
-        for name, value in values.items():
-            if target.has_parameter(name) and _same(target.get_parameter(name).value, value):
-                continue
-            if target.has_parameter(name) and target.describe_parameter(name).read_only:
-                raise RunError(f'{node}.{name} is read-only: it holds for the whole session '
-                               f'(now {target.get_parameter(name).value!r}, asked {value!r})')
-            changed[name] = value
+        self._check(node, values)
+        target = self.by_name[node]
+        changed = {name: value for name, value in values.items()
+                   if not (target.has_parameter(name) and
+                           _same(target.get_parameter(name).value, value))}
         if changed:
             results = target.set_parameters_atomically(_overrides(changed))
             if not results.successful:

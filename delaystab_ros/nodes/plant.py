@@ -230,6 +230,8 @@ class Plant(GraphMember, Node):
     def _end_run(self, **extra):
         self.flush_applied()
         self.running, self.finished = False, True
+        if self.mode == 'wall':
+            self.closing_answered = True  # no closing state waits for an answer
         if self.on_finish is not None:
             self.on_finish(self.run_id)
         self.publish_event(event='end', run=self.run_id, t=self.t_now(), steps=self.k,
