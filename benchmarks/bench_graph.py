@@ -135,35 +135,47 @@ class Ponger(Node):
                                             topics.DATA_QOS)
 
 
-def round_trip(executor, n, warmup=200, timeout=120.0):
-    """Round-trip times [s] of n ping-pongs between two nodes of one context and executor."""
+def spin_nodes(executor, make_nodes, matched, start, done, timeout, what):
+    """Build ``make_nodes(context)`` in a fresh context (own domain id) on one executor,
+    spin until ``matched()`` (at most 10 s), call ``start()``, spin until the future
+    ``done`` of the first node completes; (first node, seconds from start to done)."""
     with contextlib.ExitStack() as stack:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))
-        ping = pong = ex = None
+        nodes, ex = [], None
         try:
-            ping, pong = Pinger(ctx, n, warmup), Ponger(ctx)
+            nodes = make_nodes(ctx)
             ex = make_executor(executor, ctx)
-            ex.add_node(ping)
-            ex.add_node(pong)
+            for node in nodes:
+                ex.add_node(node)
             deadline = time.monotonic() + 10.0
-            while not (ping.pub.get_subscription_count() and pong.pub.get_subscription_count()):
+            while not matched(nodes):
                 ex.spin_once(timeout_sec=0.01)
                 if time.monotonic() > deadline:
-                    raise RuntimeError('ping/pong endpoints did not match within 10 s')
-            ping.ping()
-            ex.spin_until_future_complete(ping.done, timeout_sec=timeout)
-            if not ping.done.done():
-                raise RuntimeError(f'round trip ({executor}) did not finish: '
-                                   f'{ping.count} of {n + warmup}')
-            return np.array(ping.rtt_ns) / 1e9
+                    raise RuntimeError(f'{what}: endpoints did not match within 10 s')
+            t0 = time.perf_counter()
+            start(nodes)
+            ex.spin_until_future_complete(done(nodes), timeout_sec=timeout)
+            wall = time.perf_counter() - t0
+            if not done(nodes).done():
+                raise RuntimeError(f'{what} ({executor}) did not finish within {timeout} s')
+            return nodes[0], wall
         finally:
             if ex is not None:
                 ex.shutdown()
-            for node in (ping, pong):
-                if node is not None:
-                    node.destroy_node()
+            for node in nodes:
+                node.destroy_node()
             rclpy.shutdown(context=ctx)
+
+
+def round_trip(executor, n, warmup=200, timeout=120.0):
+    """Round-trip times [s] of n ping-pongs between two nodes of one context and executor."""
+    ping, _ = spin_nodes(
+        executor, lambda ctx: [Pinger(ctx, n, warmup), Ponger(ctx)],
+        matched=lambda nodes: all(node.pub.get_subscription_count() for node in nodes),
+        start=lambda nodes: nodes[0].ping(), done=lambda nodes: nodes[0].done,
+        timeout=timeout, what='round trip')
+    return np.array(ping.rtt_ns) / 1e9
 
 
 def best_round_trip(executor, n, repeats):
@@ -228,38 +240,19 @@ class _NullMonitor(Node):
 
 def messages_only_rate(batch, steps, applied_members=16, timeout=300.0):
     """Steps per second of four nodes that pass the graph's messages of one step
-    (state to relay and monitor, delayed state, control, applied record; the same
+    (state to relay and monitor, delayed state, control, applied records; the same
     sizes) and do nothing else."""
-    with contextlib.ExitStack() as stack:
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))
-        nodes, ex = [], None
-        try:
-            plant = _NullPlant(ctx, batch, steps, applied_members)
-            nodes = [plant, _NullRelay(ctx), _NullController(ctx, batch), _NullMonitor(ctx)]
-            ex = make_executor('events', ctx)
-            for n in nodes:
-                ex.add_node(n)
-            deadline = time.monotonic() + 10.0
-            while not (plant.state_pub.get_subscription_count() == 2 and
-                       plant.applied_pub.get_subscription_count() and
-                       plant.get_publishers_info_by_topic('/null/control')):
-                ex.spin_once(timeout_sec=0.01)
-                if time.monotonic() > deadline:
-                    raise RuntimeError('null graph endpoints did not match within 10 s')
-            t0 = time.perf_counter()
-            plant.send()
-            ex.spin_until_future_complete(plant.done, timeout_sec=timeout)
-            wall = time.perf_counter() - t0
-            if not plant.done.done():
-                raise RuntimeError(f'null graph stopped at step {plant.k} of {steps}')
-            return steps / wall
-        finally:
-            if ex is not None:
-                ex.shutdown()
-            for n in nodes:
-                n.destroy_node()
-            rclpy.shutdown(context=ctx)
+    def matched(nodes):
+        plant = nodes[0]
+        return (plant.state_pub.get_subscription_count() == 2 and
+                plant.applied_pub.get_subscription_count() and
+                plant.get_publishers_info_by_topic('/null/control'))
+    _, wall = spin_nodes(
+        'events', lambda ctx: [_NullPlant(ctx, batch, steps, applied_members), _NullRelay(ctx),
+                               _NullController(ctx, batch), _NullMonitor(ctx)],
+        matched=matched, start=lambda nodes: nodes[0].send(),
+        done=lambda nodes: nodes[0].done, timeout=timeout, what='null graph')
+    return steps / wall
 
 
 # -- the twin -----------------------------------------------------------------------------

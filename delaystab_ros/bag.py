@@ -240,15 +240,10 @@ class _Run:
             if self.record is not None:
                 if self.applied % self.record_every == 0:
                     self.record.control(t_applied, t_source, t_arrival, u)
-                keep = []
-                for ev in self.pending_changes:  # as the monitor: a change's time is its first use
-                    # source_t is the controller's stamp: absolute, as t_source + t0
-                    if abs(ev['source_t'] - (t_source + t0)) < 0.5 * self.h:
-                        self.record.event(dict(ev, t=t_applied,
-                                               step=int(round(t_applied / self.h))))
-                    else:
-                        keep.append(ev)
-                self.pending_changes = keep
+                if self.pending_changes:  # as the monitor: a change's time is its first use
+                    from .nodes.monitor import take_effect
+                    self.pending_changes = take_effect(self.pending_changes, t_source + t0,
+                                                       t_applied, self.h, self.record)
             self.applied += 1
 
     def event(self, msg):

@@ -363,3 +363,28 @@ def test_bad_topics_parameter_is_refused_with_a_reason(lone_recorder):
             Parameter('topics', value=[topics.STATE, '/tf'])])
     with pytest.raises(ValueError, match='storage: expected one of'):
         BagRecorder(context=ctx, parameter_overrides=[Parameter('storage', value='sqlite3')])
+
+
+def test_a_parameter_change_in_a_bag_takes_effect_where_the_monitor_put_it(tmp_path):
+    # The controller says when it changed alpha by the stamp of the first state it used
+    # it on; the plant's applied records (50 to a message) say when that control was
+    # applied. Rebuilt from the bag, the change lands at the monitor's step exactly.
+    recorders = []
+
+    def recorder(ctx):
+        recorders.append(BagRecorder(context=ctx, parameter_overrides=[
+            Parameter('out_dir', value=str(tmp_path / 'bags')),
+            Parameter('use_sim_time', value=True)]))
+        return recorders[-1]
+    params = graph_params(1.0, 0.1, [1.0, 0.0, 0.3], step=1e-3, duration=0.5,
+                          out_dir=str(tmp_path / 'monitor'))
+    result = run_graph(params, schedule=[(0.237, 'controller', 'alpha', 0.8)],
+                       extra_nodes=[recorder])
+    monitor = [e for e in result.events() if e['event'] == 'parameter']
+    assert [(e['name'], e['value'], e['step']) for e in monitor] == [('alpha', 0.8, 237)]
+    record = tmp_path / 'record'
+    bagmod.bag_to_record(str(tmp_path / 'bags' / 'run1_bag'), str(record))
+    rebuilt = [json.loads(line) for line in open(record / 'events.jsonl')]
+    rebuilt = [e for e in rebuilt if e['event'] == 'parameter']
+    assert [(e['name'], e['value'], e['step'], e['t']) for e in rebuilt] == \
+        [(e['name'], e['value'], e['step'], e['t']) for e in monitor]

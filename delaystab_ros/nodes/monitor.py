@@ -3,7 +3,8 @@
 Per run it writes, under ``out_dir/run<id>/``: ``run.json`` (the run's start
 event: system, step, initial states), ``trajectory.csv`` (every
 ``record_every``-th state of the first ``record_members`` members),
-``controls.csv`` (the applied controls with the delay each carried),
+``controls.csv`` (the applied controls with the delay each carried, of as
+many of those members as the plant's ``applied_members`` lets it see),
 ``switches.csv`` (every sign change of z, or of each Y_ij, of every member),
 ``events.jsonl`` (parameter changes with the sim time they took effect, peer
 losses) and, when the run ends, ``summary.json``.  Rows are flushed as they
@@ -32,6 +33,19 @@ from ..ros.parameters import ParameterSet, Spec
 MAX_EARLY = 10_000
 # Diagnostics during a run, 4 Hz: the plant takes their silence for a lost monitor.
 HEARTBEAT_S = 0.25
+
+
+def take_effect(pending, t_source_abs, t_applied, h, record):
+    """Write the controller's parameter changes first used by the control computed from
+    the sample stamped ``t_source_abs`` (their ``source_t``), at its application time;
+    return the changes still waiting."""
+    keep = []
+    for ev in pending:
+        if abs(ev['source_t'] - t_source_abs) < 0.5 * h:
+            record.event(dict(ev, t=t_applied, step=int(round(t_applied / h))))
+        else:
+            keep.append(ev)
+    return keep
 
 
 class RunRecord:
@@ -341,14 +355,8 @@ class Monitor(GraphMember, Node):
                 self.record.control(t_applied, t_source_abs - t0, t_arrival_abs - t0, u)
             self.count_applied += 1
             if self.pending_changes:
-                keep = []
-                for ev in self.pending_changes:
-                    if abs(ev['source_t'] - t_source_abs) < 0.5 * self.h:
-                        self.record.event(dict(ev, t=t_applied,
-                                               step=int(round(t_applied / self.h))))
-                    else:
-                        keep.append(ev)
-                self.pending_changes = keep
+                self.pending_changes = take_effect(self.pending_changes, t_source_abs,
+                                                   t_applied, self.h, self.record)
         self._finish_if_complete()
 
     def _relay_delay_at(self, t):
