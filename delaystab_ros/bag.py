@@ -26,8 +26,9 @@ import numpy as np
 from .core.record import ConvergenceTracker
 from .core.systems import LieSystem
 from .ros import topics
-from .ros.conversions import (NS, PRIME, MessageError, msg_to_applied, msg_to_vectors,
-                              parse_event, parse_tag)
+from .ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_applied,
+                              msg_to_vectors, parse_tag)
+from .ros.events import parse_event
 
 
 class BagError(ValueError):
@@ -161,16 +162,20 @@ class _Run:
                  keep=False):
         self.path, self.cfg = path, cfg
         self.run = int(cfg['run'])
+        self.key = RunKey(self.run, cfg['key'])
+        self.next_step = 0
+        self.gaps = []
         self.system = LieSystem(int(cfg['n']))
         self.h = float(cfg['step'])
         self.batch = int(cfg['batch'])
         duration = float(cfg['duration'])
         initial = np.reshape(cfg['initial_state'], (-1, self.system.dim))
         self.tracker = ConvergenceTracker(self.system, initial, (0.5 * duration, duration))
-        wall = [e for e in events if e['event'] == 'wall_start' and e['run'] == self.run]
+        mine = [e for e in events if RunKey(e['run'], e['key']) == self.key]
+        wall = [e for e in mine if e['event'] == 'wall_start']
         self.t0_ns = (int(wall[0]['t0_ns']) if wall else None) \
             if cfg.get('mode', 'sim') == 'wall' else 0
-        ends = [e for e in events if e['event'] == 'end' and e['run'] == self.run]
+        ends = [e for e in mine if e['event'] == 'end']
         self.end = ends[0] if ends else None
         self.t, self.states = [], []
         self.keep = keep  # keep the states in memory (read_bag_states)
@@ -183,15 +188,15 @@ class _Run:
         self.pending_changes = []
         self.record = None
         if record_dir is not None:
-            from .nodes.monitor import RunRecord
+            from .run_record import RunRecord
             self.record = RunRecord(record_dir, cfg, record_members)
 
     def _vectors(self, msg, names, field='position'):
         try:
-            run, step = parse_tag(msg.header.frame_id)
-            if step == PRIME:
+            tag = parse_tag(msg.header.frame_id)
+            if tag.step == PRIME:
                 return None  # wall mode's loop check before t = 0, not part of the run
-            if run != self.run:
+            if tag.run_key != self.key:
                 self.other_runs += 1
                 return None
             return msg_to_vectors(msg, names, field, batch=self.batch)
@@ -203,7 +208,11 @@ class _Run:
         got = self._vectors(msg, self.system.component_names)
         if got is None:
             return
-        states, stamp_ns, _ = got
+        states, stamp_ns, tag = got
+        if tag.step is not None and tag.step >= self.next_step:
+            if tag.step > self.next_step:
+                self.gaps.append({'from_step': self.next_step, 'to_step': tag.step - 1})
+            self.next_step = tag.step + 1
         if self.t0_ns is None:
             self.t0_ns = stamp_ns  # wall mode without wall_start: the first state is t = 0
         t = (stamp_ns - self.t0_ns) / NS
@@ -223,10 +232,10 @@ class _Run:
 
     def applied_control(self, msg):
         try:
-            run, step = parse_tag(msg.header.frame_id)
-            if step == PRIME:
+            tag = parse_tag(msg.header.frame_id)
+            if tag.step == PRIME:
                 return
-            if run != self.run:
+            if tag.run_key != self.key:
                 self.other_runs += 1
                 return
             times, controls, _ = msg_to_applied(
@@ -241,7 +250,7 @@ class _Run:
                 if self.applied % self.record_every == 0:
                     self.record.control(t_applied, t_source, t_arrival, u)
                 if self.pending_changes:  # as the monitor: a change's time is its first use
-                    from .nodes.monitor import take_effect
+                    from .run_record import take_effect
                     self.pending_changes = take_effect(self.pending_changes, t_source + t0,
                                                        t_applied, self.h, self.record)
             self.applied += 1
@@ -253,21 +262,29 @@ class _Run:
             event = parse_event(msg)
         except MessageError:
             return
-        if event['run'] != self.run or event['event'] in ('start', 'end'):
+        if RunKey(event['run'], event['key']) != self.key or event['event'] in ('start', 'end'):
             return
         if event['event'] == 'parameter' and 'source_t' in event:
             self.pending_changes.append(event)
         else:
             self.record.event(event)
 
+    def missing(self):
+        """The state steps the bag lacks: holes between its states, and its tail."""
+        gaps = list(self.gaps)
+        if self.end is not None and self.next_step <= int(self.end['steps']):
+            gaps.append({'from_step': self.next_step, 'to_step': int(self.end['steps'])})
+        return gaps
+
     def complete(self):
-        return self.end is not None and self.count > 0 and \
+        return self.end is not None and self.count > 0 and not self.missing() and \
             self.tracker.last_t >= float(self.end['t']) - 0.5 * self.h
 
     def summary(self, custom):
         out = {'run': self.run, 'system': self.cfg['system'], 'step': self.h,
                'duration_planned': self.cfg['duration'], 'recorded_members': self.batch,
-               'complete': bool(self.complete()), 'source': 'bag', 'bag': str(self.path),
+               'complete': bool(self.complete()), 'gaps': self.missing(),
+               'source': 'bag', 'bag': str(self.path),
                'bag_status': custom.get('delaystab.status', 'unknown')}
         out.update(self.tracker.summary())
         out['states_in_bag'] = self.count + self.repeated

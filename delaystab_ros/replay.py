@@ -1,12 +1,15 @@
 """Re-plot a recorded run and recompute its summary from what is on disk.
 
-Works on a complete record and on one cut short by a killed monitor: the
-summary is rebuilt from ``run.json`` and ``trajectory.csv`` alone.  Given a
+Works on a complete record and on one cut short by a killed monitor or a
+full disk: the summary is rebuilt from ``run.json`` and ``trajectory.csv``
+alone (whole lines only), and ``summary.json``, when there is one, only says
+whether the record is complete and where its gaps are.  Given a
 bag folder written by the bag_recorder (``run<id>_bag/``), it replays the
 bag instead (``delaystab_ros.bag.replay_bag``).
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 
@@ -22,15 +25,74 @@ def read_run_config(directory):
         return json.load(f)
 
 
+def read_csv_rows(path):
+    """``(header, rows)`` of a record CSV: its whole lines only (a last line torn by a
+    kill is left out); rows is a float array (n, columns), n may be 0."""
+    with open(path, 'rb') as f:
+        raw = f.read()
+    end = raw.rfind(b'\n')
+    first = raw.find(b'\n')
+    if first < 0:
+        raise ValueError(f'{path}: no header line')
+    header = raw[:first].decode().split(',')
+    body = raw[first + 1:end + 1]
+    if not body.strip():
+        return header, np.empty((0, len(header)))
+    return header, np.loadtxt(io.StringIO(body.decode()), delimiter=',', ndmin=2)
+
+
+def _read_summary(directory):
+    """``(summary or None, error text or None)``."""
+    try:
+        with open(os.path.join(directory, 'summary.json')) as f:
+            summary = json.load(f)
+    except FileNotFoundError:
+        return None, None
+    except (OSError, ValueError) as exc:
+        return None, f'summary.json: {exc}'
+    if not isinstance(summary, dict):
+        return None, 'summary.json: not a JSON object'
+    return summary, None
+
+
+def derive_gaps(times, step=None):
+    """Gaps in the recorded times: a spacing above 1.5 times the median one.
+
+    Each gap is ``{'t_from', 't_to'}``, the recorded times either side of it, and,
+    given ``step`` (sim mode), ``from_step``/``to_step``, their step numbers.
+    """
+    times = np.asarray(times, dtype=float)
+    if len(times) < 3:
+        return []
+    diffs = np.diff(times)
+    spacing = float(np.median(diffs))
+    gaps = []
+    for i in np.flatnonzero(diffs > 1.5 * spacing).tolist():
+        gap = {'t_from': float(times[i]), 't_to': float(times[i + 1])}
+        if step:
+            gap = {'from_step': int(round(times[i] / step)),
+                   'to_step': int(round(times[i + 1] / step)), **gap}
+        gaps.append(gap)
+    return gaps
+
+
 def recompute_summary(directory):
+    """The run's summary rebuilt from ``run.json`` and ``trajectory.csv``.
+
+    ``complete`` is True only when summary.json is there, readable, says
+    ``complete: true`` (a summary from before that field: its status is
+    'completed') and, when it has ``rows_written``, trajectory.csv holds that many
+    rows.  ``gaps``: summary.json's, else derived from the recorded times
+    (:func:`derive_gaps`).  ``summary_error``: why summary.json could not be read.
+    """
     cfg = read_run_config(directory)
     system = LieSystem(int(cfg['n']))
-    data = np.loadtxt(os.path.join(directory, 'trajectory.csv'), delimiter=',', skiprows=1,
-                      ndmin=2)
+    _, data = read_csv_rows(os.path.join(directory, 'trajectory.csv'))
     if data.size == 0:
         raise ValueError(f'{directory}: trajectory.csv holds no rows')
+    rows = len(data)
     members = int(data[:, 1].max()) + 1
-    # One sort by (t, member), then whole groups: a row cut by the kill is left
+    # One sort by (t, member), then whole groups: a group cut short is left
     # out, not guessed.
     data = data[np.lexsort((data[:, 1], data[:, 0]))]
     times, start, count = np.unique(data[:, 0], return_index=True, return_counts=True)
@@ -40,10 +102,29 @@ def recompute_summary(directory):
     for t, i, c in zip(times, start, count):
         if c == members:
             tracker.update(float(t), data[i:i + c, 2:])
+    summary, error = _read_summary(directory)
+    complete = False
+    if summary is not None:
+        said = summary.get('complete')
+        if said is None:
+            said = str(summary.get('status', '')).startswith('completed')
+        complete = said is True
+        if 'rows_written' in summary and summary['rows_written'] != rows:
+            complete = False
     out = {'run': cfg['run'], 'system': cfg['system'], 'step': cfg['step'],
            'duration_planned': cfg['duration'], 'recorded_members': members,
-           'complete': bool(os.path.exists(os.path.join(directory, 'summary.json')))}
+           'complete': complete}
     out.update(tracker.summary())
+    out['rows'] = rows
+    if summary is not None and 'rows_written' in summary:
+        out['rows_written'] = summary['rows_written']
+    if summary is not None and isinstance(summary.get('gaps'), list):
+        out['gaps'] = summary['gaps']
+    else:
+        sim = cfg.get('mode', 'sim') == 'sim'
+        out['gaps'] = derive_gaps(times, float(cfg['step']) if sim else None)
+    if error is not None:
+        out['summary_error'] = error
     return out
 
 

@@ -6,7 +6,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from delaystab_ros.core.sampled import simulate_sampled
@@ -37,9 +36,11 @@ def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path
         monitor = Monitor(context=ctx, parameter_overrides=[
             Parameter('out_dir', value=str(tmp_path))])
         nodes = [plant, relay, Controller(context=ctx), monitor]
+        # Bad messages on the loop's own publishers, under the run's own tags: what a
+        # bug in the plant would send (a foreign publisher is refused as a whole, see
+        # test_redteam.py).
         injector = Node('injector', context=ctx)
-        bad_pub = injector.create_publisher(JointState, topics.STATE, topics.DATA_QOS)
-        bad_applied_pub = injector.create_publisher(JointState, topics.APPLIED, topics.DATA_QOS)
+        bad_pub, bad_applied_pub = plant.state_pub, plant.applied_pub
         diags = []
         injector.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
                                      lambda m: diags.extend(m.status), topics.DIAGNOSTICS_QOS)
@@ -49,15 +50,17 @@ def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path
         plant.new_run()
         spin_until(ex, lambda: plant.k >= 200, 30)
         names = planar().component_names
-        nan = vectors_to_msg(np.array([[np.nan, 0.0, 0.1]]), names, seconds_to_ns(0.5), 1)
-        short = vectors_to_msg(np.array([[1.0, 0.0]]), ['x', 'y'], seconds_to_ns(0.5), 1)
-        back = vectors_to_msg(np.array([[1.0, 0.0, 0.1]]), names, seconds_to_ns(0.05), 1)
+        run, k = plant.run_key, plant.k
+        nan = vectors_to_msg(np.array([[np.nan, 0.0, 0.1]]), names, k * 1_000_000, run, step=k)
+        short = vectors_to_msg(np.array([[1.0, 0.0]]), ['x', 'y'], k * 1_000_000, run, step=k)
+        back = vectors_to_msg(np.array([[1.0, 0.0, 0.1]]), names, seconds_to_ns(0.05), run,
+                              step=50)
         for msg in (nan, short, back):
             bad_pub.publish(msg)
         # Applied records: times that are not whole records, and a NaN control.
-        torn = vectors_to_msg(np.zeros((1, 2)), ['u', 'v'], seconds_to_ns(0.5), 1,
+        torn = vectors_to_msg(np.zeros((1, 2)), ['u', 'v'], seconds_to_ns(0.5), run,
                               field='effort', extra_position=[0.5, 0.4, 0.5, 0.6])
-        nan_u = applied_to_msg([0.5, 0.4, 0.5], np.array([[[np.nan, 0.0]]]), ['u', 'v'], 1)
+        nan_u = applied_to_msg([0.5, 0.4, 0.5], np.array([[[np.nan, 0.0]]]), ['u', 'v'], run)
         for msg in (torn, nan_u):
             bad_applied_pub.publish(msg)
         foreign_pub.publish(String(data='not a state'))

@@ -59,7 +59,8 @@ from std_msgs.msg import String
 
 from ..ros import topics
 from ..ros.common import GraphMember, run_node
-from ..ros.conversions import NS, MessageError, parse_event, parse_run_tag, time_to_ns
+from ..ros.conversions import NS, MessageError, RunKey, parse_tag, time_to_ns
+from ..ros.events import parse_event, progress_msg
 from ..ros.parameters import ParameterSet, Spec
 
 CLOCK = '/clock'
@@ -190,6 +191,9 @@ class BagRecorder(GraphMember, Node):
                  check=_check_topics),
             Spec('storage', 'string', 'mcap', 'rosbag2 storage plugin (MCAP only)',
                  choices=('mcap',), read_only=True),
+            Spec('max_early_bytes', 'integer', 64 << 20,
+                 'most bytes of messages held for a run not (yet) started (more are dropped '
+                 'with a WARN)', range=(0, 1 << 36), read_only=True),
         ])
         self.topic_names = list(dict.fromkeys(self.params['topics']))
         self.out_dir = self.params['out_dir']
@@ -197,11 +201,17 @@ class BagRecorder(GraphMember, Node):
         self.subs = []
         for name in self.topic_names:
             cls, qos, _ = TOPICS[name]
-            self.subs.append(self.create_subscription(
-                cls, name, self._callback(name), qos, raw=True))
+            self.subs.append(self.subscribe(cls, name, self._callback(name), qos, raw=True))
         if hasattr(self, 'watch_types'):
             self.watch_types()
         self.run = None             # start event of the latest run
+        self.key = None             # its RunKey
+        self.announced = {}         # RunKey -> (start event, raw, recv_ns) before its first state
+        self.early_bytes = 0
+        self.next_step = 0          # the state step the bag expects next
+        self.gaps = []              # [first, last] state steps the bag never got
+        self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
+        self.wall_timer(0.25, self._progress)
         self.end = None             # its end event, once seen
         self.h = 0.0
         self.t0_ns = 0
@@ -233,36 +243,66 @@ class BagRecorder(GraphMember, Node):
             return
         try:
             stamp_ns, frame_id = header_of(raw)
-            run = parse_run_tag(frame_id)
+            tag = parse_tag(frame_id)
         except (MessageError, ValueError, struct.error) as exc:
             self.reject('message', f'{topic}: {exc}')
             self._write_untagged(topic, raw, recv_ns)  # still a message on the topic
             return
-        if topic == topics.STATE and self.run is not None and run == self.run['run']:
+        run = tag.run_key
+        if topic == topics.STATE and run != self.key and run in self.announced:
+            self._start(*self.announced.pop(run))   # its first state: the run is real
+        if topic == topics.STATE and run == self.key:
             self.last_state_ns = stamp_ns if self.last_state_ns is None \
                 else max(self.last_state_ns, stamp_ns)
         self._route(run, topic, raw, recv_ns)
+        if topic == topics.STATE and run == self.key and tag.step is not None and \
+                tag.step >= 0 and self.bag is not None:
+            self._note_step(tag.step)
         self._maybe_close()
+
+    def _note_step(self, k):
+        if k < self.next_step:
+            return  # offered again
+        if k > self.next_step:
+            self.gaps.append([self.next_step, k - 1])
+            self.get_logger().warning(f'run {self.key.run}: states {self.next_step}..{k - 1} '
+                                      'never reached the bag')
+        self.next_step = k + 1
+        if k % topics.PROGRESS_EVERY == 0:
+            self._progress()
+
+    def _progress(self):
+        """Tell the plant which states are in the bag (sim mode: it waits for this)."""
+        if self.key is not None and self.bag is not None and self.next_step > 0:
+            self.progress_pub.publish(progress_msg(self.get_fully_qualified_name(), self.key,
+                                                   self.next_step - 1))
 
     def _on_event(self, raw, recv_ns):
         if self._closed:
             return
         try:
             event = parse_event(deserialize_message(raw, String))
-            run = int(event['run'])
+            run = RunKey(event['run'], event['key'])
         except (MessageError, TypeError, ValueError) as exc:
             self.reject('run event', str(exc))
             self._write_untagged(topics.RUN_EVENT, raw, recv_ns)
             return
         if event['event'] == 'start':
-            if self.run is not None and self.run['run'] == run:
+            if run == self.key:
                 self._route(run, topics.RUN_EVENT, raw, recv_ns)  # a repeat: record it
                 return
             if run in self.finished_runs:
                 return  # transient-local history of a run already recorded
+            if topics.STATE in self.topic_names:
+                # Announced only: the bag begins with the run's first state (a start
+                # event made up by hand must not close the bag being written).
+                self.announced[run] = (event, raw, recv_ns)
+                while len(self.announced) > 8:
+                    self.announced.pop(min(self.announced))
+                return
             self._start(event, raw, recv_ns)
             return
-        if self.run is not None and run == self.run['run']:
+        if run == self.key:
             self._note_event(event)
         self._route(run, topics.RUN_EVENT, raw, recv_ns)
         self._maybe_close()
@@ -282,7 +322,7 @@ class BagRecorder(GraphMember, Node):
 
     # -- runs -----------------------------------------------------------------
     def _route(self, run, topic, raw, recv_ns):
-        if self.run is not None and run == self.run['run']:
+        if self.run is not None and run == self.key:
             if self.bag is None:
                 if topic == topics.RUN_EVENT:
                     self._hold_pending(topic, raw, recv_ns)
@@ -292,20 +332,24 @@ class BagRecorder(GraphMember, Node):
                 self._write(topic, raw, recv_ns)
             return
         if run in self.finished_runs:
-            self.late[run] = self.late.get(run, 0) + 1
+            self.late[run.run] = self.late.get(run.run, 0) + 1
             return
-        if self.run is not None and run < self.run['run']:
+        if self.run is not None and run.run < self.key.run:
             return  # an old run this recorder never saw start: nothing to file it under
         # Topics are not ordered with each other: a run's first messages can
         # overtake its start event. Hold them until it arrives.
-        if len(self.early) >= MAX_EARLY:
-            self.reject('message', f'no start event for run {run}')
+        if len(self.early) >= MAX_EARLY or \
+                self.early_bytes + len(raw) > self.params['max_early_bytes']:
+            self.reject('message', f'{len(self.early)} messages ({self.early_bytes} bytes) of '
+                                   f'runs not (yet) started already held; dropped one of run '
+                                   f'{run.run}')
         else:
             self.early.append((run, topic, raw, recv_ns))
+            self.early_bytes += len(raw)
 
     def _hold_pending(self, topic, raw, recv_ns):
         if len(self.pending) >= MAX_PENDING:
-            self.reject('message', f"run {self.run['run']} has no data yet; dropped {topic}")
+            self.reject('message', f'run {self.key.run} has no data yet; dropped {topic}')
             return
         self.pending.append((topic, raw, recv_ns))
 
@@ -313,6 +357,8 @@ class BagRecorder(GraphMember, Node):
         if self.bag is not None:
             self._close_bag('superseded')
         self.run, self.end, self.bag = event, None, None
+        self.key = RunKey(event['run'], event['key'])
+        self.next_step, self.gaps = 0, []
         self.h = float(event.get('step', 0.0))
         self.t0_ns = int(event.get('t0_ns', 0))
         self.last_state_ns = None
@@ -320,9 +366,9 @@ class BagRecorder(GraphMember, Node):
         self.idle_clock.clear()
         if not TAGGED.intersection(self.topic_names):
             self._open_bag()  # nothing will tell us the run has data
-        early, self.early = self.early, deque()
+        early, self.early, self.early_bytes = self.early, deque(), 0
         for run, topic, r, t in early:
-            if run == event['run']:
+            if run == self.key:
                 if topic == topics.STATE:
                     stamp_ns, _ = header_of(r)
                     self.last_state_ns = stamp_ns if self.last_state_ns is None \
@@ -330,8 +376,13 @@ class BagRecorder(GraphMember, Node):
                 elif topic == topics.RUN_EVENT:
                     self._note_event(parse_event(deserialize_message(r, String)))
                 self._route(run, topic, r, t)
-            elif run > event['run']:
+                if topic == topics.STATE and self.bag is not None:
+                    step = parse_tag(header_of(r)[1]).step
+                    if step is not None and step >= 0:
+                        self._note_step(step)
+            elif run.run > self.key.run:
                 self.early.append((run, topic, r, t))
+                self.early_bytes += len(r)
         self._maybe_close()
 
     def _note_event(self, event):
@@ -344,7 +395,7 @@ class BagRecorder(GraphMember, Node):
         return os.path.join(self.out_dir, f'run{run}_bag')
 
     def _open_bag(self):
-        run = self.run['run']
+        run = self.key.run
         path = self._bag_path(run)
         try:
             _clear_old_bag(path, run)
@@ -352,7 +403,7 @@ class BagRecorder(GraphMember, Node):
             self.bag = RunBag(path, run, self.specs)
         except Exception as exc:  # noqa: BLE001 - a recorder that cannot write says so
             self.bag = None
-            self.finished_runs.add(run)
+            self.finished_runs.add(self.key)
             self.run, self.pending = None, []
             self.get_logger().error(f'cannot record run {run} to {path}: {exc}')
             self.diagnose('ERROR', f'cannot record run {run}: {exc}', path=path)
@@ -369,7 +420,7 @@ class BagRecorder(GraphMember, Node):
             run, path = self.bag.run, self.bag.path
             self.bag.abort()
             self.bag = None
-            self.finished_runs.add(run)
+            self.finished_runs.add(self.key)
             self.run = None
             self.get_logger().error(f'writing {path} failed, run {run} not recorded: {exc}')
             self.diagnose('ERROR', f'bag of run {run} failed: {exc}', path=path)
@@ -395,13 +446,21 @@ class BagRecorder(GraphMember, Node):
             self._close_bag('completed')
 
     def _close_bag(self, status):
-        bag, run = self.bag, self.run['run']
+        bag, run = self.bag, self.key.run
+        gaps = list(self.gaps)
+        if self.end is not None and self.next_step <= self.end['steps']:
+            gaps.append([self.next_step, self.end['steps']])   # never came before the close
+        complete = status == 'completed' and not gaps and topics.STATE in self.topic_names
+        missing = ' '.join(f'{a}-{b}' for a, b in gaps)
         self.bag = None
-        self.finished_runs.add(run)
+        self.finished_runs.add(self.key)
         self.run, self.end, self.pending = None, None, []
-        info = {'run': run, 'path': bag.path, 'status': status, 'messages': bag.count}
+        info = {'run': run, 'path': bag.path, 'status': status, 'messages': bag.count,
+                'complete': complete, 'missing_steps': gaps}
+        if gaps:
+            self.get_logger().warning(f'bag of run {run} lacks the states of steps {missing}')
         try:
-            bag.close(status)
+            bag.close(status, complete=str(complete).lower(), missing_steps=missing or 'none')
         except Exception as exc:  # noqa: BLE001
             self.get_logger().error(f'closing {bag.path} failed: {exc}')
             info['status'] = f'failed: {exc}'

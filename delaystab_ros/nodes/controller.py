@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from ..core.feedback import ORDERS, feedback
 from ..core.systems import LieSystem
@@ -32,19 +33,45 @@ class Controller(GraphMember, Node):
             Spec('alpha', 'double', 1.0, 'gain alpha of the switching term',
                  range=(-100.0, 100.0)),
             Spec('alphas', 'double_array', [],
-                 'one alpha per batch member (an ensemble sweep); empty: alpha for all'),
+                 'one alpha per batch member (an ensemble sweep); empty: alpha for all',
+                 range=(-100.0, 100.0), max_len=1_000_000, check=self._check_alphas_batch),
             Spec('order', 'string', 'consistent',
                  'consistent: u = -x + alpha x cross sign(y) for so(3) (the planar law); '
                  'printed: the order printed in eq:so3_control', choices=ORDERS),
         ], on_change=self._on_param)
-        self.sub = self.create_subscription(JointState, topics.DELAYED_STATE,
-                                            self._on_state, topics.DATA_QOS)
+        self.batch = None        # members of the current run (its start event), once known
+        self.run = None
+        self.sub = self.subscribe(JointState, topics.DELAYED_STATE, self._on_state,
+                                  topics.DATA_QOS)
+        self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
         self.pub = self.create_publisher(JointState, topics.CONTROL, topics.DATA_QOS)
         self.control_msg = outgoing()
         self.watch_types()
         self.systems = {}
         self.changed = []        # parameter changes waiting for their first use
         self.computed = 0
+
+    def _check_alphas_batch(self, value):
+        if len(value) and self.batch is not None and len(value) != self.batch:
+            return (f'needs one alpha per member: the run has {self.batch} member(s), '
+                    f'got {len(value)} values (or [] for alpha on all)')
+        return None
+
+    def _on_event(self, msg):
+        event = self.read_event(msg)
+        if event is None or event['event'] != 'start':
+            return
+        self.batch, self.run = event['batch'], (event['run'], event['key'])
+        alphas = self.params['alphas']
+        if len(alphas) and len(alphas) != self.batch:
+            reason = (f'parameter alphas has {len(alphas)} values but run {event["run"]} has '
+                      f'{self.batch} member(s)')
+            self.get_logger().error(f'run {event["run"]} refused: {reason}')
+            self.diagnose('ERROR', f'run {event["run"]} refused: {reason}', run=event['run'])
+            self.publish_event(event='refuse', run=event['run'], key=event['key'], reason=reason)
+            return
+        gain = f'{len(alphas)} alphas' if len(alphas) else f"alpha = {self.params['alpha']:g}"
+        self.get_logger().info(f'run {event["run"]}: {gain}, order {self.params["order"]}')
 
     def _on_param(self, name, value):
         self.changed.append((name, list(value) if name == 'alphas' else value))
@@ -60,18 +87,20 @@ class Controller(GraphMember, Node):
         return np.asarray(alphas, dtype=float)
 
     def _on_state(self, msg):
+        if not self.sole_source(self.sub):
+            return
         try:
             n = infer_dimension(msg.name)
             system = self.systems.get(n)
             if system is None:  # built once per dimension: it is not cheap
                 system = self.systems[n] = LieSystem(n)
-            states, stamp_ns, run = msg_to_vectors(msg, system.component_names)
+            states, stamp_ns, tag = msg_to_vectors(msg, system.component_names)
             alpha = self._gain(states.shape[0])
         except MessageError as exc:
             self.reject('state', str(exc))
             return
         u = feedback(system, states, alpha, self.params['order'])
-        out = vectors_to_msg(u, system.control_names, stamp_ns, run, field='effort',
+        out = vectors_to_msg(u, system.control_names, stamp_ns, tag.run_key, field='effort',
                              out=self.control_msg)
         out.header.frame_id = msg.header.frame_id  # the run tag (and lockstep step) it answers
         self.pub.publish(out)
@@ -79,7 +108,7 @@ class Controller(GraphMember, Node):
         for name, value in self.changed:
             # Effective from this control on; the monitor maps the source stamp
             # to the application time through the plant's /delaystab/applied.
-            self.publish_event(event='parameter', run=run, name=name, value=value,
+            self.publish_event(event='parameter', run=tag.run_key, name=name, value=value,
                                source_t=stamp_ns / NS)
         self.changed.clear()
 

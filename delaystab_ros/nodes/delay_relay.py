@@ -31,8 +31,8 @@ from ..core.sampled import delay_steps
 from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import (NS, PRIME, MessageError, msg_to_vectors,
-                               outgoing, parse_run_tag, parse_tag, retag, vectors_to_msg)
+from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_vectors, outgoing,
+                               parse_tag, retag, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_PENDING = 64
@@ -49,7 +49,7 @@ class DelayRelay(GraphMember, Node):
             Spec('max_delay', 'double', 1.0, 'largest delay the relay keeps history for [s]',
                  range=(0.0, 100.0), read_only=True),
             Spec('delay', 'double', 0.1, 'delay tau this relay adds [s], at most max_delay',
-                 range=(0.0, 100.0), check=self._check_delay),
+                 range=(0.0, 'max_delay')),
             Spec('side', 'string', 'sensor', 'sensor: delays states; actuator: delays controls',
                  choices=('sensor', 'actuator'), read_only=True),
             Spec('history', 'string', 'iota+', 'pre-history phi on [-tau, 0]',
@@ -78,8 +78,18 @@ class DelayRelay(GraphMember, Node):
             Spec('release_period', 'double', 5e-4,
                  'wall mode: how often due messages are checked for release [s] (each input '
                  'also releases what is due)', range=(1e-5, 0.1), read_only=True),
+            Spec('max_buffer_bytes', 'integer', 1 << 30,
+                 'most bytes of messages held for the delay (history, wall-mode queue); a run '
+                 'that needs more is refused, a wall-mode message beyond it is dropped',
+                 range=(1 << 16, 1 << 40), read_only=True),
+            Spec('max_early_bytes', 'integer', 64 << 20,
+                 'most bytes of inputs held for a run whose start event has not arrived '
+                 '(more are dropped with a WARN)', range=(0, 1 << 36), read_only=True),
         ], on_change=self._on_param)
         self.mode = self.params['mode']
+        if self.mode == 'wall' and self.uses_sim_time():
+            raise ValueError('mode: wall holds messages on real time: use_sim_time must be '
+                             'false')
         self.queue = []          # wall mode: (due steady ns, sequence, message)
         self.sequence = 0
         self.stats = {'released': 0, 'dropped': 0, 'prehistory': 0}
@@ -91,14 +101,15 @@ class DelayRelay(GraphMember, Node):
                                else (topics.CONTROL, topics.DELAYED_CONTROL))
         self.pub = self.create_publisher(JointState, out_topic, topics.DATA_QOS)
         self.out_msg = outgoing()
-        self.sub = self.create_subscription(JointState, in_topic, self._on_input,
-                                            topics.DATA_QOS)
-        self.events_sub = self.create_subscription(String, topics.RUN_EVENT, self._on_event,
-                                                   topics.EVENT_QOS)
+        self.sub = self.subscribe(JointState, in_topic, self._on_input, topics.DATA_QOS)
+        self.events_sub = self.subscribe(String, topics.RUN_EVENT, self._on_event,
+                                         topics.EVENT_QOS)
         self.watch_types()
-        self.runs = {}           # run id -> config from its start event
+        self.runs = {}           # RunKey -> config from its start event (not yet confirmed)
         self.run = None          # config of the run being relayed
         self.pending = deque()   # inputs that arrived before their run's start event
+        self.pending_bytes = 0
+        self.late_inputs = 0
         self.buffer = deque()
         self.last = None         # (k, outgoing message): a repeated input is answered again
         self.changed = []
@@ -122,30 +133,37 @@ class DelayRelay(GraphMember, Node):
         event = self.read_event(msg)
         if event is None:
             return
-        if event['event'] == 'end' and self.run is not None and event['run'] == self.run['run']:
+        run = RunKey(event['run'], event['key'])
+        current = self.run is not None and self.run['key'] == run
+        if event['event'] == 'end' and current:
             self._publish_stats()
+            self.get_logger().info(f"run {run.run} ended: {self.stats['released']} released, "
+                                   f"{self.stats['dropped']} dropped")
             return
         if event['event'] == 'wall_start':
             # The run's t = 0: a relay (re)started mid-run must not take its first
             # input for t = 0 and serve the pre-history again.
             t0 = int(event['t0_ns'])
-            if event['run'] in self.runs:
-                self.runs[event['run']]['wall_t0_ns'] = t0
-            if self.run is not None and self.run['run'] == event['run'] and \
-                    self.run['t0_ns'] is None:
+            if run in self.runs:
+                self.runs[run]['wall_t0_ns'] = t0
+            if current and self.run['t0_ns'] is None:
                 self.run['t0_ns'] = t0
             return
         if event['event'] != 'start':
             return
-        self.runs[event['run']] = event
-        while len(self.runs) > 4:
+        # A start event is only announced here: the run begins when its first
+        # input (from the one publisher on the input topic) carries its key, so
+        # a start event made up by hand changes nothing.
+        self.runs[run] = event
+        while len(self.runs) > 8:
             self.runs.pop(min(self.runs))
-        waiting, self.pending = self.pending, deque()
+        waiting, self.pending, self.pending_bytes = self.pending, deque(), 0
         for m in waiting:
             self._on_input(m)
 
     def _start(self, cfg):
         self.run = dict(cfg)
+        self.run['key'] = RunKey(cfg['run'], cfg['key'])
         system = LieSystem(int(cfg['n']))
         p = np.asarray(cfg['initial_state'], dtype=float).reshape(-1, system.dim)
         self.run['system'] = system
@@ -157,6 +175,8 @@ class DelayRelay(GraphMember, Node):
         self.run['upstream'] = max(total - self.params['delay'], 0.0)
         keep = delay_steps(self.params['max_delay'], self.run['h']) + 2
         self.buffer = deque(maxlen=keep)
+        self.run['message_bytes'] = 8 * int(cfg['batch']) * system.dim + 256
+        self.run['refused'] = self._refusal(cfg, keep)
         self.run['d'] = delay_steps(self.params['delay'], self.run['h'])
         self.run['d_up'] = delay_steps(self.run['upstream'], self.run['h'])
         self.last = None
@@ -165,31 +185,61 @@ class DelayRelay(GraphMember, Node):
         self.rng = np.random.default_rng(self.params['seed'] + int(cfg['run']))
         self.run['t0_ns'] = cfg.get('wall_t0_ns') if cfg.get('mode') == 'wall' else 0
         self.last_stamp = None
-        self.publish_event(event='relay', run=cfg['run'], side=self.side, mode=self.mode,
+        clock = 'sim' if self.uses_sim_time() else 'system'
+        if self.run['refused']:
+            text = f"run {cfg['run']} refused: {self.run['refused']}"
+            self.get_logger().error(text)
+            self.diagnose('ERROR', text, run=cfg['run'])
+            self.publish_event(event='refuse', run=self.run['key'], reason=self.run['refused'])
+        else:
+            self.get_logger().info(
+                f"run {cfg['run']}: relaying {self.side} side, delay {self.params['delay']:g} s, "
+                f"history {self.params['history']}, mode {self.mode}")
+        self.publish_event(event='relay', run=self.run['key'], side=self.side, mode=self.mode,
+                           clock=clock,
                            delay=self.params['delay'],
                            effective_delay=(self.run['d'] * self.run['h'] if self.mode == 'sim'
                                             else self.params['delay']),
                            jitter=self.params['jitter'], jitter_scale=self.params['jitter_scale'],
                            drop_rate=self.params['drop_rate'])
 
+    def _refusal(self, cfg, keep):
+        """Why this relay cannot take part in the run ``cfg``, or None."""
+        if cfg['mode'] != self.mode:
+            return (f"the plant runs mode {cfg['mode']}, {self.get_name()} mode {self.mode} "
+                    '(set mode on both)')
+        clock = 'sim' if self.uses_sim_time() else 'system'
+        if cfg['clock'] != clock:
+            return (f"the plant reads {cfg['clock']} time, {self.get_name()} {clock} time "
+                    '(set use_sim_time alike on every node)')
+        need = keep * self.run['message_bytes']
+        if need > self.params['max_buffer_bytes']:
+            return (f"max_delay history of {keep} samples x {self.run['message_bytes']} bytes "
+                    f"= {need} bytes is more than max_buffer_bytes = "
+                    f"{self.params['max_buffer_bytes']}")
+        return None
+
     def _on_input(self, msg):
         try:
-            run = parse_run_tag(msg.header.frame_id)
+            tag = parse_tag(msg.header.frame_id)
         except MessageError as exc:
             self.reject('input', str(exc))
             return
-        if self.run is not None and run < self.run['run']:
-            self.late_inputs = getattr(self, 'late_inputs', 0) + 1
+        if not self.sole_source(self.sub):
+            return
+        run = tag.run_key
+        if self.run is not None and run.run < self.run['run'] and \
+                run not in self.runs:
+            self.late_inputs += 1
             return  # a straggler of a finished run must not wipe the current one
-        if self.run is None or run != self.run['run']:
+        if self.run is None or run != self.run['key']:
             if run not in self.runs:
-                if len(self.pending) >= MAX_PENDING:
-                    self.reject('input', f'no start event for run {run}')
-                    return
-                self.pending.append(msg)
+                self._hold(msg)
                 return
-            self._start(self.runs[run])
+            self._start(self.runs.pop(run))
         cfg = self.run
+        if cfg['refused']:
+            return
         system = cfg['system']
         names = system.component_names if self.side == 'sensor' else system.control_names
         try:  # checked here, then passed on as it came (retag): no copy of the values
@@ -200,12 +250,12 @@ class DelayRelay(GraphMember, Node):
             self.reject('input', str(exc))
             return
         if self.mode == 'wall':
-            if parse_tag(msg.header.frame_id)[1] == PRIME:
+            if tag.step == PRIME:
                 self._answer_primer(stamp_ns)
             else:
-                self._wall_input(msg, stamp_ns)
+                self._wall_input(msg, stamp_ns, tag.step)
             return
-        k = parse_tag(msg.header.frame_id)[1]
+        k = tag.step
         if k is None:
             self.reject('input', f'sim mode needs the lockstep step in the run tag, got '
                                  f'{msg.header.frame_id!r}')
@@ -228,13 +278,26 @@ class DelayRelay(GraphMember, Node):
         self.last = (k, out)
         self.pub.publish(out)
         for name, value in self.changed:
-            self.publish_event(event='parameter', run=cfg['run'], name=name, value=value,
+            self.publish_event(event='parameter', run=cfg['key'], name=name, value=value,
                                t=k * cfg['h'], step=int(k),
                                effective_delay=cfg['d'] * cfg['h'])
         self.changed.clear()
 
+    def _hold(self, msg):
+        """Keep an input whose run's start event has not arrived (topics are not
+        ordered with each other), bounded in count and in bytes."""
+        size = 8 * (len(msg.position) + len(msg.effort)) + 64 * len(msg.name) + 256
+        if len(self.pending) >= MAX_PENDING or \
+                self.pending_bytes + size > self.params['max_early_bytes']:
+            self.reject('input', f'no start event for {msg.header.frame_id[:40]!r}; '
+                                 f'{len(self.pending)} inputs ({self.pending_bytes} bytes) '
+                                 'already held: dropped')
+            return
+        self.pending.append(msg)
+        self.pending_bytes += size
+
     # -- wall mode --------------------------------------------------------------
-    def _wall_input(self, msg, stamp_ns):
+    def _wall_input(self, msg, stamp_ns, step):
         cfg = self.run
         if self.last_stamp is not None and stamp_ns <= self.last_stamp:
             self.reject('input', f'stamp went backwards: {stamp_ns / NS:.9f} s after '
@@ -256,8 +319,9 @@ class DelayRelay(GraphMember, Node):
                                self.params['order'])
             self.stats['prehistory'] += 1
             self._enqueue(vectors_to_msg(pre, names, cfg['t0_ns'] + int(round(pre_t * NS)),
-                                         cfg['run'], field=field), stamp_ns)
-        self._enqueue(retag(msg, cfg['run'], field), stamp_ns + int(round(delay * NS)))
+                                         cfg['key'], field=field), stamp_ns)
+        self._enqueue(retag(msg, cfg['key'], field, step=step),
+                      stamp_ns + int(round(delay * NS)))
         self._release_due()
 
     def _answer_primer(self, stamp_ns):
@@ -270,12 +334,17 @@ class DelayRelay(GraphMember, Node):
         else:
             values = feedback(cfg['system'], cfg['phi'](-self.params['delay'] - cfg['upstream']),
                               self.params['alpha'], self.params['order'])
-        self.pub.publish(vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field,
+        self.pub.publish(vectors_to_msg(values, names, stamp_ns, cfg['key'], field=field,
                                         step=PRIME))
 
     def _enqueue(self, msg, due_sys_ns):
         if self.params['drop_rate'] > 0 and self.rng.random() < self.params['drop_rate']:
             self.stats['dropped'] += 1
+            return
+        if (len(self.queue) + 1) * self.run['message_bytes'] > self.params['max_buffer_bytes']:
+            self.stats['dropped'] += 1
+            self.reject('input', f'{len(self.queue)} messages already held fill '
+                                 f"max_buffer_bytes = {self.params['max_buffer_bytes']}: dropped")
             return
         due_sys_ns += int(round(self._jitter() * NS))
         # Stamps are ROS (system) time; the wait itself runs on the steady clock.
@@ -301,7 +370,7 @@ class DelayRelay(GraphMember, Node):
 
     def _publish_stats(self):
         if self.run is not None and self.mode == 'wall':
-            self.publish_event(event='relay_stats', run=self.run['run'], queued=len(self.queue),
+            self.publish_event(event='relay_stats', run=self.run['key'], queued=len(self.queue),
                                **self.stats)
 
     def _names(self):
@@ -317,7 +386,7 @@ class DelayRelay(GraphMember, Node):
         if j >= oldest:
             # One outgoing message for every step: self.last is re-sent only
             # before the next release.
-            return retag(self.buffer[j - oldest][1], cfg['run'], self._names()[1], step=k,
+            return retag(self.buffer[j - oldest][1], cfg['key'], self._names()[1], step=k,
                          out=self.out_msg)
         if j >= 0:
             # Only after a restart mid-run: the samples the delay needs are gone.
@@ -334,7 +403,7 @@ class DelayRelay(GraphMember, Node):
                               self.params['order'])
             stamp_ns = source * h_ns
         names, field = self._names()
-        return vectors_to_msg(values, names, stamp_ns, cfg['run'], field=field, step=k)
+        return vectors_to_msg(values, names, stamp_ns, cfg['key'], field=field, step=k)
 
 
 def main(args=None):

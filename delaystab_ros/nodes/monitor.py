@@ -13,7 +13,6 @@ disk (``delaystab replay`` recomputes the summary from it).
 """
 from __future__ import annotations
 
-import json
 import os
 from collections import deque
 
@@ -22,91 +21,23 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from .. import jsonfile
 from ..core.record import ConvergenceTracker, DelayStats
+from ..run_record import RunRecord, take_effect
 from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import NS, PRIME, MessageError, msg_to_applied, msg_to_vectors, parse_tag
+from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_applied, msg_to_vectors,
+                               parse_tag)
+from ..ros.events import progress_msg
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_EARLY = 10_000
+MAX_ANNOUNCED = 8        # start events kept until their first state
+STARVED_FRACTION = 0.75  # wall mode: fewer fresh controls than this and not converged
+MAX_RUN_S = 1e7          # run time no plant reaches (duration is at most 1e6 s)
+FUTURE_SLACK_NS = 1_000_000_000  # wall mode: a stamp this far past our clock is made up
 # Diagnostics during a run, 4 Hz: the plant takes their silence for a lost monitor.
 HEARTBEAT_S = 0.25
-
-
-def take_effect(pending, t_source_abs, t_applied, h, record):
-    """Write the controller's parameter changes first used by the control computed from
-    the sample stamped ``t_source_abs`` (their ``source_t``), at its application time;
-    return the changes still waiting."""
-    keep = []
-    for ev in pending:
-        if abs(ev['source_t'] - t_source_abs) < 0.5 * h:
-            record.event(dict(ev, t=t_applied, step=int(round(t_applied / h))))
-        else:
-            keep.append(ev)
-    return keep
-
-
-class RunRecord:
-    """The files of one run; every row is flushed when written."""
-
-    def __init__(self, directory, cfg, record_members):
-        os.makedirs(directory, exist_ok=True)
-        self.dir = directory
-        self.system = LieSystem(int(cfg['n']))
-        self.members = min(int(record_members), int(cfg['batch']))
-        with open(os.path.join(directory, 'run.json'), 'w') as f:
-            jsonfile.dump(cfg, f)
-        comps = self.system.component_names
-        self.traj = self._open('trajectory.csv', 't,member,' + ','.join(comps))
-        self.ctrl = self._open('controls.csv', 't_applied,t_source,carried_delay,t_arrival,member,'
-                               + ','.join(self.system.control_names))
-        self.sw = self._open('switches.csv', 't,member,entry,sign')
-        self.events = open(os.path.join(directory, 'events.jsonl'), 'w', buffering=1)
-
-    def _open(self, name, header):
-        f = open(os.path.join(self.dir, name), 'w', buffering=1)
-        f.write(header + '\n')
-        return f
-
-    @staticmethod
-    def _rows(f, t_cols, values):
-        lines = []
-        for m, row in enumerate(values):
-            lines.append(','.join([*t_cols, str(m), *map(repr, row.tolist())]))
-        f.write('\n'.join(lines) + '\n')
-        f.flush()
-
-    def state(self, t, states):
-        self._rows(self.traj, [repr(t)], states[:self.members])
-
-    def control(self, t_applied, t_source, t_arrival, u):
-        # u holds the plant's applied_members, which may be fewer than self.members.
-        self._rows(self.ctrl, [repr(t_applied), repr(t_source), repr(t_applied - t_source),
-                               repr(t_arrival)], u[:self.members])
-
-    def switches(self, t, m, e, s):
-        # Plain ints, not numpy scalars: an ensemble switching together writes
-        # thousands of rows at once, and formatting numpy scalars is ~4x slower.
-        prefix = f'{t!r},'
-        self.sw.write(''.join([f'{prefix}{mi},{ei},{si}\n' for mi, ei, si in
-                               zip(np.asarray(m).tolist(), np.asarray(e).tolist(),
-                                   np.asarray(s).astype(np.int64).tolist())]))
-        self.sw.flush()
-
-    def event(self, event):
-        self.events.write(json.dumps(event, sort_keys=True) + '\n')
-        self.events.flush()
-
-    def close(self, summary=None):
-        if summary is not None:
-            tmp = os.path.join(self.dir, 'summary.json.tmp')
-            with open(tmp, 'w') as f:
-                jsonfile.dump(summary, f)
-            os.replace(tmp, os.path.join(self.dir, 'summary.json'))  # never a half-written file
-        for f in (self.traj, self.ctrl, self.sw, self.events):
-            f.close()
 
 
 class Monitor(GraphMember, Node):
@@ -125,25 +56,34 @@ class Monitor(GraphMember, Node):
                  range=(1, 1_000_000)),
             Spec('fit_window', 'double_array', [],
                  '[t0, t1] of the fit of log||state||; empty: the second half of the run',
-                 check=_check_window),
+                 range=(0.0, float('inf')), check=_check_window),
             Spec('peer_timeout', 'double', 2.0,
                  'wall seconds without a state during a run before the plant is reported lost',
                  range=(0.05, 3600.0)),
             Spec('diverge_factor', 'double', 10.0,
                  '||state|| above this times its initial value is reported as diverging',
                  range=(1.0, 1e12)),
+            Spec('max_early_bytes', 'integer', 64 << 20,
+                 'most bytes of messages held for a run not (yet) started (more are dropped '
+                 'with a WARN)', range=(0, 1 << 36), read_only=True),
         ])
-        self.create_subscription(JointState, topics.STATE, self._on_state, topics.DATA_QOS)
-        self.create_subscription(JointState, topics.APPLIED, self._on_applied, topics.DATA_QOS)
-        self.create_subscription(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
-        self.run = None
+        self.state_sub = self.subscribe(JointState, topics.STATE, self._on_state,
+                                        topics.DATA_QOS)
+        self.applied_sub = self.subscribe(JointState, topics.APPLIED, self._on_applied,
+                                          topics.DATA_QOS)
+        self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
+        self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
+        self.run = None          # start event of the run being recorded
+        self.key = None          # its RunKey
         self.record = None
+        self.announced = {}      # RunKey -> start event its first state has not confirmed yet
         self.summaries = {}      # run id -> summary, for the in-process runner
-        self.ended = {}          # run id -> end event waiting for its last state
+        self.ended = {}          # RunKey -> end event waiting for its last state
         self.pending_changes = []
-        self.early = deque()     # messages that arrived before their run's start event
-        self.finished_runs = set()
-        self.last_seen_ns = steady_ns()
+        self.early = deque()     # (key, handler, msg, bytes): came before their run began
+        self.early_bytes = 0
+        self.finished = set()    # RunKeys recorded and closed
+        self.last_seen_ns = self.last_watch_ns = steady_ns()
         self.lost = False
         self.on_finish = None  # in-process runner hook
         self.wall_timer(HEARTBEAT_S, self._watch)
@@ -154,39 +94,70 @@ class Monitor(GraphMember, Node):
         event = self.read_event(msg)
         if event is None:
             return
-        kind, run = event['event'], event['run']
+        kind, key = event['event'], RunKey(event['run'], event['key'])
         if kind == 'start':
-            if self.run is not None and self.run['run'] != run:
-                self._finish('superseded by run %d' % run)
-            if self.run is None or self.run['run'] != run:
-                self._begin(event)
+            if key in self.finished or key == self.key:
+                return  # transient-local history of a run already recorded, or a repeat
+            # Only announced: the record begins with the first state that carries
+            # this key (from the one publisher of the state topic), so a start
+            # event made up by hand neither opens a record nor cuts the current one.
+            self.announced[key] = event
+            while len(self.announced) > MAX_ANNOUNCED:
+                self.announced.pop(min(self.announced))
             return
-        if self.run is None or run != self.run['run']:
+        if key != self.key:
+            if key not in self.finished:
+                self._hold(key, self._on_event, msg, len(msg.data))
             return
         if kind in ('relay', 'parameter') and event.get('name', 'delay') == 'delay' and \
-                ('delay' in event or 'value' in event) and 'node' in event and \
-                event['node'] != 'controller':
+                ('delay' in event or 'value' in event) and event['node'] != 'controller':
             value = event.get('effective_delay', event.get('value', event.get('delay')))
             # From the step it took effect on (sim mode says which); the applied
             # records that come 50 to a message may predate the event.
             since = float(event['t']) if 't' in event else -np.inf
-            self.relay_delays.setdefault(event['node'], []).append((since, float(value)))
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                self.relay_delays.setdefault(event['node'], []).append((since, float(value)))
         if kind == 'relay_stats':
-            self.relay_stats[event.get('node', 'delay_relay')] = event
+            self.relay_stats[event['node']] = event
         if kind == 'wall_start' and self.t0_ns is None:
             self.t0_ns = int(event['t0_ns'])
+        if kind == 'refuse':
+            self.refusals.append(f"{event['node']}: {event['reason']}")
+        if kind == 'parameter' and event['name'] == 'duration':
+            self.planned_steps = None   # the plant moved the end: any later step may be it
         if kind == 'end':
-            self.ended[run] = event
+            if 'error' not in event and self.planned_steps is not None and \
+                    event['steps'] != self.planned_steps:
+                self.reject('run event', f"end at step {event['steps']} does not fit run "
+                                         f"{key.run}, planned for {self.planned_steps} steps")
+                return
+            self.ended[key] = event
             self.end_seen_ns = steady_ns()
             self._finish_if_complete()
         elif kind == 'parameter' and 'source_t' in event:
             self.pending_changes.append(event)   # resolved at application, see _on_applied
         else:
             self.record.event(event)
+            self._check_record()
+
+    def _hold(self, key, handler, msg, size):
+        """Keep what came before its run began (topics are not ordered with each
+        other), bounded in count and bytes; a tag nobody announces ages out."""
+        if len(self.early) >= MAX_EARLY or \
+                self.early_bytes + size > self.params['max_early_bytes']:
+            self.reject('message', f'{len(self.early)} messages ({self.early_bytes} bytes) of '
+                                   f'runs not (yet) started already held; dropped one of {key}')
+            return
+        self.early.append((key, handler, msg, size))
+        self.early_bytes += size
 
     def _begin(self, cfg):
+        if self.run is not None:
+            self._finish(f"superseded by run {cfg['run']}")
         self.run = cfg
+        self.key = RunKey(cfg['run'], cfg['key'])
         self.h = cfg['step']
+        self.step_ns = cfg['step_ns']
         system = LieSystem(int(cfg['n']))
         window = self.params['fit_window']
         if len(window) == 0:
@@ -198,14 +169,18 @@ class Monitor(GraphMember, Node):
         self.count_states = 0
         self.count_applied = 0
         self.repeats = 0
+        self.next_step = 0
+        self.gaps = []
+        self.rows_written = 0
+        self.refusals = []
+        self.acked = -1
         self.end_seen_ns = None
         self.relay_delays = {}    # relay node -> [(since t, delay it holds)] (transport = rest)
         self.relay_stats = {}     # relay node -> its latest counts (drops, releases)
-        self.wall = cfg.get('mode') == 'wall'
+        self.wall = cfg['mode'] == 'wall'
         self.t0_ns = None if self.wall else 0
-        self.rejected = {}
-        # Records from before applied_members existed carry the whole batch.
-        self.applied_members = int(cfg.get('applied_members', cfg['batch']))
+        self.planned_steps = cfg['steps']
+        self.applied_members = int(cfg['applied_members'])
         self.last_seen_ns = steady_ns()
         self.lost = False
         directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}")
@@ -216,18 +191,32 @@ class Monitor(GraphMember, Node):
             directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}_part{part}")
         self.record = RunRecord(directory, dict(cfg, fit_window=list(window)),
                                 self.params['record_members'])
-        self.get_logger().info(f"recording run {cfg['run']} to {directory}")
+        self.record_failed = None
+        self.get_logger().info(f"recording run {cfg['run']} ({cfg['system']}, batch "
+                               f"{cfg['batch']}, mode {cfg['mode']}) to {directory}")
+        self._check_record()
         if self.record.members > self.applied_members:
             self.get_logger().warning(
                 f'controls.csv holds the controls of {self.applied_members} member(s): the '
                 f"plant's applied_members = {self.applied_members} is below record_members = "
                 f'{self.record.members} (trajectory.csv has all {self.record.members})')
-        early, self.early = self.early, deque()
-        for run, handler, msg in early:
-            if run == cfg['run']:
+        early, self.early, self.early_bytes = self.early, deque(), 0
+        for key, handler, msg, size in early:
+            if key == self.key:
                 handler(msg)
-            elif run > cfg['run']:
-                self.early.append((run, handler, msg))
+            elif key not in self.finished and key.run >= self.key.run:
+                self._hold(key, handler, msg, size)
+
+    def _check_record(self):
+        """Say once when the record cannot be written; the sim loop waits for it."""
+        failed = self.record.failed
+        if failed and not self.record_failed:
+            self.record_failed = failed
+            text = (f"cannot write the record of run {self.run['run']}: {failed}; "
+                    f'{self.record.pending_bytes} bytes wait in memory'
+                    + ('' if self.wall else ' and the sim loop waits for them'))
+            self.get_logger().error(text)
+            self.diagnose('ERROR', text, run=self.run['run'], record=self.record.dir)
 
     def _finish(self, how):
         if self.run is None:
@@ -235,11 +224,24 @@ class Monitor(GraphMember, Node):
         summary = self.summary(how)
         level, message = self._verdict(summary)
         summary['verdict'] = {'level': level, 'message': message}
-        record, run = self.record, self.run['run']
-        self.run, self.record = None, None  # closed once, whatever happens below
-        record.close(summary)
-        self.finished_runs.add(run)
+        record, run, key = self.record, self.run['run'], self.key
+        self.run, self.record, self.key = None, None, None  # closed once, whatever happens
+        written = record.close(summary)
+        if record.failed:
+            summary['status'], summary['complete'] = 'write_failed', False
+            level, message = 'ERROR', f'record incomplete: {record.failed}'
+            summary['verdict'] = {'level': level, 'message': message}
+        self.finished.add(key)
+        self.ended.pop(key, None)
+        self.rejected = {}   # what is refused from now on goes with the next record
         self.summaries[run] = summary
+        rate = summary.get('rate')
+        rate = f'{rate:.4g}' if isinstance(rate, float) else rate
+        self.get_logger().info(
+            f"run {run} {summary['status']}: {summary['converged_count']} of {summary['batch']} "
+            f"converged, rate {rate}, {'complete' if summary['complete'] else 'INCOMPLETE'}"
+            f"{'' if written else ' (summary.json not written)'}; {level}: {message}; "
+            f'record {record.dir}')
         if self.on_finish is not None:
             self.on_finish(summary)
         if self.context.ok():
@@ -247,7 +249,7 @@ class Monitor(GraphMember, Node):
 
     def summary(self, how='running'):
         s = {'run': self.run['run'], 'status': how, 'system': self.run['system'],
-             'step': self.h, 'mode': self.run.get('mode', 'sim'), 'record': self.record.dir}
+             'step': self.h, 'mode': self.run['mode'], 'record': self.record.dir}
         s.update(self.tracker.summary())
         s['carried_delay'] = self.delays.summary()
         s['relay_delay'] = sum(v[-1][1] for v in self.relay_delays.values())
@@ -262,50 +264,88 @@ class Monitor(GraphMember, Node):
         s['states_received'] = self.count_states
         s['controls_applied'] = self.count_applied
         s['repeated_states'] = self.repeats
-        end = self.ended.get(self.run['run'], {})
+        s['rows_written'] = self.rows_written
+        s['record_every'] = int(self.params['record_every'])
+        end = self.ended.get(self.key, {})
+        s['gaps'] = list(self.gaps)
+        if end and self.next_step <= end['steps']:
+            # The states after the last one taken never came.
+            s['gaps'].append(self._gap_entry(self.next_step, end['steps']))
+        s['complete'] = bool(end) and how.startswith('completed') and not s['gaps'] and \
+            (self.wall or self.count_applied >= end['steps']) and not self.record.failed
+        if self.refusals:
+            s['refused'] = list(self.refusals)
         for key in ('late_controls', 'reoffers', 'missed_ticks', 'late_ticks', 'stale_ticks',
                     'out_of_order_controls', 'error'):
             if key in end:
                 s[key] = end[key]
+        if 'rejected' in end:
+            s['rejected_by'] = {end['node']: end['rejected']}
         return s
 
     def _verdict(self, summary):
         if self.lost:
             return 'ERROR', 'plant lost: no state for peer_timeout'
+        if 'error' in summary:
+            return 'ERROR', f"run ended with an error: {summary['error']}"
         norm = np.atleast_1d(summary['final_norm'])
         initial = self.tracker.system.norm(self.tracker.initial)
         if np.any(norm > self.params['diverge_factor'] * initial):
             return 'ERROR', 'diverging: ||state|| grew beyond diverge_factor x initial'
-        if self.wall and summary['fresh_control_fraction'] < 0.75:
-            return 'WARN', (f"controls missing: only {summary['fresh_control_fraction']:.0%} of "
-                            'states had a fresh control (drops or a stalled relay)')
-        if summary['converged_count'] == summary['batch']:
+        if summary['gaps']:
+            missing = sum(g['to_step'] - g['from_step'] + 1 for g in summary['gaps'])
+            return 'WARN', (f"record incomplete: {missing} state(s) missing in "
+                            f"{len(summary['gaps'])} gap(s)")
+        not_converged = summary['batch'] - summary['converged_count']
+        if not not_converged:
             return 'OK', 'converging'
-        return 'WARN', f"stalled: {summary['batch'] - summary['converged_count']} of " \
-                       f"{summary['batch']} member(s) not converging"
+        fresh = summary['fresh_control_fraction']
+        if self.wall and fresh < STARVED_FRACTION:
+            return 'WARN', (f'the loop starved: only {fresh:.0%} of the states had a fresh '
+                            f'control (drops, a stalled relay, or a loaded machine) and '
+                            f"{not_converged} of {summary['batch']} member(s) did not converge")
+        return 'WARN', f"stalled: {not_converged} of {summary['batch']} member(s) not converging"
 
     # -- data -------------------------------------------------------------------
-    def _check_run(self, msg, handler):
+    def _check_run(self, msg, handler, sub):
+        """The message's Tag if it belongs to the run being recorded (a state of an
+        announced run begins its record), else None (held, late or refused)."""
         try:
-            run, step = parse_tag(msg.header.frame_id)
+            tag = parse_tag(msg.header.frame_id)
         except MessageError as exc:
             self.reject('message', str(exc))
-            return False
-        if step == PRIME:
-            return False  # wall mode's loop check before t = 0: not part of the run
-        if self.run is not None and run == self.run['run']:
-            return True
-        if run not in self.finished_runs:
-            # Topics are not ordered with each other: the first states of a run
-            # can overtake its start event. Hold them until it arrives.
-            if len(self.early) >= MAX_EARLY:
-                self.reject('message', f'no start event for run {run}')
-            else:
-                self.early.append((run, handler, msg))
-        return False
+            return None
+        if tag.step == PRIME:
+            return None  # wall mode's loop check before t = 0: not part of the run
+        if not self.sole_source(sub):
+            return None
+        key = tag.run_key
+        if key == self.key:
+            return tag
+        if key in self.finished:
+            return None  # a straggler of a run already closed
+        if tag.key is None:
+            self.reject('message', f'tag {msg.header.frame_id!r} carries no run key')
+            return None
+        if sub is self.state_sub and key in self.announced:
+            self._begin(self.announced.pop(key))
+            return tag
+        self._hold(key, handler, msg, 8 * (len(msg.position) + len(msg.effort)) + 256)
+        return None
+
+    def _gap_entry(self, first, last, t_next=None):
+        """Steps ``first..last`` missing; in wall mode the times are those of the samples
+        on either side (the missing ones have no known stamps)."""
+        if self.wall:
+            t_from = self.tracker.last_t if self.count_states else None
+            return {'from_step': int(first), 'to_step': int(last), 't_from': t_from,
+                    't_to': t_next}
+        return {'from_step': int(first), 'to_step': int(last), 't_from': first * self.h,
+                't_to': last * self.h}
 
     def _on_state(self, msg):
-        if not self._check_run(msg, self._on_state):
+        tag = self._check_run(msg, self._on_state, self.state_sub)
+        if tag is None:
             return
         try:
             states, stamp_ns, _ = msg_to_vectors(msg, self.tracker.system.component_names,
@@ -313,17 +353,36 @@ class Monitor(GraphMember, Node):
         except MessageError as exc:
             self.reject('state', str(exc))
             return
+        k = tag.step
+        if k is None:
+            self.reject('state', f'tag {msg.header.frame_id!r} names no step')
+            return
+        if not self.wall and stamp_ns != k * self.step_ns:
+            self.reject('state', f'stamp {stamp_ns / NS:.9f} s is not the time of step {k}')
+            return
+        if k < self.next_step:
+            if k == self.next_step - 1 and np.array_equal(states, self.tracker.last_state):
+                self.repeats += 1  # offered again after a lost answer
+            else:
+                self.reject('state', f'stamp went backwards: step {k} after step '
+                                     f'{self.next_step - 1}')
+            return
         if self.t0_ns is None:
             self.t0_ns = stamp_ns  # wall mode: the run's first state is t = 0
         t = (stamp_ns - self.t0_ns) / NS
-        if self.count_states and t == self.tracker.last_t and \
-                np.array_equal(states, self.tracker.last_state):
-            self.repeats += 1  # the plant offered the same state again after a lost answer
-            return
         if self.count_states and t <= self.tracker.last_t:
             self.reject('state', f'stamp {t:.9f} s is not after the last one '
                                  f'{self.tracker.last_t:.9f} s')
             return
+        if self.wall and (t > MAX_RUN_S or
+                          stamp_ns > self.get_clock().now().nanoseconds + FUTURE_SLACK_NS):
+            self.reject('state', f'stamp {t:.6f} s of run time is in the future')
+            return
+        if k > self.next_step:
+            self.gaps.append(self._gap_entry(self.next_step, k - 1, t))
+            self.get_logger().warning(f"run {self.run['run']}: states {self.next_step}..{k - 1} "
+                                      'never arrived: the record has a gap')
+        self.next_step = k + 1
         self.last_seen_ns = steady_ns()
         if self.lost:
             self.lost = False
@@ -333,11 +392,26 @@ class Monitor(GraphMember, Node):
             self.record.switches(t, *switches)
         if self.count_states % self.params['record_every'] == 0:
             self.record.state(t, states)
+            self.rows_written += self.record.members
         self.count_states += 1
+        if self.record.failed:
+            self._check_record()
+        elif k % topics.PROGRESS_EVERY == 0:
+            self._progress()
         self._finish_if_complete()
 
+    def _progress(self):
+        """Tell the plant what is safely on record (sim mode: it waits for this)."""
+        if self.run is None or self.record.pending_bytes or self.record.lost_lines:
+            return
+        step = self.next_step - 1
+        if step > self.acked:
+            self.acked = step
+        self.progress_pub.publish(progress_msg(self.get_fully_qualified_name(), self.key,
+                                               self.acked))
+
     def _on_applied(self, msg):
-        if not self._check_run(msg, self._on_applied):
+        if self._check_run(msg, self._on_applied, self.applied_sub) is None:
             return
         try:
             times, controls, _ = msg_to_applied(msg, self.tracker.system.control_names,
@@ -357,6 +431,7 @@ class Monitor(GraphMember, Node):
             if self.pending_changes:
                 self.pending_changes = take_effect(self.pending_changes, t_source_abs,
                                                    t_applied, self.h, self.record)
+        self._check_record()
         self._finish_if_complete()
 
     def _relay_delay_at(self, t):
@@ -375,25 +450,39 @@ class Monitor(GraphMember, Node):
         The end event, the last state and the last applied control travel on
         three topics, in no guaranteed order across processes.
         """
-        end = self.ended.get(self.run['run']) if self.run is not None else None
+        end = self.ended.get(self.key) if self.run is not None else None
         if end is None or self.tracker.last_t < end['t'] - 0.5 * self.h:
             if not grace_over:
                 return
         if not self.wall and end is not None and self.count_applied < end['steps'] \
                 and not grace_over:
             return
+        if self.record.pending_bytes and not grace_over:
+            return  # a full disk: the rows still wait to be written
         missing = '' if self.wall or end is None or self.count_applied >= end['steps'] else \
             f" (missing {end['steps'] - self.count_applied} applied-control records)"
         self._finish('completed' + missing)
 
     def _watch(self):
+        now = steady_ns()
+        stalled = (now - self.last_watch_ns) / NS > 4 * HEARTBEAT_S
+        self.last_watch_ns = now
         if self.run is None:
             return
-        if self.end_seen_ns is not None and (steady_ns() - self.end_seen_ns) / NS > \
+        if stalled:
+            # This node was stopped (SIGSTOP, a swapped-out machine): the silence
+            # was ours, not the plant's; the states it sent are still queued.
+            self.last_seen_ns = now
+        if self.record.failed and self.record.pending_bytes and self.record.retry():
+            self.record_failed = None
+            self.get_logger().info(f"record of run {self.run['run']} is written again")
+            self.diagnose('OK', f"record of run {self.run['run']} is written again")
+        self._progress()
+        if self.end_seen_ns is not None and (now - self.end_seen_ns) / NS > \
                 self.params['peer_timeout']:
             self._finish_if_complete(grace_over=True)
             return
-        if (steady_ns() - self.last_seen_ns) / NS > self.params['peer_timeout']:
+        if (now - self.last_seen_ns) / NS > self.params['peer_timeout']:
             if self.lost:
                 return  # said once; the state callback says when it is back
             self.lost = True
@@ -407,12 +496,10 @@ class Monitor(GraphMember, Node):
             level, text = ('OK', 'converging')
             norm = s.system.norm(s.last_state)
             initial = s.system.norm(s.initial)
-            fresh = self.count_applied / max(self.count_states, 1)
             if np.any(norm > self.params['diverge_factor'] * initial):
                 level, text = 'ERROR', 'diverging'
-            elif self.wall and self.count_states > 100 and fresh < 0.75:
-                level, text = 'WARN', (f'controls missing: only {fresh:.0%} of states had a '
-                                       'fresh control')
+            elif self.record.failed:
+                level, text = 'ERROR', f'record not written: {self.record.failed}'
             self.diagnose(level, text, run=self.run['run'], t=s.last_t,
                           max_norm=float(np.max(norm)))
 

@@ -19,10 +19,10 @@ from std_srvs.srv import Trigger
 
 from ..core.systems import system_from_name
 from ..ros import topics
-from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import (NS, PRIME, MessageError, applied_to_msg, clock_msg,
-                               msg_to_vectors, outgoing, parse_event, parse_tag,
-                               vectors_to_msg)
+from ..ros.common import GraphMember, publisher_names, run_node, steady_ns
+from ..ros.conversions import (NS, PRIME, MessageError, RunKey, applied_to_msg, clock_msg,
+                               msg_to_vectors, new_key, outgoing, vectors_to_msg)
+from ..ros.events import parse_progress
 from ..ros.parameters import ParameterSet, Spec
 
 CLOCK_QOS = 10
@@ -85,11 +85,23 @@ class Plant(GraphMember, Node):
         self.state_msg = outgoing()
         self.applied_pub = self.create_publisher(JointState, topics.APPLIED, topics.DATA_QOS)
         self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
-        self.control_sub = self.create_subscription(JointState, topics.CONTROL,
-                                                    self._on_control, topics.DATA_QOS)
-        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.control_sub = self.subscribe(JointState, topics.CONTROL, self._on_control,
+                                          topics.DATA_QOS)
+        self.create_service(Trigger, '~/reset', self.guarded(self._on_reset))
+        self.subscribe(String, topics.PROGRESS, self._on_progress, topics.PROGRESS_QOS)
         self.watch_types()
+        if self.mode == 'wall' and self.uses_sim_time():
+            raise ValueError('mode: wall runs on real time: use_sim_time must be false '
+                             '(sim time only moves when a sim-mode plant steps)')
         self.run_id = 0
+        self.run_key = None       # RunKey of the current run: its id and 64-bit key
+        self.old_keys = set()     # keys of this plant's earlier runs (their stragglers are late)
+        self.observed = {}        # observer node -> last step it has taken (sim flow control)
+        self.observers = []       # observers subscribed to the state topic
+        self.observer_count = -1
+        self.flow_since = None    # steady ns the loop began waiting for an observer
+        self.flow_reported = None
+        self.other_plants = None  # text naming another state publisher, while there is one
         self.k = 0
         self.n_steps = 0
         self.state = None
@@ -118,13 +130,13 @@ class Plant(GraphMember, Node):
         # Run ids continue those the graph has seen (a restarted plant must not
         # reuse one), so run 1 starts from the watchdog once the peers are there.
         self.seen_run = 0
-        self.create_subscription(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
+        self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
         self.autostart_at = None
         self.pending_autostart = bool(self.params['autostart'])
         self.monitor_seen_ns = None
         self.monitor_lost = False
-        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
-                                 topics.DIAGNOSTICS_QOS)
+        self.subscribe(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
+                       topics.DIAGNOSTICS_QOS)
 
     # -- parameters ---------------------------------------------------------
     def _check_initial_state(self, value):
@@ -143,7 +155,7 @@ class Plant(GraphMember, Node):
             # A live change moves the end of this run (never before the current step).
             self.n_steps = max(int(round(value / self.h)), self.k)
         if self.running:
-            self.publish_event(event='parameter', run=self.run_id, name=name,
+            self.publish_event(event='parameter', run=self.run_key, name=name,
                                value=_jsonable(value), t=self.t_now(), step=self.k)
         return None
 
@@ -153,7 +165,12 @@ class Plant(GraphMember, Node):
         init = np.asarray(self.params['initial_state'], dtype=float).reshape(-1, self.system.dim)
         self.system.check_state(init)
         self.flush_applied()  # a reset mid-run: the old run's records first
+        if self.run_key is not None:
+            self.old_keys.add(self.run_key.key)
         self.run_id = max(self.run_id, self.seen_run) + 1
+        self.run_key = RunKey(self.run_id, new_key())
+        self.observed = {}
+        self.flow_since = self.flow_reported = None
         # Counts reported with this run's end, not since the node started.
         self.late_controls = self.reoffers = 0
         self.closing_answered = False
@@ -170,14 +187,17 @@ class Plant(GraphMember, Node):
         self.running = True
         self.sent_ns = steady_ns()
         self._reset_wall()
-        self.publish_event(event='start', run=self.run_id, system=self.system.name,
-                           t0_ns=self.t0_ns,
+        self.publish_event(event='start', run=self.run_key, system=self.system.name,
+                           t0_ns=self.t0_ns, clock='sim' if self.uses_sim_time() else 'system',
                            n=self.system.n, dim=self.system.dim, batch=int(init.shape[0]),
                            step=self.h, step_ns=self.h_ns, duration=self.n_steps * self.h,
                            steps=self.n_steps, mode=self.params['mode'],
                            applied_members=self.applied_members,
                            names=self.system.component_names,
                            initial_state=init.ravel().tolist())
+        self.get_logger().info(
+            f'run {self.run_id} started: {self.system.name}, batch {init.shape[0]}, '
+            f'h = {self.h:g} s, {self.n_steps} steps, mode {self.mode}')
         self._advance()
 
     def _on_reset(self, request, response):
@@ -224,7 +244,7 @@ class Plant(GraphMember, Node):
             return
         self.applied_pub.publish(applied_to_msg(
             self.applied_times, np.stack(self.applied_controls), self.system.control_names,
-            self.run_id, step=self.applied_step))
+            self.run_key, step=self.applied_step))
         self.applied_times, self.applied_controls = [], []
 
     def _end_run(self, **extra):
@@ -234,10 +254,13 @@ class Plant(GraphMember, Node):
             self.closing_answered = True  # no closing state waits for an answer
         if self.on_finish is not None:
             self.on_finish(self.run_id)
-        self.publish_event(event='end', run=self.run_id, t=self.t_now(), steps=self.k,
+        self.publish_event(event='end', run=self.run_key, t=self.t_now(), steps=self.k,
                            late_controls=self.late_controls, reoffers=self.reoffers,
                            rejected=self.rejected,
                            **self.wall_counts, **extra)
+        how = f"error: {extra['error']}" if 'error' in extra else 'completed'
+        self.get_logger().info(f'run {self.run_id} ended at t = {self.t_now():.6f} s after '
+                               f'{self.k} steps ({how}); the monitor has the record')
 
     def t_now(self):
         """Run time of the current state [s]."""
@@ -259,10 +282,92 @@ class Plant(GraphMember, Node):
             return
         if self.peers_missing(by_name=self.k == 0):
             return  # the watchdog retries and reports
+        if self.other_plants is not None or not self._observers_keep_up():
+            return  # the watchdog (or the observers' progress) starts it again
         self.holding = False
         self._publish_state()
         self.waiting = True
         self.sent_ns = self.offered_ns = steady_ns()
+
+    def _observers_keep_up(self):
+        """Sim mode: has every observer taken the states up to FLOW_WINDOW steps back?
+
+        A reliable writer keeps only DATA_QOS.depth messages for a reader that
+        does not take them (a monitor stopped by SIGSTOP, a disk that is full):
+        past that, states would be lost while the record still looked whole.
+        """
+        if self.observer_count != self.state_pub.get_subscription_count():
+            self._refresh_observers()
+        behind = [o for o in self.observers
+                  if self.k - self.observed.get(o, -1) > topics.FLOW_WINDOW]
+        if not behind:
+            if self.flow_since is not None:
+                if self.flow_reported:
+                    self.diagnose('OK', f'observers caught up; run {self.run_id} continues')
+                self.flow_since = self.flow_reported = None
+            return True
+        if self.flow_since is None:
+            self.flow_since = steady_ns()
+        self.flow_behind = behind
+        return False
+
+    def _refresh_observers(self):
+        self.observer_count = self.state_pub.get_subscription_count()
+        self.observers = sorted({
+            f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+            for i in self.get_subscriptions_info_by_topic(topics.STATE)
+            if i.node_name.startswith(OBSERVERS)})
+
+    def _on_progress(self, msg):
+        try:
+            node, run, step = parse_progress(msg)
+        except MessageError as exc:
+            self.reject('progress', str(exc))
+            return
+        if run != self.run_key:
+            return  # of another run or another graph
+        if step > self.observed.get(node, -1):
+            self.observed[node] = step
+        if self.flow_since is not None and self.running and not self.waiting and \
+                not self.holding:
+            self._advance()
+
+    def _report_flow(self):
+        """Say once per stall which observer the sim loop is waiting for."""
+        if self.flow_since is None or self.flow_reported or \
+                (steady_ns() - self.flow_since) / NS <= self.params['peer_timeout']:
+            return
+        self.flow_reported = True
+        text = ', '.join(f'{o} (has taken up to step {self.observed.get(o, -1)})'
+                         for o in self.flow_behind)
+        message = (f'sim loop paused at step {self.k}: waiting for {text}; it goes on when '
+                   'they catch up, so the record loses nothing')
+        self.get_logger().warning(message)
+        self.diagnose('WARN', message, t=self.t_now(), run=self.run_id)
+
+    def _watch_other_plants(self):
+        """A second publisher on the state topic: another plant, or another graph."""
+        # The cheap count first; it counts every type (a String publisher too).
+        count = self.count_publishers(topics.STATE)
+        if count > 1:
+            count = len(publisher_names(self, topics.STATE, JointState))
+        if count <= 1:
+            if self.other_plants is not None:
+                self.other_plants = None
+                self.get_logger().info(f'{topics.STATE} has one publisher again')
+                self.diagnose('OK', f'{topics.STATE} has one publisher again')
+            return
+        if self.other_plants is None:
+            me = self.get_fully_qualified_name()
+            others = publisher_names(self, topics.STATE, JointState)
+            if me in others:
+                others.remove(me)
+            self.other_plants = ', '.join(others) or 'another participant'
+            text = (f'another plant publishes on {topics.STATE}: {self.other_plants} '
+                    f'(besides {me}); the loop waits (sim) and no run starts until it is gone '
+                    '(a second graph needs its own ROS_DOMAIN_ID or namespace)')
+            self.get_logger().error(text)
+            self.diagnose('ERROR', text, topic=topics.STATE)
 
     def _publish_state(self):
         # Wall mode stamps ROS (system) time, the clock the relay and the monitor read:
@@ -279,8 +384,7 @@ class Plant(GraphMember, Node):
             self.clock_pub.publish(clock_msg(t_ns))
             self.clock_sent_ns = now
         self.state_pub.publish(vectors_to_msg(self.state, self.system.component_names,
-                                              t_ns, self.run_id,
-                                              step=self.k if self.mode == 'sim' else None,
+                                              t_ns, self.run_key, step=self.k,
                                               out=self.state_msg))
 
     def release(self):
@@ -289,19 +393,27 @@ class Plant(GraphMember, Node):
         self._advance()
 
     def _on_control(self, msg):
-        batch = self.state.shape[0] if self.state is not None else None
+        if self.run_key is None:
+            return  # no run yet: nothing to apply it to
+        batch = self.state.shape[0]
         try:
-            u, source_ns, run = msg_to_vectors(msg, self.system.control_names, 'effort',
+            u, source_ns, tag = msg_to_vectors(msg, self.system.control_names, 'effort',
                                                batch=batch)
         except MessageError as exc:
             self.reject('control', str(exc))
             return
-        step = parse_tag(msg.header.frame_id)[1]
-        if self.mode == 'wall':
-            self._on_wall_control(u, source_ns, run, step)
+        if tag.key != self.run_key.key:
+            if tag.key not in self.old_keys:
+                self.reject('control', f'tag {msg.header.frame_id!r} is not of run '
+                                       f'{self.run_id} (another graph, or made up)')
+            # else an answer to an earlier run (its closing state, a re-offer): not ours
             return
-        if run != self.run_id:
-            return  # an answer to an earlier run (its closing state, a re-offer): not ours
+        if not self.sole_source(self.control_sub):
+            return  # the state is offered again once the extra publisher is gone
+        step = tag.step
+        if self.mode == 'wall':
+            self._on_wall_control(u, source_ns, step)
+            return
         if not self.waiting or step != self.k:
             if self.finished and step == self.n_steps:
                 self.closing_answered = True  # the loop has answered the closing state
@@ -344,13 +456,16 @@ class Plant(GraphMember, Node):
         self.wall_counts = {'missed_ticks': 0, 'late_ticks': 0, 'stale_ticks': 0,
                             'out_of_order_controls': 0} if self.mode == 'wall' else {}
 
-    def _on_wall_control(self, u, source_ns, run, step=None):
-        if run != self.run_id or not self.running:
+    def _on_wall_control(self, u, source_ns, step=None):
+        if not self.running:
             self.late_controls += 1
             return
         if step == PRIME:
             if not self.started and self.primer is None:
                 self.primer = u
+            return
+        if source_ns > self.get_clock().now().nanoseconds:
+            self.reject('control', f'source stamp {source_ns / NS:.9f} s is in the future')
             return
         if self.control_source_ns is not None and source_ns <= self.control_source_ns:
             # Jitter reorders messages; the newest sample is the one to apply.
@@ -387,7 +502,7 @@ class Plant(GraphMember, Node):
                 if (now - self.offered_ns) / NS > PRIME_RETRY_S:
                     self.state_pub.publish(vectors_to_msg(
                         self.state, self.system.component_names,
-                        self.get_clock().now().nanoseconds, self.run_id, step=PRIME))
+                        self.get_clock().now().nanoseconds, self.run_key, step=PRIME))
                     self.offered_ns = now
                 if (now - self.sent_ns) / NS > self.params['peer_wait']:
                     self.diagnose('ERROR', 'the loop never answered a priming state',
@@ -400,7 +515,7 @@ class Plant(GraphMember, Node):
             # The answer to the primer is the control for t = 0: K(phi(-tau)).
             self.control = self.primer
             self.control_arrival_ns = now
-            self.publish_event(event='wall_start', run=self.run_id, t0_ns=self.t0_ns)
+            self.publish_event(event='wall_start', run=self.run_key, t0_ns=self.t0_ns)
             self._apply_and_publish(now)
             return
         dt_ns = now - self.last_tick_ns
@@ -431,18 +546,37 @@ class Plant(GraphMember, Node):
             self.applied_pub.publish(applied_to_msg(
                 [t_sys / NS, self.control_source_ns / NS, self.control_arrival_sys / NS],
                 self.control[None, :self.applied_members], self.system.control_names,
-                self.run_id))
+                self.run_key))
         self._publish_state()
 
     def _on_event(self, msg):
-        try:
-            run = int(parse_event(msg)['run'])
-        except (MessageError, TypeError, ValueError):
-            return  # the monitor reports malformed events; the plant only needs run ids
-        self.seen_run = max(self.seen_run, run)
+        event = self.read_event(msg)
+        if event is None:
+            return
+        if event['event'] == 'start':
+            # Run ids continue those the graph has seen (a restarted plant must not reuse one).
+            self.seen_run = max(self.seen_run, event['run'])
+            return
+        if not self.running or RunKey(event['run'], event['key']) != self.run_key:
+            return
+        reason = None
+        if event['event'] == 'refuse':
+            reason = event['reason']
+        elif event['event'] == 'relay':
+            clock = 'sim' if self.uses_sim_time() else 'system'
+            if event['mode'] != self.mode:
+                reason = f"it runs mode {event['mode']}, the plant mode {self.mode}"
+            elif event['clock'] != clock:
+                reason = f"it reads {event['clock']} time, the plant {clock} time"
+        if reason is not None:
+            text = (f"run {self.run_id} refused: {event['node']} and "
+                    f'{self.get_name()} do not fit: {reason}')
+            self.get_logger().error(text)
+            self.diagnose('ERROR', text, run=self.run_id)
+            self._end_run(error=text)
 
     def _autostart(self):
-        if self.peers_missing(by_name=True):
+        if self.peers_missing(by_name=True) or self.other_plants is not None:
             self.autostart_at = None
             return
         now = steady_ns()
@@ -457,10 +591,12 @@ class Plant(GraphMember, Node):
             self.new_run()
 
     def _watchdog(self):
+        self._watch_other_plants()
         if self.pending_autostart:
             self._autostart()
         if not self.running:
             return
+        self._report_flow()
         if self.mode == 'wall':
             if self.started:
                 # The plant keeps ticking on the held control; a silent control
@@ -472,7 +608,8 @@ class Plant(GraphMember, Node):
         if not self.waiting:
             if not self.holding:
                 self._advance()
-            if self.running and not self.waiting and not self.holding:
+            if self.running and not self.waiting and not self.holding and \
+                    self.flow_since is None and self.other_plants is None:
                 self._report_missing(steady_ns() - self.sent_ns)
             return
         silent = steady_ns() - self.sent_ns
@@ -497,8 +634,11 @@ class Plant(GraphMember, Node):
         missed, late = (c - r for c, r in zip(counts, self.ticks_reported))
         self.ticks_reported = counts
         if missed or late:
-            self.diagnose('WARN', f'{missed} tick(s) missed and {late} late in the last second',
-                          missed_ticks=counts[0], late_ticks=counts[1], t=self.t_now())
+            text = f'{missed} tick(s) missed and {late} late in the last second'
+            self.get_logger().warning(f'{text} (run {self.run_id}, t = {self.t_now():.3f} s; '
+                                      f'{counts[0]} missed in all)')
+            self.diagnose('WARN', text, missed_ticks=counts[0], late_ticks=counts[1],
+                          t=self.t_now())
 
     def _on_diagnostics(self, msg):
         now = steady_ns()
@@ -518,7 +658,7 @@ class Plant(GraphMember, Node):
             text = f'the monitor (no diagnostics for {silent:.1f} s)'
             self.get_logger().error(f'wall loop at t = {self.t_now():.6f}: missing {text}')
             self.diagnose('ERROR', f'missing peer: {text}', t=self.t_now(), run=self.run_id)
-            self.publish_event(event='peer_missing', run=self.run_id, peer=text, t=self.t_now())
+            self.publish_event(event='peer_missing', run=self.run_key, peer=text, t=self.t_now())
         elif silent <= self.params['peer_timeout'] and self.monitor_lost:
             self.monitor_lost = False
             self.diagnose('OK', f'the monitor is back; run {self.run_id} continues')
@@ -534,7 +674,7 @@ class Plant(GraphMember, Node):
             self.missing = text
             self.get_logger().error(f'{self.mode} loop at t = {self.t_now():.6f}: missing {text}')
             self.diagnose('ERROR', f'missing peer: {text}', t=self.t_now(), run=self.run_id)
-            self.publish_event(event='peer_missing', run=self.run_id, peer=text, t=self.t_now())
+            self.publish_event(event='peer_missing', run=self.run_key, peer=text, t=self.t_now())
 
 
     def close(self):

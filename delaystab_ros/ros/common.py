@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import gc
 import os
+import re
 import signal
 import sys
 import time
@@ -14,12 +15,15 @@ from rclpy.executors import ExternalShutdownException
 from std_msgs.msg import String
 
 from . import topics
-from .conversions import MessageError, event_msg, parse_event
+from .conversions import NS, MessageError
+from .events import event_msg, parse_event
 
 LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR, 'STALE': DiagnosticStatus.STALE}
 
 SPIN_POLL_S = 0.1   # run_node: longest wait before a Ctrl-C/SIGTERM is acted on
+MAX_REASON = 500    # characters of a reason in a log line or a diagnostic
+_DIGITS = re.compile(r'[0-9a-f]{16}|[-+0-9.e]+')
 
 
 def steady_ns() -> int:
@@ -56,13 +60,23 @@ def keep_large_buffers() -> bool:
 
 
 class GraphMember:
-    """Mixin for the four nodes: events on /delaystab/run_event, diagnostics, counters."""
+    """Mixin for the graph's nodes: events, diagnostics, progress, guarded callbacks.
+
+    Everything a node takes from the wire is untrusted: callbacks are wrapped
+    by :meth:`subscribe` and :meth:`wall_timer` so that no exception escapes
+    one (it is logged, counted and said on /diagnostics as an internal error),
+    and a data topic the loop feeds from one publisher is refused while it has
+    more (:meth:`sole_source`).
+    """
 
     def _init_member(self):
         self.events_pub = self.create_publisher(String, topics.RUN_EVENT, topics.EVENT_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                               topics.DIAGNOSTICS_QOS)
-        self.rejected = {}  # reason kind -> count, reported in diagnostics and summaries
+        self.rejected = {}      # reason kind -> count, reported in diagnostics and summaries
+        self._said = {}         # reason kind -> steady ns it was last logged
+        self._crowded = {}      # topic -> text naming its publishers, while it has too many
+        self.internal_errors = 0
 
     def publish_event(self, **fields):
         fields.setdefault('node', self.get_name())
@@ -70,8 +84,9 @@ class GraphMember:
 
     def diagnose(self, level: str, message: str, **values):
         status = DiagnosticStatus(level=LEVELS[level], name=f'delaystab/{self.get_name()}',
-                                  message=message, hardware_id='delaystab')
-        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+                                  message=message[:MAX_REASON], hardware_id='delaystab')
+        status.values = [KeyValue(key=str(k), value=str(v)[:MAX_REASON])
+                         for k, v in values.items()]
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
@@ -85,10 +100,70 @@ class GraphMember:
             return None
 
     def reject(self, kind: str, reason: str):
-        """Bad input: log it, count it, say it on /diagnostics; never use it."""
+        """Bad input: count it; log it and say it on /diagnostics (once a second per kind,
+        so a flood of bad messages cannot flood the log); never use it."""
         self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        self.get_logger().warning(f'rejected {kind}: {reason}')
-        self.diagnose('WARN', f'rejected {kind}: {reason}', count=self.rejected[kind])
+        now = steady_ns()
+        # Each kind of reason once a second: the same reason with other numbers is one.
+        said = (kind, _DIGITS.sub('#', reason[:80]))
+        if now - self._said.get(said, -NS) < NS:
+            return
+        if len(self._said) > 1000:
+            self._said.clear()
+        self._said[said] = now
+        text = f'rejected {kind}: {reason}'[:MAX_REASON]
+        self.get_logger().warning(f'{text} ({self.rejected[kind]} so far)')
+        self.diagnose('WARN', text, count=self.rejected[kind])
+
+    def subscribe(self, msg_type, topic, callback, qos, **kwargs):
+        """``create_subscription`` with :meth:`guarded` around the callback."""
+        return self.create_subscription(msg_type, topic, self.guarded(callback), qos, **kwargs)
+
+    def guarded(self, callback):
+        """``callback`` that never raises: an exception is a bug or an input nobody
+        checked, and must not stop the node (the record would stop with it)."""
+        def run(*args):
+            try:
+                return callback(*args)
+            except Exception as exc:  # noqa: BLE001 - the last line of defence
+                self.internal_errors += 1
+                where = getattr(callback, '__name__', 'callback')
+                text = f'internal error in {where}: {type(exc).__name__}: {exc}'[:MAX_REASON]
+                self.rejected['internal error'] = self.rejected.get('internal error', 0) + 1
+                self.get_logger().error(text)
+                try:
+                    self.diagnose('ERROR', text, count=self.internal_errors)
+                except Exception:  # noqa: BLE001 - a context shutting down
+                    pass
+                return None
+        run.__name__ = getattr(callback, '__name__', 'callback')
+        return run
+
+    def sole_source(self, sub) -> bool:
+        """True while ``sub``'s topic has at most one matched publisher.
+
+        The loop feeds every data topic from one node (the plant, the relay,
+        the controller).  A second publisher of the same type is a second
+        graph, a second plant, or someone writing into the loop: its messages
+        can carry the run's own tags (copied off the wire), so while it is
+        there nothing on the topic is used, an ERROR names every publisher,
+        and the sim-mode loop waits; it goes on when the topic is back to one.
+        """
+        if sub.get_publisher_count() <= 1:
+            if sub.topic_name in self._crowded:
+                del self._crowded[sub.topic_name]
+                self.get_logger().info(f'{sub.topic_name} has one publisher again')
+                self.diagnose('OK', f'{sub.topic_name} has one publisher again')
+            return True
+        self.rejected['foreign publisher'] = self.rejected.get('foreign publisher', 0) + 1
+        if sub.topic_name not in self._crowded:
+            names = publisher_names(self, sub.topic_name, sub.msg_type)
+            text = (f'{sub.topic_name} has {len(names)} publishers ({", ".join(names)}); '
+                    'the loop has one: nothing on it is used until the extra one is gone')
+            self._crowded[sub.topic_name] = text
+            self.get_logger().error(text)
+            self.diagnose('ERROR', text, topic=sub.topic_name)
+        return False
 
     def watch_types(self, period_s: float = 1.0):
         """Report publishers of another message type on the topics this node reads.
@@ -114,7 +189,19 @@ class GraphMember:
         # Steady time: with use_sim_time a default timer would follow /clock,
         # which only moves when the plant steps, so a watchdog would never fire.
         # A clock of its own: EventsExecutor warns (on stdout) when many timers share one.
-        return self.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        return self.create_timer(period_s, self.guarded(callback),
+                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def uses_sim_time(self) -> bool:
+        return bool(self.get_parameter('use_sim_time').value)
+
+
+def publisher_names(node, topic, msg_type=None):
+    """``/ns/name`` of every publisher on ``topic`` (of ``msg_type`` only, if given)."""
+    wanted = None if msg_type is None else _type_name(msg_type)
+    return [f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+            for i in node.get_publishers_info_by_topic(topic)
+            if wanted is None or i.topic_type == wanted]
 
 
 def _type_name(msg_type) -> str:
@@ -136,17 +223,36 @@ def run_node(node_class, args=None):
     than SingleThreadedExecutor here; wall mode needs the headroom), or the
     one named by the environment variable DELAYSTAB_EXECUTOR (events|single).
     """
+    from rclpy.exceptions import ParameterException
+    from rclpy.impl.implementation_singleton import rclpy_implementation
     from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
+    from ..params_file import ParamsFileError, command_line_entries
+    from .parameters import use_command_line
+
+    argv = list(args if args is not None else sys.argv)
+    prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else node_class.__name__
+    # Read the params files and -p rules as rcl will, first: a bad one is
+    # refused with its line and reason (rcl only says it could not parse it),
+    # and ParameterSet learns which overrides came from a /** entry.
+    try:
+        use_command_line(command_line_entries(argv))
+    except ParamsFileError as exc:
+        print(f'{prog}: {exc}', file=sys.stderr)
+        return 2
     stopping = []
 
     def stop(signum, frame):
         stopping.append(signum)
 
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except rclpy_implementation.RCLError as exc:
+        print(f'{prog}: rcl refused the arguments: ' + ' '.join(str(exc).split()),
+              file=sys.stderr)
+        return 2
     previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
     try:
@@ -165,8 +271,8 @@ def run_node(node_class, args=None):
             executor.spin_until_future_complete(never, timeout_sec=SPIN_POLL_S)
     except ExternalShutdownException:
         pass
-    except ValueError as exc:  # invalid parameters: say why and exit non-zero
-        print(f'{node_class.__name__}: {exc}', file=sys.stderr)
+    except (ValueError, ParameterException) as exc:  # invalid parameters: one line, exit 2
+        print(f'{prog}: ' + ' '.join(str(exc).split()), file=sys.stderr)
         code = 2
     finally:
         if node is not None:

@@ -7,11 +7,13 @@ Layout (documented in the README, "Topics and messages"):
   system), ``position`` holds the batch row-major (member 0's components, then
   member 1's, ...), so a batch of one is an ordinary JointState that any ROS
   tool plots.  ``header.stamp`` is the time the state was sampled, kept by the
-  relay when it delays the message; ``header.frame_id`` names the run
-  (``run<id>``) so the nodes notice a reset without a side channel; in sim
-  mode it also names the lockstep step a message belongs to (``run<id>@<k>``:
-  state k, the delayed sample released for step k, the control for step k),
-  so a repeated or late answer is never applied to the wrong step.
+  relay when it delays the message; ``header.frame_id`` names the run and
+  its key (``run<id>.<key>``, the key being 64 random bits the plant draws
+  at the run's start) so the nodes notice a reset without a side channel
+  and refuse what belongs to another run; it also names the step a message
+  belongs to (``run<id>.<key>@<k>``: state k, the delayed sample released
+  for step k, the control for step k), so a repeated or late answer is
+  never applied to the wrong step and a missing sample is seen as a gap.
 * A control travels the same way with the control names (``u, v``) and the
   values in ``effort``: the actuator command.  Its stamp is the stamp of the
   state it was computed from.
@@ -31,14 +33,14 @@ as integer nanoseconds to keep the sim-mode arithmetic exact.
 from __future__ import annotations
 
 import array
-import json
 import math
+import secrets
+from typing import NamedTuple, Optional
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
 NS = 1_000_000_000
 
@@ -64,30 +66,75 @@ def clock_msg(ns: int) -> Clock:
     return Clock(clock=ns_to_time(ns))
 
 
-PRIME = -1  # the 'step' of a wall-mode priming message (run<id>@prime)
+PRIME = -1  # the 'step' of a wall-mode priming message (run<id>.<key>@prime)
+KEY_DIGITS = 16  # a run key: 64 random bits in hex
+MAX_TAG = 64
 
 
-def run_tag(run_id: int, step: int | None = None) -> str:
-    """``run<id>``; ``run<id>@<k>`` for a sim-mode lockstep message of step k;
-    ``run<id>@prime`` for the wall-mode message that primes the loop before t = 0."""
+class RunKey(NamedTuple):
+    """Who a message belongs to: the run id and the run's key.
+
+    The plant draws the key (64 random bits) at every run start and sends it
+    in the start event and in every tag of the run, so a message of another
+    graph, of an old run or made up by hand is told apart from the run's own
+    (README, "Threat model").  ``key`` is None only in records written before
+    runs had keys.
+    """
+
+    run: int
+    key: Optional[str] = None
+
+    def __str__(self):
+        return f'run{self.run}' if self.key is None else f'run{self.run}.{self.key}'
+
+
+class Tag(NamedTuple):
+    """A parsed ``header.frame_id``: the run it belongs to and its step (None, a step, PRIME)."""
+
+    run: int
+    key: Optional[str]
+    step: Optional[int]
+
+    @property
+    def run_key(self) -> RunKey:
+        return RunKey(self.run, self.key)
+
+
+def new_key() -> str:
+    return secrets.token_hex(KEY_DIGITS // 2)
+
+
+def run_tag(run, step: int | None = None) -> str:
+    """``run<id>.<key>`` (``run`` a :class:`RunKey`; an int gives the keyless ``run<id>``);
+    ``...@<k>`` for a message of step k; ``...@prime`` for the wall-mode message that
+    primes the loop before t = 0."""
+    base = str(run) if isinstance(run, RunKey) else f'run{int(run)}'
     if step is None:
-        return f'run{int(run_id)}'
-    return f'run{int(run_id)}@' + ('prime' if step == PRIME else str(int(step)))
+        return base
+    return base + '@' + ('prime' if step == PRIME else str(int(step)))
 
 
-def parse_tag(frame_id: str):
-    """``(run id, step or None)`` from a run tag; a priming message has step PRIME."""
-    run, sep, step = frame_id.partition('@')
-    if not run.startswith('run') or not run[3:].isdigit() or \
-            (sep and not (step.isdigit() or step == 'prime')):
-        raise MessageError(f"frame_id {frame_id!r} is not a run tag 'run<id>[@<step>|@prime]'")
-    if not sep:
-        return int(run[3:]), None
-    return int(run[3:]), (PRIME if step == 'prime' else int(step))
+def _is_key(text: str) -> bool:
+    return len(text) == KEY_DIGITS and all(c in '0123456789abcdef' for c in text)
 
 
-def parse_run_tag(frame_id: str) -> int:
-    return parse_tag(frame_id)[0]
+def parse_tag(frame_id: str) -> Tag:
+    """The :class:`Tag` of a ``frame_id``; MessageError if it is not a run tag."""
+    if len(frame_id) > MAX_TAG:
+        raise MessageError(f'frame_id of {len(frame_id)} characters is not a run tag')
+    head, sep, step = frame_id.partition('@')
+    run, dot, key = head.partition('.')
+    if not run.startswith('run') or not run[3:].isdigit() or len(run) > 21 or \
+            (dot and not _is_key(key)) or \
+            (sep and not ((step.isdigit() and len(step) <= 18) or step == 'prime')):
+        raise MessageError(f"frame_id {frame_id!r} is not a run tag "
+                           "'run<id>.<key>[@<step>|@prime]'")
+    k = None if not sep else (PRIME if step == 'prime' else int(step))
+    return Tag(int(run[3:]), key if dot else None, k)
+
+
+def parse_run_tag(frame_id: str) -> RunKey:
+    return parse_tag(frame_id).run_key
 
 
 def vectors_to_msg(values, names, stamp_ns: int, run_id: int, field: str = 'position',
@@ -150,7 +197,7 @@ def _as_array(values) -> array.array:
 
 
 def msg_to_vectors(msg: JointState, names, field: str = 'position', batch: int | None = None):
-    """Inverse of :func:`vectors_to_msg`; validates and returns ``(values, stamp_ns, run_id)``.
+    """Inverse of :func:`vectors_to_msg`; validates and returns ``(values, stamp_ns, tag)``.
 
     Raises
     ------
@@ -171,7 +218,7 @@ def msg_to_vectors(msg: JointState, names, field: str = 'position', batch: int |
     if not np.isfinite(flat).all():
         bad = int(np.count_nonzero(~np.isfinite(flat)))
         raise MessageError(f'{field} contains {bad} NaN or infinite value(s)')
-    return flat.reshape(-1, k), time_to_ns(msg.header.stamp), parse_run_tag(msg.header.frame_id)
+    return flat.reshape(-1, k), time_to_ns(msg.header.stamp), parse_tag(msg.header.frame_id)
 
 
 def applied_to_msg(times, controls, names, run_id: int, step: int | None = None) -> JointState:
@@ -220,18 +267,3 @@ def infer_dimension(names) -> int:
     if n < 2 or n * (n + 1) // 2 != dim:
         raise MessageError(f'{dim} state components do not form an (x, Y) state of any so(n)')
     return n
-
-
-def event_msg(**fields) -> String:
-    """A run event (start, end, parameter, peer) as JSON on /delaystab/run_event."""
-    return String(data=json.dumps(fields, sort_keys=True, allow_nan=False))
-
-
-def parse_event(msg: String) -> dict:
-    try:
-        event = json.loads(msg.data)
-    except json.JSONDecodeError as exc:
-        raise MessageError(f'run event is not JSON: {exc}') from None
-    if not isinstance(event, dict) or 'event' not in event or 'run' not in event:
-        raise MessageError(f"run event lacks 'event'/'run': {msg.data[:80]!r}")
-    return event

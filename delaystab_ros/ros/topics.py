@@ -20,3 +20,14 @@ EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                              reliability=ReliabilityPolicy.RELIABLE)
+
+# The observers' (monitor, bag_recorder) word of what they have taken: the
+# sim-mode plant never runs more than FLOW_WINDOW steps ahead of it, so a
+# stalled observer pauses the loop instead of losing the states DATA_QOS
+# cannot keep (its depth bounds what a reliable writer holds for a slow reader).
+PROGRESS = '/delaystab/progress'
+PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                          reliability=ReliabilityPolicy.RELIABLE)
+FLOW_WINDOW = 500
+PROGRESS_EVERY = 100
+assert FLOW_WINDOW + PROGRESS_EVERY < DATA_QOS.depth

@@ -1,0 +1,340 @@
+"""The files of one monitor record: run.json, trajectory.csv, controls.csv, switches.csv,
+events.jsonl and summary.json (layout in the monitor's docstring and the README).
+
+Plain Python: the monitor node and the bag replay (``bag.replay_bag``) both
+write records through it.
+
+A full disk (or any other OSError while writing) never raises out of a
+:class:`RunRecord`: every file on disk ends with a whole line, the lines not
+written wait in memory (bounded by ``max_pending_bytes``) for :meth:`RunRecord.retry`
+and :meth:`RunRecord.close`, and a record that lost lines says so in its
+summary (``status: write_failed``, ``complete: false``).
+"""
+from __future__ import annotations
+
+import errno
+import json
+import os
+from collections import deque
+
+import numpy as np
+
+from . import jsonfile
+from .core.systems import LieSystem
+
+
+def take_effect(pending, t_source_abs, t_applied, h, record):
+    """Write the controller's parameter changes first used by the control computed from
+    the sample stamped ``t_source_abs`` (their ``source_t``), at its application time;
+    return the changes still waiting."""
+    keep = []
+    for ev in pending:
+        if abs(ev['source_t'] - t_source_abs) < 0.5 * h:
+            record.event(dict(ev, t=t_applied, step=int(round(t_applied / h))))
+        else:
+            keep.append(ev)
+    return keep
+
+
+_OPEN_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, 'O_CLOEXEC', 0)
+# Pending lines are written again in batches of about this many bytes.
+_RETRY_BATCH = 1 << 20
+
+
+def _write_all(fd, data, offset):
+    """Write all of ``data`` at ``offset``; an OSError (ENOSPC after a short write
+    too) propagates, the caller cuts the file back."""
+    n = os.pwrite(fd, data, offset)
+    while n < len(data):
+        if n <= 0:  # no progress and no error: never loop forever
+            raise OSError(errno.EIO, 'write made no progress')
+        data = data[n:]
+        offset += n
+        n = os.pwrite(fd, data, offset)
+
+
+class _File:
+    """One file of the record: its fd, the byte offset after its last whole write
+    (all of it is on disk and ends with a newline) and the writes waiting in memory."""
+    __slots__ = ('name', 'path', 'fd', 'created', 'offset', 'lines', 'pending', 'lost', 'torn')
+
+    def __init__(self, directory, name):
+        self.name = name
+        self.path = os.path.join(directory, name)
+        self.fd = None          # None: not (yet) created, or closed
+        self.created = False
+        self.offset = 0         # bytes on disk, whole writes only
+        self.lines = 0          # lines on disk
+        self.pending = deque()  # (bytes, lines) not written yet, in order
+        self.lost = 0           # lines dropped: max_pending_bytes reached
+        self.torn = False       # the cut back to ``offset`` failed too: redo it first
+
+
+class RunRecord:
+    """The files of one run; every write reaches the file (the kernel) at once.
+
+    Never raises OSError: the first one is kept in :attr:`failed`, each file is
+    cut back to its last whole write, and the lines not written wait in memory
+    (at most ``max_pending_bytes`` in all; beyond that they are dropped and
+    counted in :attr:`lost_lines`) until :meth:`retry` or :meth:`close` writes
+    them, in order.  While a file has lines waiting, its new lines queue behind
+    them (no write is tried until :meth:`retry`).
+    """
+
+    def __init__(self, directory, cfg, record_members, max_pending_bytes=256 << 20):
+        self.dir = directory
+        self.system = LieSystem(int(cfg['n']))
+        self.members = min(int(record_members), int(cfg['batch']))
+        self.max_pending_bytes = int(max_pending_bytes)
+        self.failed = None      # the text of the first OSError, e.g. 'trajectory.csv: [Errno 28] ...'
+        self.pending_bytes = 0  # bytes waiting in memory, all files
+        self.lost_lines = 0     # lines dropped for good (max_pending_bytes, or left at close)
+        self._closed = False
+        comps = self.system.component_names
+        contents = [  # formatted first: a config that is not JSON raises before any file exists
+            ('run.json', jsonfile.dumps(cfg)),
+            ('trajectory.csv', 't,member,' + ','.join(comps) + '\n'),
+            ('controls.csv', 't_applied,t_source,carried_delay,t_arrival,member,'
+             + ','.join(self.system.control_names) + '\n'),
+            ('switches.csv', 't,member,entry,sign\n'),
+            ('events.jsonl', ''),
+        ]
+        self._files = [_File(directory, name) for name, _ in contents]
+        self._run, self.traj, self.ctrl, self.sw, self.events = self._files
+        self._have_dir = self._make_dir()
+        for f, (_, text) in zip(self._files, contents):
+            if self._have_dir:
+                self._create(f)
+            if text:
+                self._put(f, text.encode(), text.count('\n'))
+
+    # -- writing -----------------------------------------------------------------------
+
+    def _note(self, what, exc):
+        if self.failed is None:
+            self.failed = f'{what}: {exc}'
+
+    def _make_dir(self):
+        try:
+            os.makedirs(self.dir, exist_ok=True)
+            return True
+        except OSError as exc:
+            self._note(os.path.basename(os.path.normpath(self.dir)) or self.dir, exc)
+            return False
+
+    def _create(self, f):
+        try:
+            f.fd = os.open(f.path, _OPEN_FLAGS, 0o666)
+            f.created = True
+            return True
+        except OSError as exc:
+            self._note(f.name, exc)
+            return False
+
+    def _cut_back(self, f):
+        """Truncate ``f`` to its last whole write (works on a full disk)."""
+        try:
+            os.ftruncate(f.fd, f.offset)
+            f.torn = False
+        except OSError:
+            f.torn = True
+
+    def _queue(self, f, data, lines):
+        if self.pending_bytes + len(data) > self.max_pending_bytes:
+            f.lost += lines
+            self.lost_lines += lines
+            return
+        f.pending.append((data, lines))
+        self.pending_bytes += len(data)
+
+    def _put(self, f, data, lines):
+        if f.pending or f.fd is None or f.torn:
+            if f.fd is None and self._closed:
+                f.lost += lines
+                self.lost_lines += lines
+                return
+            self._queue(f, data, lines)
+            return
+        try:
+            n = os.pwrite(f.fd, data, f.offset)
+            if n != len(data):
+                _write_all(f.fd, data[n:], f.offset + n)
+        except OSError as exc:
+            self._note(f.name, exc)
+            self._cut_back(f)
+            self._queue(f, data, lines)
+            return
+        f.offset += len(data)
+        f.lines += lines
+
+    def _flush_pending(self, f):
+        if f.fd is None and not (self._have_dir and self._create(f)):
+            return
+        if f.torn:
+            self._cut_back(f)
+            if f.torn:
+                return
+        pending = f.pending
+        while pending:
+            size, lines, k = 0, 0, 0
+            for data, n in pending:
+                if k and size + len(data) > _RETRY_BATCH:
+                    break
+                size += len(data)
+                lines += n
+                k += 1
+            batch = [pending[i][0] for i in range(k)] if k > 1 else [pending[0][0]]
+            try:
+                _write_all(f.fd, batch[0] if k == 1 else b''.join(batch), f.offset)
+            except OSError as exc:
+                self._note(f.name, exc)
+                self._cut_back(f)
+                return
+            for _ in range(k):
+                pending.popleft()
+            f.offset += size
+            f.lines += lines
+            self.pending_bytes -= size
+
+    def _settled(self):
+        return self.pending_bytes == 0 and all(f.created and not f.torn for f in self._files)
+
+    def retry(self) -> bool:
+        """Write the lines waiting in memory, in order (and create the folder or the
+        files that could not be created); True when nothing waits."""
+        if self._settled():
+            return True
+        if self._closed:
+            return self.pending_bytes == 0  # 0: what waited at close is counted lost
+        if not self._have_dir:
+            self._have_dir = self._make_dir()
+        for f in self._files:
+            if f.pending or f.torn or not f.created:
+                self._flush_pending(f)
+        return self._settled()
+
+    @property
+    def complete(self) -> bool:
+        """Every line given to the record is on disk: nothing waits, nothing was lost."""
+        return self.lost_lines == 0 and self._settled()
+
+    @property
+    def rows_written(self) -> int:
+        """Rows of trajectory.csv on disk (the header not counted)."""
+        return max(self.traj.lines - 1, 0)
+
+    # -- the rows ----------------------------------------------------------------------
+
+    def _rows(self, f, t_cols, values):
+        lines = []
+        for m, row in enumerate(values):
+            lines.append(','.join([*t_cols, str(m), *map(repr, row.tolist())]))
+        self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
+
+    def state(self, t, states):
+        self._rows(self.traj, [repr(t)], states[:self.members])
+
+    def control(self, t_applied, t_source, t_arrival, u):
+        # u holds the plant's applied_members, which may be fewer than self.members.
+        self._rows(self.ctrl, [repr(t_applied), repr(t_source), repr(t_applied - t_source),
+                               repr(t_arrival)], u[:self.members])
+
+    def switches(self, t, m, e, s):
+        # Plain ints, not numpy scalars: an ensemble switching together writes
+        # thousands of rows at once, and formatting numpy scalars is ~4x slower.
+        prefix = f'{t!r},'
+        lines = [f'{prefix}{mi},{ei},{si}\n' for mi, ei, si in
+                 zip(np.asarray(m).tolist(), np.asarray(e).tolist(),
+                     np.asarray(s).astype(np.int64).tolist())]
+        if lines:
+            self._put(self.sw, ''.join(lines).encode(), len(lines))
+
+    def event(self, event):
+        self._put(self.events, (json.dumps(event, sort_keys=True) + '\n').encode(), 1)
+
+    # -- the end -----------------------------------------------------------------------
+
+    def _mark_failed(self, summary):
+        if summary.get('status') != 'write_failed':
+            summary['status_before_failure'] = summary.get('status')
+            summary['status'] = 'write_failed'
+        summary['complete'] = False
+        summary['write_error'] = self.failed
+        summary['lost_lines'] = self.lost_lines
+
+    def _write_summary(self, summary):
+        tmp = os.path.join(self.dir, 'summary.json.tmp')
+        data = jsonfile.dumps(summary).encode()  # a value that is not JSON raises here, no file
+        fd = None
+        try:
+            fd = os.open(tmp, _OPEN_FLAGS, 0o666)
+            _write_all(fd, data, 0)
+            os.close(fd)
+            fd = None
+            os.replace(tmp, os.path.join(self.dir, 'summary.json'))  # never a half-written file
+            return True
+        except OSError as exc:
+            self._note('summary.json', exc)
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            return False
+
+    def close(self, summary=None) -> bool:
+        """Write what waits (one more try), close the files and, given ``summary``,
+        write summary.json atomically; return whether summary.json was written.
+
+        ``summary`` is updated in place: ``rows_written`` (rows of trajectory.csv on
+        disk) always; for a record that did not get every line to disk,
+        ``status = 'write_failed'`` (the status given kept in
+        ``status_before_failure``), ``complete = False``, ``write_error`` (the first
+        OSError) and ``lost_lines``.  A second close does nothing and returns False.
+        """
+        if self._closed:
+            return False
+        try:
+            self.retry()
+        finally:
+            self._closed = True
+            for f in self._files:
+                if f.pending:  # nowhere to go now
+                    n = sum(lines for _, lines in f.pending)
+                    f.lost += n
+                    self.lost_lines += n
+                    f.pending.clear()
+                if f.fd is not None:
+                    try:
+                        os.close(f.fd)
+                    except OSError as exc:
+                        self._note(f.name, exc)
+                    f.fd = None
+            self.pending_bytes = 0
+        if summary is None:
+            return False
+        complete = self.complete
+        summary['rows_written'] = self.rows_written
+        if not complete:
+            self._mark_failed(summary)
+        if not self._have_dir:
+            self._note('summary.json', 'the record folder does not exist')
+            return False
+        written = self._write_summary(summary)
+        if not written and complete:
+            self._mark_failed(summary)  # in memory only: the record has no summary.json
+        return written
+
+    def __del__(self):
+        # Not closed (an exception in the node): release the fds, write nothing more.
+        for f in getattr(self, '_files', ()):
+            if f.fd is not None:
+                try:
+                    os.close(f.fd)
+                except OSError:
+                    pass
+                f.fd = None

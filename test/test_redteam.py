@@ -1,0 +1,396 @@
+"""Attacks on the graph, each replayed against the four nodes started as OS processes.
+
+Each test replays one finding of the issue "A record you can trust" the way a
+careless or hostile user would: the attack itself, from a process of its own
+on the graph's domain.  Every node must stay up, the reason must be logged
+and counted, and the sim-mode record must be byte-identical to a clean run
+of the same parameters (or, where nothing can be saved, say exactly what it
+lacks).
+"""
+from __future__ import annotations
+
+import contextlib
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from delaystab_ros.replay import recompute_summary
+from redteam_graph import (NODES, Graph, no_traceback, read_summary, rss_mb, wait_for,
+                           write_params)
+
+DURATION = 3.0           # s of sim time: 3,000 steps, long enough to attack mid-run
+STEPS = 3000
+RUN_TIMEOUT = 90.0       # s of wall time for one run
+
+
+@contextlib.contextmanager
+def domain():
+    from domain_coordinator import domain_id
+    cm = domain_id()
+    value = cm.__enter__()
+    try:
+        yield value
+    finally:
+        cm.__exit__(None, None, None)
+
+
+def run_dir(out: Path) -> Path:
+    return out / 'run1'
+
+
+def finish(graph: Graph, out: Path, timeout=RUN_TIMEOUT):
+    summary = wait_for(lambda: read_summary(run_dir(out) / 'summary.json'), timeout,
+                       'the monitor summary')
+    return summary
+
+
+def assert_all_alive(graph: Graph, names=NODES):
+    dead = {n: graph.procs[n].poll() for n in names if not graph.alive(n)}
+    assert not dead, f'nodes died: {dead}\n' + '\n'.join(graph.log(n)[-1500:] for n in dead)
+
+
+def assert_clean_logs(graph: Graph, names=NODES):
+    for n in names:
+        assert no_traceback(graph.log(n)), f'{n} printed a traceback:\n{graph.log(n)[-3000:]}'
+
+
+@pytest.fixture(scope='module')
+def clean_run(tmp_path_factory):
+    """trajectory.csv and controls.csv of an undisturbed run of the same parameters."""
+    tmp = tmp_path_factory.mktemp('clean')
+    out = tmp / 'out'
+    with domain() as d, Graph(d, tmp, write_params(tmp / 'p.yaml', out, DURATION)) as g:
+        g.start(*NODES)
+        summary = finish(g, out)
+        assert summary['status'] == 'completed' and summary['complete'], summary
+        assert_all_alive(g)
+        codes = g.stop()
+    assert all(c == 0 for c in codes.values()), codes
+    traj = (run_dir(out) / 'trajectory.csv').read_bytes()
+    assert traj.count(b'\n') == STEPS + 2  # header + states 0..N
+    return {'trajectory': traj, 'controls': (run_dir(out) / 'controls.csv').read_bytes(),
+            'summary': summary}
+
+
+def assert_same_record(out: Path, clean, summary):
+    assert summary['status'] == 'completed', summary
+    assert summary['complete'] is True and summary['gaps'] == [], summary
+    assert (run_dir(out) / 'trajectory.csv').read_bytes() == clean['trajectory']
+    assert (run_dir(out) / 'controls.csv').read_bytes() == clean['controls']
+    assert summary['final_norm'] == clean['summary']['final_norm']
+
+
+def attacked_run(tmp, clean, script, *args, before=False, extra=None, expect=None):
+    """One run with the attacker ``script`` beside it; the record must equal the clean one."""
+    out = tmp / 'out'
+    with domain() as d, Graph(d, tmp, write_params(tmp / 'p.yaml', out, DURATION, extra=extra)) \
+            as g:
+        if before:
+            g.attack('intruder', script, *args)
+            wait_for(lambda: 'intruder up' in g.log('intruder'), 30, 'the intruder')
+        g.start(*NODES)
+        if not before:
+            g.attack('intruder', script, *args)
+        summary = finish(g, out)
+        assert_all_alive(g)
+        if expect is not None:
+            node, text = expect
+            wait_for(lambda: text in g.log(node), 10, f'{text!r} in the log of {node}')
+        g.stop()
+        assert_clean_logs(g)
+        assert_same_record(out, clean, summary)
+        return summary, g
+
+
+# -- 1. malformed run events -------------------------------------------------------
+MALFORMED_EVENTS = '''
+pub = node.create_publisher(String, '/delaystab/run_event', EVENTS)
+for text in ['{"event":"start","run":[1]}', '{"event":"start","run":2}', 'not json',
+             '{"event":"end"}', '[1, 2]', '{"event":"start","run":1,"key":"00","step":1e999}']:
+    pub.publish(String(data=text))
+spin(float(sys.argv[1]))
+'''
+
+
+def test_malformed_run_events_kill_no_node_and_a_restarted_monitor_survives_them(
+        tmp_path, clean_run):
+    summary, _ = attacked_run(tmp_path, clean_run, MALFORMED_EVENTS, 120, before=True)
+    assert summary['rejected'].get('run event', 0) >= 1, summary['rejected']
+    # The topic is transient-local: a monitor started now gets the same events at once.
+    out2 = tmp_path / 'out2'
+    with domain() as d, Graph(d, tmp_path, write_params(tmp_path / 'p2.yaml', out2)) as g:
+        g.attack('intruder', MALFORMED_EVENTS, 60)
+        wait_for(lambda: 'intruder up' in g.log('intruder'), 30, 'the intruder')
+        g.start('monitor')
+        wait_for(lambda: 'rejected run event' in g.log('monitor'), 30, 'the rejection')
+        assert g.alive('monitor')
+        assert g.stop('monitor')['monitor'] == 0
+        assert no_traceback(g.log('monitor'))
+
+
+# -- 2. forged end, relay and start events -----------------------------------------
+FORGED_EVENTS = '''
+pub = node.create_publisher(String, '/delaystab/run_event', EVENTS)
+starts = []
+node.create_subscription(String, '/delaystab/run_event',
+                         lambda m: starts.append(json.loads(m.data))
+                         if '"start"' in m.data else None, EVENTS)
+while not starts:
+    spin(0.01)
+start = starts[0]
+spin(0.3)
+forged = [{'event': 'end', 'run': 1, 't': 0.5, 'steps': 500, 'node': 'plant'},
+          {'event': 'relay', 'run': 1, 'node': 'delay_relay', 'delay': 0.5,
+           'effective_delay': 0.5, 'side': 'sensor', 'mode': 'sim', 'clock': 'sim'},
+          dict(start, run=7, key='0123456789abcdef'),
+          # with the run's own key, copied off the wire: the end does not fit the run
+          {'event': 'end', 'run': 1, 'key': start['key'], 't': 0.5, 'steps': 500,
+           'node': 'plant'}]
+for event in forged:
+    pub.publish(String(data=json.dumps(event)))
+spin(3.0)
+'''
+
+
+def test_forged_end_relay_and_start_events_change_nothing(tmp_path, clean_run):
+    summary, g = attacked_run(tmp_path, clean_run, FORGED_EVENTS)
+    assert summary['relay_delay'] == pytest.approx(0.1)
+    assert summary['transport_latency']['max'] < 0.01
+    assert summary['rejected'].get('run event', 0) >= 2, summary['rejected']
+    events = (tmp_path / 'out' / 'run1' / 'events.jsonl').read_text()
+    assert '0.5' not in events
+    assert not (tmp_path / 'out' / 'run7').exists()
+
+
+# -- 3. a state with a huge stamp --------------------------------------------------
+HUGE_STAMP = '''
+tags = []
+node.create_subscription(JointState, '/delaystab/state',
+                         lambda m: tags.append(m.header.frame_id), DATA)
+while len(tags) < 100:
+    spin(0.01)
+pub = node.create_publisher(JointState, '/delaystab/state', DATA)   # once the run is on
+end = time.monotonic() + 1.0
+while time.monotonic() < end:
+    for tag in ('run1', tags[-1]):   # keyless, and the run's own tag copied
+        m = JointState(name=['x', 'y', 'z'], position=[1.0, 0.0, 0.3])
+        m.header.frame_id = tag
+        m.header.stamp.sec = 2 ** 31 - 1
+        pub.publish(m)
+    spin(0.05)
+'''
+
+
+def test_a_state_stamped_2_31_is_refused_and_the_record_is_whole(tmp_path, clean_run):
+    summary, g = attacked_run(tmp_path, clean_run, HUGE_STAMP,
+                              expect=('monitor', '/intruder'))
+    assert summary['t_end'] == pytest.approx(DURATION)
+
+
+# -- 4. forged controls copying the delayed state's header ---------------------------
+FORGED_CONTROLS = '''
+pub = node.create_publisher(JointState, '/delaystab/control', DATA)
+def answer(m):
+    c = JointState(name=['u', 'v'], effort=[0.0, 0.0])
+    c.header = m.header
+    pub.publish(c)
+node.create_subscription(JointState, '/delaystab/delayed_state', answer, DATA)
+spin(1.5)
+'''
+
+
+def test_forged_controls_are_refused_while_their_publisher_lives(tmp_path, clean_run):
+    summary, g = attacked_run(tmp_path, clean_run, FORGED_CONTROLS,
+                              expect=('plant', '/intruder'))
+    assert 'publishers' in g.log('plant')
+    assert summary['rejected_by']['plant'].get('foreign publisher', 0) >= 1, summary
+
+
+# -- 5. SIGSTOP of the monitor and of the bag recorder -------------------------------
+def test_sigstop_of_monitor_and_bag_recorder_pauses_the_sim_loop_and_loses_nothing(
+        tmp_path, clean_run):
+    from delaystab_ros.bag import read_bag_states, recompute_bag_summary
+    out = tmp_path / 'out'
+    with domain() as d, Graph(d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) \
+            as g:
+        g.start('bag_recorder', *NODES)
+        traj = run_dir(out) / 'trajectory.csv'
+        wait_for(lambda: traj.exists() and traj.read_bytes().count(b'\n') > 300, 60,
+                 'the first rows')
+        for victim in ('monitor', 'bag_recorder'):
+            g.signal(victim, signal.SIGSTOP)
+            time.sleep(3.0)   # the attack itself: a peer frozen for 3 s
+            g.signal(victim, signal.SIGCONT)
+        summary = finish(g, out)
+        assert_all_alive(g, (*NODES, 'bag_recorder'))
+        bag = out / 'bags' / 'run1_bag'
+        wait_for(lambda: (bag / 'metadata.yaml').exists(), 20, 'the closed bag')
+        g.stop()
+        assert_clean_logs(g, (*NODES, 'bag_recorder'))
+    assert 'paused' in g.log('plant')
+    assert_same_record(out, clean_run, summary)
+    t, states, _ = read_bag_states(bag)
+    assert len(t) == STEPS + 1
+    bag_summary = recompute_bag_summary(bag)
+    assert bag_summary['complete'] is True and bag_summary['gaps'] == []
+
+
+def test_sigstop_of_the_monitor_in_wall_mode_is_a_gap_on_record(tmp_path):
+    out = tmp_path / 'out'
+    with domain() as d, Graph(d, tmp_path,
+                              write_params(tmp_path / 'p.yaml', out, 7.0, mode='wall')) as g:
+        g.start(*NODES)
+        traj = run_dir(out) / 'trajectory.csv'
+        wait_for(lambda: traj.exists() and traj.read_bytes().count(b'\n') > 1500, 60,
+                 'the first rows')
+        g.signal('monitor', signal.SIGSTOP)
+        time.sleep(3.0)
+        g.signal('monitor', signal.SIGCONT)
+        summary = finish(g, out, 60)
+        assert_all_alive(g)
+        g.stop()
+        assert_clean_logs(g)
+    assert summary['complete'] is False, summary
+    assert summary['gaps'], summary
+    gap = summary['gaps'][0]
+    assert gap['to_step'] - gap['from_step'] + 1 >= 500   # ~3 s at 1 kHz, past DDS's 1000
+    assert gap['t_to'] - gap['t_from'] > 0.5
+    assert summary['verdict']['level'] == 'WARN' and 'gap' in summary['verdict']['message']
+    replayed = recompute_summary(run_dir(out))
+    assert replayed['complete'] is False and replayed['gaps']
+
+
+# -- 6. disk full ------------------------------------------------------------------
+def test_a_full_disk_leaves_a_line_complete_record_and_the_sim_loop_waits(tmp_path):
+    out = tmp_path / 'tiny'
+    out.mkdir()
+    if subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=200k', 'tmpfs', str(out)],
+                      capture_output=True).returncode != 0:
+        pytest.skip('cannot mount a tmpfs here (needs root)')
+    try:
+        with domain() as d, Graph(d, tmp_path,
+                                  write_params(tmp_path / 'p.yaml', out, DURATION)) as g:
+            g.start(*NODES)
+            wait_for(lambda: 'cannot write the record' in g.log('monitor'), 60, 'the ERROR')
+            wait_for(lambda: 'paused' in g.log('plant'), 30, 'the paused loop')
+            assert_all_alive(g)
+            codes = g.stop()
+            assert_clean_logs(g)
+        assert codes['monitor'] == 0, codes
+        for name in ('trajectory.csv', 'controls.csv', 'switches.csv', 'events.jsonl'):
+            data = (run_dir(out) / name).read_bytes()
+            assert data == b'' or data.endswith(b'\n'), name
+            if name.endswith('.csv'):
+                width = data.split(b'\n')[0].count(b',')
+                assert all(line.count(b',') == width for line in data.split(b'\n')[:-1])
+        assert not (run_dir(out) / 'summary.json.tmp').exists()
+        summary = read_summary(run_dir(out) / 'summary.json')
+        if summary is not None:
+            assert summary['status'] == 'write_failed' and summary['complete'] is False
+        assert recompute_summary(run_dir(out))['complete'] is False
+    finally:
+        subprocess.run(['umount', '-l', str(out)], capture_output=True)
+
+
+# -- 7. a flood of huge states of an unknown run ------------------------------------
+FLOOD = '''
+pub = node.create_publisher(JointState, '/delaystab/state', DATA)
+matched(pub, 3)
+values = [0.25] * 999_999
+for i in range(40):
+    m = JointState(name=['x', 'y', 'z'], position=values)
+    m.header.frame_id = 'run99.00000000000000ff@%d' % i
+    pub.publish(m)
+    spin(0.02)
+spin(2.0)
+print('flood sent', flush=True)
+'''
+
+
+def test_a_flood_of_unknown_run_states_stays_bounded_in_memory(tmp_path, clean_run):
+    out = tmp_path / 'out'
+    with domain() as d, Graph(d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) \
+            as g:
+        g.start('monitor', 'bag_recorder', 'delay_relay', 'controller')
+        g.attack('intruder', FLOOD)
+        wait_for(lambda: 'flood sent' in g.log('intruder'), 120, 'the flood')
+        peaks = {n: rss_mb(g.procs[n].pid) for n in ('monitor', 'bag_recorder', 'delay_relay')}
+        g.wait_exit('intruder', 30)
+        g.start('plant')
+        summary = finish(g, out)
+        assert_all_alive(g, (*NODES, 'bag_recorder'))
+        g.stop()
+        assert_clean_logs(g, (*NODES, 'bag_recorder'))
+    # 40 x 8 MB arrived; each node holds at most max_early_bytes (64 MB) of them.
+    assert all(mb < 400 for mb in peaks.values()), peaks
+    assert 'dropped' in g.log('monitor')
+    assert_same_record(out, clean_run, summary)
+
+
+# -- 8. alphas that do not fit ----------------------------------------------------
+def test_alphas_that_do_not_fit_the_batch_refuse_the_run_and_naming_the_parameter(tmp_path):
+    out = tmp_path / 'out'
+    params = write_params(tmp_path / 'p.yaml', out, DURATION,
+                          extra={'controller': {'alphas': [1.0, 2.0]}})
+    with domain() as d, Graph(d, tmp_path, params) as g:
+        g.start(*NODES)
+        wait_for(lambda: 'refused' in g.log('plant'), 60, 'the refusal')
+        assert 'alphas' in g.log('plant') and 'alphas' in g.log('controller')
+        assert_all_alive(g)
+        g.stop()
+        assert_clean_logs(g)
+        for bad in ('[1.0e308]', '[nan]'):
+            proc = subprocess.run([str(Path(__import__('sys').executable).parent / 'controller'),
+                                   '--ros-args', '-p', f'alphas:={bad}'], env=g.env,
+                                  capture_output=True, text=True, timeout=60)
+            assert proc.returncode == 2, (bad, proc.stderr)
+            assert 'alphas' in proc.stderr and no_traceback(proc.stderr)
+
+
+# -- 9. a second plant, a second graph ---------------------------------------------
+def test_a_second_plant_and_a_second_graph_are_named_and_change_nothing(tmp_path, clean_run):
+    out = tmp_path / 'out'
+    with domain() as d, Graph(d, tmp_path,
+                              write_params(tmp_path / 'p.yaml', out, 4 * DURATION)) as g:
+        # B: a whole second graph recording elsewhere; its plant comes first.
+        other = write_params(tmp_path / 'b.yaml', tmp_path / 'out_b', 4 * DURATION)
+        g.start(*NODES)
+        traj = run_dir(out) / 'trajectory.csv'
+        wait_for(lambda: traj.exists() and traj.read_bytes().count(b'\n') > 200, 60, 'rows')
+        g.params = other
+        g.start('plant', label='plant_b')
+        wait_for(lambda: 'another plant' in g.log('plant'), 20, 'the ERROR naming it')
+        time.sleep(1.0)   # the intruder stays a while
+        g.stop('plant_b')
+        for n in NODES:
+            g.start(n, label=f'{n}_b')
+        time.sleep(2.0)
+        g.stop(*(f'{n}_b' for n in NODES))
+        summary = finish(g, out, 2 * RUN_TIMEOUT)
+        assert_all_alive(g)
+        g.stop()
+        assert_clean_logs(g)
+    assert summary['status'] == 'completed' and summary['complete'], summary
+    assert summary['t_end'] == pytest.approx(4 * DURATION)
+
+
+# -- 12. mismatched nodes ------------------------------------------------------------
+def test_mismatched_modes_and_clocks_are_refused_naming_both_nodes(tmp_path):
+    out = tmp_path / 'out'
+    params = write_params(tmp_path / 'p.yaml', out, DURATION, mode='wall',
+                          extra={'delay_relay': {'mode': 'sim'}})
+    with domain() as d, Graph(d, tmp_path, params) as g:
+        g.start(*NODES)
+        wait_for(lambda: 'refused' in g.log('plant'), 60, 'the refusal')
+        assert 'delay_relay' in g.log('plant') and 'mode' in g.log('plant')
+        assert_all_alive(g)
+        g.stop()
+        assert_clean_logs(g)
+        proc = subprocess.run([str(Path(__import__('sys').executable).parent / 'plant'),
+                               '--ros-args', '-p', 'mode:=wall', '-p', 'use_sim_time:=true'],
+                              env=g.env, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and 'use_sim_time' in proc.stderr, proc.stderr
+        assert no_traceback(proc.stderr)
