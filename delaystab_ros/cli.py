@@ -6,6 +6,11 @@
     delaystab replay RECORD_DIR|BAG_DIR [--out PNG] [--json]
 
 Every number printed with ``--json`` is a plain JSON number or boolean.
+
+A bad argument of any subcommand ends with one line on stderr naming the
+argument and what it accepts, exit code 2, and nothing written: the whole
+request (numbers, the scenario through the nodes' own parameter specs, the
+schedule, the output folder) is checked before the first folder is made.
 """
 from __future__ import annotations
 
@@ -18,6 +23,17 @@ import sys
 import numpy as np
 
 from . import jsonfile
+
+
+class UsageError(Exception):
+    """A bad argument: the message is one line naming it."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with its error as one line (no usage block) and exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f'{self.prog}: error: {" ".join(message.split())}\n')
 
 
 def _clean(value):
@@ -47,10 +63,228 @@ def _emit(result, as_json, title=None):
         print(f'  {k:<{width}}  {v}')
 
 
+# --------------------------------------------------------------------------
+# Argument types (argparse names the argument in its message)
+# --------------------------------------------------------------------------
+
+def _number(text, what, ok):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected {what}, got {text!r}') from None
+    if not math.isfinite(value) or not ok(value):
+        raise argparse.ArgumentTypeError(f'expected {what}, got {text!r}')
+    return value
+
+
+def finite(text):
+    """A finite number."""
+    return _number(text, 'a finite number', lambda v: True)
+
+
+def nonnegative(text):
+    """A finite number >= 0."""
+    return _number(text, 'a finite number >= 0', lambda v: v >= 0)
+
+
+def positive(text):
+    """A finite number > 0."""
+    return _number(text, 'a finite number > 0', lambda v: v > 0)
+
+
+def positive_int(text):
+    """A whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a whole number >= 1, got {text!r}') from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'expected a whole number >= 1, got {text!r}')
+    return value
+
+
+def node_value(node, name, parse=float):
+    """An argparse type: a value the node ``node`` accepts for its parameter ``name``.
+
+    Checked by the node's own Spec (with the node's defaults for the other
+    parameters), so the range quoted is the node's.
+    """
+    def convert(text):
+        try:
+            value = parse(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'expected a {parse.__name__}, got {text!r}') \
+                from None
+        reasons = [r for n, r in _node_problems(node, {name: value}) if n == name]
+        if reasons:
+            raise argparse.ArgumentTypeError(f'{node} parameter {reasons[0]}')
+        return value
+    convert.__name__ = f'{node}.{name}'
+    return convert
+
+
+def out_dir(path):
+    """An argparse type: a folder that exists and is writable, or can be made."""
+    reason = folder_problem(path)
+    if reason:
+        raise argparse.ArgumentTypeError(reason)
+    return path
+
+
+def out_file(path):
+    """An argparse type: a file that can be written (its folder exists and is writable)."""
+    reason = file_problem(path)
+    if reason:
+        raise argparse.ArgumentTypeError(reason)
+    return path
+
+
+def _cannot_write_in(folder):
+    """None if a file can be made in ``folder``, else why not.
+
+    A real try (removed at once): permission bits say nothing for root, and
+    nothing of a read-only mount or a pseudo file system such as /proc.
+    """
+    import tempfile
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return f'{folder} is not writable'
+    try:
+        fd, probe = tempfile.mkstemp(prefix='.delaystab-write-check-', dir=folder)
+    except OSError as exc:
+        return f'{folder} is not writable ({exc.strerror or exc})'
+    os.close(fd)
+    os.unlink(probe)
+    return None
+
+
+def folder_problem(path):
+    """None if ``path`` is a writable folder or can be made one, else why not."""
+    if not path:
+        return 'expected a folder, got an empty path'
+    if os.path.isdir(path):
+        return _cannot_write_in(path)
+    if os.path.lexists(path):
+        return f'{path} exists and is not a folder'
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.lexists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        return f'{path} cannot be made: {parent} is not a folder'
+    reason = _cannot_write_in(parent)
+    return f'{path} cannot be made: {reason}' if reason else None
+
+
+def file_problem(path):
+    """None if ``path`` can be written as a file, else why not."""
+    if not path:
+        return 'expected a file name, got an empty path'
+    if os.path.isdir(path):
+        return f'{path} is a folder, not a file'
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        return f'{path}: folder {parent} does not exist'
+    if os.path.exists(path) and not os.access(path, os.W_OK):
+        return f'{path} is not writable'
+    return _cannot_write_in(parent)
+
+
+def _make_folder(path):
+    """``os.makedirs``; returns the topmost folder it made (None if it existed)."""
+    top, probe = None, os.path.abspath(path)
+    while not os.path.lexists(probe):
+        top, probe = probe, os.path.dirname(probe)
+    os.makedirs(path, exist_ok=True)
+    return top
+
+
+def _remove_if_empty(top, path):
+    """Undo :func:`_make_folder` as far as the folders are still empty."""
+    if top is None:
+        return
+    probe = os.path.abspath(path)
+    while True:
+        try:
+            os.rmdir(probe)
+        except OSError:
+            return
+        if probe == top:
+            return
+        probe = os.path.dirname(probe)
+
+
+# --------------------------------------------------------------------------
+# The nodes' parameters
+# --------------------------------------------------------------------------
+
+def _node_problems(node, values):
+    from .params_file import node_classes
+    from .ros.parameters import check_values
+    return check_values(node_classes()[node], values)
+
+
+def _default(node, name):
+    from .params_file import node_classes
+    from .ros.parameters import node_specs
+    return next(s.default for s in node_specs(node_classes()[node])[1] if s.name == name)
+
+
+def _value(params, node, name):
+    """The value ``node`` starts with: the scenario's, else the node's default."""
+    return params.get(node, {}).get(name, _default(node, name))
+
+
+def check_graph_params(params, source=None):
+    """Refuse (UsageError) a ``{node: {parameter: value}}`` a node would refuse.
+
+    ``source(node, name)`` names where a value came from (a flag), or None
+    for a node default.
+    """
+    for node, values in params.items():
+        for name, reason in _node_problems(node, values):
+            where = source(node, name) if source is not None else None
+            if where is None:
+                where = f'{node} default' if name not in values else f'{node}'
+            raise UsageError(f'{where}: {reason}')
+
+
+# --------------------------------------------------------------------------
+# theory, basin
+# --------------------------------------------------------------------------
+
 def cmd_theory(args):
     from .core import theory
     _emit(theory.summary(args.alpha, args.delay), args.json,
           f'First-order theory, alpha = {args.alpha}, delay = {args.delay}')
+
+
+def _graph_flags(**flags):
+    """``source`` for :func:`check_graph_params`: the flag a graph parameter came from."""
+    def source(node, name):
+        return flags.get(name)
+    return source
+
+
+def _check_ros_engine(alphas, delays, *, step, duration=None, history='iota+',
+                      fit_window=(), initial=(1.0, 0.0, 0.3), delay_flag='--delay',
+                      alpha_flag='--alpha', duration_flag=None):
+    """The graph parameters an ``--engine ros`` experiment would start, checked by the nodes."""
+    from .graph_experiments import graph_params
+    for alpha in alphas:
+        for delay in delays:
+            params = graph_params(alpha, delay, list(initial), step=step,
+                                  duration=_default('plant', 'duration') if duration is None
+                                  else duration, history=history, out_dir='<unused>',
+                                  fit_window=fit_window)
+            check_graph_params(params, _graph_flags(
+                alpha=f'{alpha_flag} {alpha!r}', delay=f'{delay_flag} {delay!r}',
+                max_delay=f'{delay_flag} {delay!r}', step=f'--step {step!r}',
+                duration=duration_flag, fit_window='--window',
+                initial_state='--initial'))
+
+
+def check_basin(args):
+    if args.engine == 'ros':
+        _check_ros_engine([args.alpha], [args.delay], step=args.step, history=args.history)
 
 
 def cmd_basin(args):
@@ -65,69 +299,167 @@ def cmd_basin(args):
     _emit(result, args.json, f'Basin boundary z* = c (x0^2 + y0^2), engine {args.engine}')
 
 
+# --------------------------------------------------------------------------
+# run
+# --------------------------------------------------------------------------
+
+# flag -> the (node, parameter) pairs it sets
+SCENARIO_FLAGS = {
+    'system': (('plant', 'system'),), 'n': (('plant', 'n'),),
+    'initial_state': (('plant', 'initial_state'),), 'step': (('plant', 'step'),),
+    'duration': (('plant', 'duration'),),
+    'alpha': (('controller', 'alpha'), ('delay_relay', 'alpha')),
+    'delay': (('delay_relay', 'delay'),), 'history': (('delay_relay', 'history'),),
+    'order': (('controller', 'order'), ('delay_relay', 'order')),
+    'record_every': (('monitor', 'record_every'),),
+    'mode': (('plant', 'mode'), ('delay_relay', 'mode')),
+}
+
+
+def _flag(dest):
+    return '--' + dest.replace('_', '-')
+
+
 def _scenario(args):
-    from .params_file import NODES, load_params_file
-    params = load_params_file(args.params_file) if args.params_file else \
-        {n: {} for n in NODES}
-    flags = {
-        ('plant', 'system'): args.system, ('plant', 'n'): args.n,
-        ('plant', 'initial_state'): args.initial_state, ('plant', 'step'): args.step,
-        ('plant', 'duration'): args.duration, ('controller', 'alpha'): args.alpha,
-        ('delay_relay', 'alpha'): args.alpha, ('delay_relay', 'delay'): args.delay,
-        ('delay_relay', 'history'): args.history, ('controller', 'order'): args.order,
-        ('delay_relay', 'order'): args.order,
-        ('monitor', 'record_every'): args.record_every,
-    }
-    if args.mode is not None:
-        flags[('plant', 'mode')] = args.mode
-        flags[('delay_relay', 'mode')] = args.mode
-    for (node, name), value in flags.items():
-        if value is not None:
-            params.setdefault(node, {})[name] = value
-    params.setdefault('monitor', {})['out_dir'] = args.out
-    return params
+    """``(params, source)``: the run's ``{node: {parameter: value}}`` and where each came from."""
+    from .params_file import NODES, ParamsFileError, load_params_file
+    from .ros.parameters import show
+    origin = {}
+    if args.params_file:
+        try:
+            params = load_params_file(args.params_file)
+        except ParamsFileError as exc:
+            raise UsageError(f'--params-file {exc}') from None
+        for node, values in params.items():
+            for name in values:
+                origin[(node, name)] = f'--params-file {args.params_file} ({node}: {name})'
+    else:
+        params = {n: {} for n in NODES}
+    for dest, targets in SCENARIO_FLAGS.items():
+        value = getattr(args, dest)
+        if value is None:
+            continue
+        for node, name in targets:
+            params[node][name] = value
+            origin[(node, name)] = f'{_flag(dest)} {show(value)}'
+    out = args.out if args.out is not None else params['monitor'].get('out_dir', 'results/run')
+    params['monitor']['out_dir'] = out
+    origin[('monitor', 'out_dir')] = f'--out {out}' if args.out is not None else \
+        origin.get(('monitor', 'out_dir'), f'--out (default {out})')
+    hint = {name: _flag(dest) for dest, targets in SCENARIO_FLAGS.items() for _, name in targets}
+
+    def source(node, name):
+        if (node, name) in origin:
+            return origin[(node, name)]
+        return f'{node} default {name} (set it with {hint[name]})' if name in hint else None
+    return params, source, out
 
 
-def _load_schedule(path):
-    if path is None:
-        return []
-    with open(path) as f:
-        data = json.load(f)
+def _graph_nodes(placement):
+    relays = ('delay_relay_sensor', 'delay_relay_actuator') if placement == 'split' \
+        else ('delay_relay',)
+    return {'plant': 'plant', 'controller': 'controller', 'monitor': 'monitor',
+            **{r: 'delay_relay' for r in relays}}
+
+
+def load_schedule(path, params, placement):
+    """The schedule file as ``[(time, node, parameter, value)]``, every change checked.
+
+    Times are in [0, duration) of the plant (the duration in effect then);
+    each change is checked by the node's spec against the scenario's values
+    and the changes before it; read-only parameters cannot change.
+    """
+    from .params_file import closest, node_classes
+    from .ros.parameters import node_specs, show
+    where = f'--schedule {path}'
     try:
-        return [(float(t), str(node), str(name), value) for t, node, name, value in data]
-    except (TypeError, ValueError):
-        raise SystemExit(f'{path}: a schedule is a JSON list of [time, node, parameter, value]')
+        with open(path, encoding='utf-8') as f:
+            data = json.load(f)
+    except OSError as exc:
+        raise UsageError(f'{where}: cannot read it: {exc.strerror or exc}') from None
+    except UnicodeDecodeError as exc:
+        raise UsageError(f'{where}: not UTF-8 text: {exc.reason}') from None
+    except ValueError as exc:
+        raise UsageError(f'{where}: not valid JSON: {exc}') from None
+    shape = 'a JSON list of [time, node, parameter, value]'
+    if not isinstance(data, list):
+        raise UsageError(f'{where}: expected {shape}, got {type(data).__name__}')
+    nodes = _graph_nodes(placement)
+    changes = []
+    for i, item in enumerate(data):
+        at = f'{where}, entry {i}'
+        if not isinstance(item, list) or len(item) != 4:
+            raise UsageError(f'{at}: expected [time, node, parameter, value], got {show(item)}')
+        t, node, name, value = item
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) \
+                or t < 0:
+            raise UsageError(f'{at}: time must be a finite number >= 0 [s], got {show(t)}')
+        if node not in nodes:
+            raise UsageError(f'{at}: node must be one of {sorted(nodes)} (placement '
+                             f'{placement}), got {show(node)}{closest(node, nodes)}')
+        specs = {s.name: s for s in node_specs(node_classes()[nodes[node]])[1]}
+        if name not in specs:
+            raise UsageError(f'{at}: {name!r} is not a parameter of {nodes[node]}'
+                             f'{closest(name, specs)}')
+        if specs[name].read_only:
+            raise UsageError(f'{at}: {nodes[node]} parameter {name} is read-only (fixed when '
+                             'the node starts); set it in the params file or by a flag')
+        changes.append((float(t), i, node, name, value))
+    current = {n: dict(params[kind]) for n, kind in nodes.items()}
+    for t, i, node, name, value in sorted(changes):
+        at = f'{where}, entry {i}'
+        duration = current['plant'].get('duration', _default('plant', 'duration'))
+        if t >= duration:
+            raise UsageError(f'{at}: time {t!r} is not within the run (duration {duration!r} s)')
+        trial = dict(current[node], **{name: value})
+        reasons = [r for n, r in _node_problems(nodes[node], trial) if n == name]
+        if reasons:
+            raise UsageError(f'{at}: {reasons[0]}')
+        current[node] = trial
+    return [(t, node, name, value) for t, _, node, name, value in sorted(changes)]
+
+
+def check_run(args):
+    params, source, out = _scenario(args)
+    check_graph_params(params, source)
+    args.params, args.out = params, out
+    args.schedule_changes = load_schedule(args.schedule, params, args.placement) \
+        if args.schedule else []
+    reason = folder_problem(out)
+    if reason:
+        raise UsageError(f'--out: {reason}')
 
 
 def cmd_run(args):
-    from .params_file import ParamsFileError
     from .plots import plot_run
-    from .runner import RunError, run_graph
+    from .runner import GraphSession, RunError
+    params = args.params
     try:
-        params = _scenario(args)
-    except ParamsFileError as exc:
-        raise SystemExit(f'delaystab run: {exc}')
-    os.makedirs(args.out, exist_ok=True)
-    try:
-        result = run_graph(params, executor=args.executor, placement=args.placement,
-                           schedule=_load_schedule(args.schedule), progress=not args.json)
-    except (RunError, ValueError) as exc:
-        raise SystemExit(f'delaystab run: {exc}')
+        # Built before the folder is made: a node refusing the scenario for a
+        # rule of its own (beyond its specs) is then a bad argument like any other.
+        session = GraphSession(params, executor=args.executor, placement=args.placement)
+    except ValueError as exc:
+        raise UsageError(f'a node refused the scenario: {exc}') from None
+    with session:
+        made = _make_folder(args.out)
+        try:
+            result = session.run(schedule=args.schedule_changes, progress=not args.json)
+        except (RunError, ValueError) as exc:
+            _remove_if_empty(made, args.out)
+            raise SystemExit('delaystab run: the run failed: ' + ' '.join(str(exc).split()))
     png = os.path.join(args.out, 'run.png')
-    p = params['plant']
+    alpha = _value(params, 'controller', 'alpha')
+    history = _value(params, 'delay_relay', 'history')
     plot_run(result.directory, png,
-             title=f"alpha = {params['controller'].get('alpha', 1.0)}, "
-                   f"delay = {params['delay_relay'].get('delay', 0.1)}, "
-                   f"h = {p.get('step', 1e-3)}, history = "
-                   f"{params['delay_relay'].get('history', 'iota+')}")
+             title=f"alpha = {alpha}, delay = {_value(params, 'delay_relay', 'delay')}, "
+                   f"h = {_value(params, 'plant', 'step')}, history = {history}")
     summary = dict(result.summary, record=result.directory, figure=png,
                    wall_time=result.wall_time, steps_per_second=result.steps / result.wall_time)
-    if params['plant'].get('mode') == 'wall':
+    if _value(params, 'plant', 'mode') == 'wall':
         from .graph_experiments import compare_with_reference
         summary['reference_at_measured_delay'] = compare_with_reference(
-            result.directory, result.summary, params['controller'].get('alpha', 1.0),
-            history=params['delay_relay'].get('history', 'iota+'),
-            order=params['controller'].get('order', 'consistent'))
+            result.directory, result.summary, alpha, history=history,
+            order=_value(params, 'controller', 'order'))
     with open(os.path.join(args.out, 'summary.json'), 'w') as f:
         jsonfile.dump(_clean(summary), f)
     if args.json:
@@ -142,23 +474,67 @@ def cmd_run(args):
                   'Reference DDE engine at the measured mean effective delay:')
 
 
+# --------------------------------------------------------------------------
+# replay
+# --------------------------------------------------------------------------
+
+def check_replay(args):
+    if not os.path.exists(args.record):
+        raise UsageError(f'{args.record}: no such record or bag')
+    if not os.path.isdir(args.record):
+        raise UsageError(f'{args.record}: expected a record or bag folder, got a file')
+
+
 def cmd_replay(args):
     from .bag import BagError
     from .replay import replay
-    if not os.path.exists(args.record):
-        raise SystemExit(f'delaystab replay: {args.record}: no such record or bag')
     try:
         result = replay(args.record, png=args.out)
     except BagError as exc:
-        raise SystemExit(f'delaystab replay: {exc}')
+        raise UsageError(str(exc)) from None
     except (OSError, ValueError, KeyError) as exc:
-        raise SystemExit(f'delaystab replay: {args.record} is not a readable monitor record '
-                         f'or bag: {type(exc).__name__}: {exc}')
+        raise UsageError(f'{args.record} is not a readable monitor record or bag: '
+                         f'{type(exc).__name__}: {exc}') from None
     _emit(result, args.json, f'Replay of {args.record}')
 
 
+# --------------------------------------------------------------------------
+# rate, heatmap, basin-sweep (sweeps.add_subcommands), reproduce
+# --------------------------------------------------------------------------
+
+def check_rate(args):
+    t0, t1 = args.window
+    if not 0 <= t0 < t1:
+        raise UsageError(f'--window: expected 0 <= T0 < T1, got {t0!r} {t1!r}')
+    if args.engine == 'ros':
+        _check_ros_engine([args.alpha], [args.delay], step=args.step, duration=t1,
+                          history=args.history, fit_window=list(args.window),
+                          initial=args.initial, duration_flag='--window (T1)')
+
+
+def check_heatmap(args):
+    if args.engine == 'ros':
+        _check_ros_engine(args.alphas, args.delays, step=args.step, duration=args.T,
+                          history='constant', delay_flag='--delays', alpha_flag='--alphas',
+                          duration_flag='--T')
+
+
+def check_basin_sweep(args):
+    if args.engine == 'ros':
+        _check_ros_engine([args.alpha], args.delays, step=args.step, history=args.history,
+                          delay_flag='--delays')
+
+
+def check_reproduce(args):
+    if args.cache and not os.path.isfile(args.cache):
+        reason = file_problem(args.cache)
+        if reason:
+            raise UsageError(f'--cache: {reason}')
+
+
 def _add_scenario_flags(p):
-    p.add_argument('--params-file', help="scenario YAML (ROS 'node: ros__parameters:' format)")
+    p.add_argument('--params-file', help="scenario YAML (ROS 'node: ros__parameters:' format, "
+                                         'read as rcl reads it)')
     p.add_argument('--system', choices=('planar', 'so3', 'son'))
     p.add_argument('--n', type=int, help='dimension for --system son')
     p.add_argument('--initial-state', type=float, nargs='+', metavar='V',
@@ -176,51 +552,62 @@ def _add_scenario_flags(p):
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(prog='delaystab', description=__doc__.split('\n')[0])
+    parser = Parser(prog='delaystab', description=__doc__.split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
 
     p = sub.add_parser('theory', help='first-order theory numbers for (alpha, delay)')
-    p.add_argument('--alpha', type=float, required=True)
-    p.add_argument('--delay', type=float, required=True)
+    p.add_argument('--alpha', type=finite, required=True)
+    p.add_argument('--delay', type=nonnegative, required=True)
     p.add_argument('--json', action='store_true')
     p.set_defaults(func=cmd_theory)
 
     p = sub.add_parser('basin', help='basin boundary coefficient c (z* = c r^2)')
-    p.add_argument('--alpha', type=float, required=True)
-    p.add_argument('--delay', type=float, required=True)
+    p.add_argument('--alpha', type=positive, required=True,
+                   help='alpha > 0 (the basin z* = c r^2 exists for a positive gain)')
+    p.add_argument('--delay', type=nonnegative, required=True)
     p.add_argument('--engine', choices=('reference', 'ros', 'sampled'), default='reference')
-    p.add_argument('--step', type=float, default=1e-3, help='h for --engine ros')
+    p.add_argument('--step', type=node_value('plant', 'step'), default=1e-3,
+                   help='h for --engine ros')
     p.add_argument('--history', default='iota+', choices=('constant', 'iota+', 'iota-'))
     p.add_argument('--json', action='store_true')
-    p.set_defaults(func=cmd_basin)
+    p.set_defaults(func=cmd_basin, check=check_basin)
 
     p = sub.add_parser('run', help='run the node graph once (sim mode) and record it')
     _add_scenario_flags(p)
-    p.add_argument('--out', default='results/run', help='folder for the record and the PNG')
+    p.add_argument('--out', help="folder for the record and the PNG (default: the params "
+                                 "file's monitor out_dir, else results/run)")
     p.add_argument('--executor', choices=('events', 'single'), default='events')
     p.add_argument('--placement', choices=('sensor', 'actuator', 'split'), default='sensor')
     p.add_argument('--schedule', help='JSON list of [time, node, parameter, value] changes')
     p.add_argument('--json', action='store_true')
-    p.set_defaults(func=cmd_run)
+    p.set_defaults(func=cmd_run, check=check_run)
 
     p = sub.add_parser('replay', help='re-plot a recorded run and recompute its summary')
     p.add_argument('record', metavar='RECORD_OR_BAG',
                    help='a run folder written by the monitor, or a bag folder (run<id>_bag/) '
                         'written by the bag_recorder')
-    p.add_argument('--out', help='PNG to write (default: RECORD/replay.png; for a bag '
-                                 'BAG_replay.png next to it)')
+    p.add_argument('--out', type=out_file,
+                   help='PNG to write (default: RECORD/replay.png; for a bag '
+                        'BAG_replay.png next to it)')
     p.add_argument('--json', action='store_true')
-    p.set_defaults(func=cmd_replay)
+    p.set_defaults(func=cmd_replay, check=check_replay)
 
     from . import reproduce, sweeps
-    sweeps.add_subcommands(sub)      # rate, heatmap
+    sweeps.add_subcommands(sub)      # rate, heatmap, basin-sweep
     reproduce.add_subcommands(sub)   # reproduce
     return parser
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
-    args.func(args)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        check = getattr(args, 'check', None)
+        if check is not None:
+            check(args)
+        args.func(args)
+    except UsageError as exc:
+        parser.exit(2, f'delaystab {args.command}: ' + ' '.join(str(exc).split()) + '\n')
     return 0
 
 

@@ -63,7 +63,7 @@ import difflib
 import math
 import re
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List
 
 import yaml
 
@@ -195,7 +195,7 @@ class _Events:
             self.events = list(yaml.parse(text, Loader=getattr(yaml, 'CSafeLoader',
                                                                yaml.SafeLoader)))
         except yaml.YAMLError as exc:
-            raise ParamsFileError(f'{path} is not valid YAML: '
+            raise ParamsFileError(f'{path}: not valid YAML: '
                                   + ' '.join(str(exc).split())) from None
         self.i = 0
 
@@ -287,8 +287,9 @@ def _read_nodes(src, ns, entries):
             if not isinstance(body, yaml.MappingStartEvent):
                 src.fail(body, f'{key}: {PARAMS_KEY} must be a mapping of parameters')
             entry = entries.get(key)
-            if entry is None:
-                entry = entries[key] = Entry(key, source=f'{src.path}, line {ev.start_mark.line + 1}')
+            if entry is None:   # a key seen again adds to its first entry (rcl's find_node)
+                entry = entries[key] = Entry(
+                    key, source=f'{src.path}, line {ev.start_mark.line + 1}')
             _read_params(src, entry, '')
             following = src.peek()
             if not isinstance(following, yaml.MappingEndEvent):
@@ -310,10 +311,9 @@ def read_params_file(path) -> List[Entry]:
         with open(path, encoding='utf-8') as f:
             text = f.read()
     except OSError as exc:
-        raise ParamsFileError(f'cannot read params file {path}: '
-                              f'{exc.strerror or exc}') from None
+        raise ParamsFileError(f'{path}: cannot read it: {exc.strerror or exc}') from None
     except UnicodeDecodeError as exc:
-        raise ParamsFileError(f'params file {path} is not UTF-8 text: {exc.reason}') from None
+        raise ParamsFileError(f'{path}: not UTF-8 text: {exc.reason}') from None
     src = _Events(path, text)
     entries: Dict[str, Entry] = {}
     documents = 0

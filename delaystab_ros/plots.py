@@ -11,15 +11,13 @@ import numpy as np  # noqa: E402
 
 
 def load_run(directory, member=0):
-    """(names, t, states, switch times of member) from a monitor record."""
-    path = os.path.join(directory, 'trajectory.csv')
-    with open(path) as f:
-        names = f.readline().strip().split(',')[2:]
-    data = np.loadtxt(path, delimiter=',', skiprows=1, ndmin=2)
+    """(names, t, states, switch times of member) from a monitor record (whole lines only:
+    a record cut by a kill or a full disk is read up to its last complete row)."""
+    from .replay import read_csv_rows
+    header, data = read_csv_rows(os.path.join(directory, 'trajectory.csv'))
+    names = header[2:]
     rows = data[data[:, 1] == member] if data.size else np.zeros((0, 2 + len(names)))
-    sw_path = os.path.join(directory, 'switches.csv')
-    sw = np.loadtxt(sw_path, delimiter=',', skiprows=1, ndmin=2) if os.path.getsize(sw_path) \
-        > len('t,member,entry,sign\n') else np.zeros((0, 4))
+    _, sw = read_csv_rows(os.path.join(directory, 'switches.csv'))
     switches = sw[sw[:, 1] == member][:, 0] if sw.size else np.zeros(0)
     return names, rows[:, 0], rows[:, 2:], switches
 

@@ -58,8 +58,11 @@ def _read_summary(directory):
 def derive_gaps(times, step=None):
     """Gaps in the recorded times: a spacing above 1.5 times the median one.
 
-    Each gap is ``{'t_from', 't_to'}``, the recorded times either side of it, and,
-    given ``step`` (sim mode), ``from_step``/``to_step``, their step numbers.
+    The entries have the monitor's layout.  Given ``step`` (sim mode, times are
+    steps * step): ``from_step``..``to_step`` the steps between the recorded
+    samples either side (none of them on record), ``t_from``/``t_to`` their times.
+    Without (wall mode): ``t_from``/``t_to`` the recorded samples either side, the
+    steps None.
     """
     times = np.asarray(times, dtype=float)
     if len(times) < 3:
@@ -68,11 +71,14 @@ def derive_gaps(times, step=None):
     spacing = float(np.median(diffs))
     gaps = []
     for i in np.flatnonzero(diffs > 1.5 * spacing).tolist():
-        gap = {'t_from': float(times[i]), 't_to': float(times[i + 1])}
         if step:
-            gap = {'from_step': int(round(times[i] / step)),
-                   'to_step': int(round(times[i + 1] / step)), **gap}
-        gaps.append(gap)
+            first = int(round(times[i] / step)) + 1
+            last = int(round(times[i + 1] / step)) - 1
+            gaps.append({'from_step': first, 'to_step': last, 't_from': first * step,
+                         't_to': last * step})
+        else:
+            gaps.append({'from_step': None, 'to_step': None, 't_from': float(times[i]),
+                         't_to': float(times[i + 1])})
     return gaps
 
 
@@ -136,6 +142,17 @@ def replay(directory, png=None):
     from .plots import plot_run
     summary = recompute_summary(directory)
     png = png or os.path.join(directory, 'replay.png')
-    plot_run(directory, png, title=f"replay of run {summary['run']}")
+    try:
+        plot_run(directory, png, title=f"replay of run {summary['run']}")
+    except OSError as exc:
+        # The figure cannot be written (a record folder on a full disk): the
+        # summary still stands; no half-written PNG is left behind.
+        try:
+            os.unlink(png)
+        except OSError:
+            pass
+        summary['figure'] = None
+        summary['figure_error'] = f'{png}: {exc}'
+        return summary
     summary['figure'] = png
     return summary

@@ -1745,17 +1745,19 @@ def cmd_reproduce(args):
 
 
 def add_subcommands(subparsers):
-    """Add ``reproduce`` to the ``delaystab`` subparsers."""
+    """Add ``reproduce`` to the ``delaystab`` subparsers (arguments checked as parsed)."""
+    from . import cli
     p = subparsers.add_parser('reproduce',
                               help="regenerate every figure of the paper with REPORT.md")
-    p.add_argument('--out', required=True, help='output folder (PNGs, REPORT.md, report.json)')
+    p.add_argument('--out', required=True, type=cli.out_dir,
+                   help='output folder (PNGs, REPORT.md, report.json)')
     p.add_argument('--quick', action='store_true',
                    help='coarse version for CI (graph h = 10 ms, coarse grids)')
-    p.add_argument('--jobs', type=int, default=None,
+    p.add_argument('--jobs', type=cli.positive_int, default=None,
                    help='worker processes (default: min(2, CPUs))')
     p.add_argument('--keep-logs', action='store_true', help="keep the workers' node logs")
     p.add_argument('--cache', help=argparse.SUPPRESS)   # development: reuse task results
-    p.set_defaults(func=cmd_reproduce)
+    p.set_defaults(func=cmd_reproduce, check=cli.check_reproduce)
     return subparsers
 
 

@@ -75,10 +75,16 @@ class RunRecord:
 
     Never raises OSError: the first one is kept in :attr:`failed`, each file is
     cut back to its last whole write, and the lines not written wait in memory
-    (at most ``max_pending_bytes`` in all; beyond that they are dropped and
-    counted in :attr:`lost_lines`) until :meth:`retry` or :meth:`close` writes
-    them, in order.  While a file has lines waiting, its new lines queue behind
-    them (no write is tried until :meth:`retry`).
+    until :meth:`retry` or :meth:`close` writes them, in order.  While a file has
+    lines waiting, its new lines queue behind them (no write is tried until
+    :meth:`retry`).  At most ``max_pending_bytes`` wait, all files together: from
+    the first line beyond that on, every line is dropped (counted in
+    :attr:`lost_lines`; the record can no longer be complete) until a retry has
+    written what waits, so the loss is one hole, not scattered rows.
+
+    :attr:`failed` is None while every line is on disk: a :meth:`retry` that
+    writes everything (nothing was lost) sets it back to None; :attr:`first_error`
+    keeps the first OSError of the record for good.
     """
 
     def __init__(self, directory, cfg, record_members, max_pending_bytes=256 << 20):
@@ -86,10 +92,14 @@ class RunRecord:
         self.system = LieSystem(int(cfg['n']))
         self.members = min(int(record_members), int(cfg['batch']))
         self.max_pending_bytes = int(max_pending_bytes)
-        self.failed = None      # the text of the first OSError, e.g. 'trajectory.csv: [Errno 28] ...'
+        # The text of the first OSError while lines wait or were lost, e.g.
+        # 'trajectory.csv: [Errno 28] No space left on device'; None: all on disk.
+        self.failed = None
+        self.first_error = None  # the first OSError of the record, never reset
         self.pending_bytes = 0  # bytes waiting in memory, all files
         self.lost_lines = 0     # lines dropped for good (max_pending_bytes, or left at close)
         self._closed = False
+        self._dropping = False  # max_pending_bytes reached: drop until nothing waits
         comps = self.system.component_names
         contents = [  # formatted first: a config that is not JSON raises before any file exists
             ('run.json', jsonfile.dumps(cfg)),
@@ -113,6 +123,8 @@ class RunRecord:
     def _note(self, what, exc):
         if self.failed is None:
             self.failed = f'{what}: {exc}'
+            if self.first_error is None:
+                self.first_error = self.failed
 
     def _make_dir(self):
         try:
@@ -140,7 +152,10 @@ class RunRecord:
             f.torn = True
 
     def _queue(self, f, data, lines):
-        if self.pending_bytes + len(data) > self.max_pending_bytes:
+        if self._dropping or self.pending_bytes + len(data) > self.max_pending_bytes:
+            # From the first line that does not fit on, every line is dropped (all
+            # files) until a retry has written what waits: one hole, not scattered rows.
+            self._dropping = True
             f.lost += lines
             self.lost_lines += lines
             return
@@ -211,7 +226,12 @@ class RunRecord:
         for f in self._files:
             if f.pending or f.torn or not f.created:
                 self._flush_pending(f)
-        return self._settled()
+        if not self._settled():
+            return False
+        self._dropping = False
+        if self.lost_lines == 0:
+            self.failed = None  # everything given to the record is on disk again
+        return True
 
     @property
     def complete(self) -> bool:
@@ -291,7 +311,7 @@ class RunRecord:
         write summary.json atomically; return whether summary.json was written.
 
         ``summary`` is updated in place: ``rows_written`` (rows of trajectory.csv on
-        disk) always; for a record that did not get every line to disk,
+        disk) unless it has one; for a record that did not get every line to disk,
         ``status = 'write_failed'`` (the status given kept in
         ``status_before_failure``), ``complete = False``, ``write_error`` (the first
         OSError) and ``lost_lines``.  A second close does nothing and returns False.
@@ -318,7 +338,7 @@ class RunRecord:
         if summary is None:
             return False
         complete = self.complete
-        summary['rows_written'] = self.rows_written
+        summary.setdefault('rows_written', self.rows_written)
         if not complete:
             self._mark_failed(summary)
         if not self._have_dir:

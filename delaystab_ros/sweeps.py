@@ -880,49 +880,60 @@ def cmd_basin_sweep(args):
 
 
 def add_subcommands(subparsers):
-    """Add ``rate``, ``heatmap`` and ``basin-sweep`` to the ``delaystab`` subparsers."""
+    """Add ``rate``, ``heatmap`` and ``basin-sweep`` to the ``delaystab`` subparsers.
+
+    Every number is checked as it is parsed, and the graph parameters of
+    ``--engine ros`` by the nodes' own specs before anything runs
+    (``check`` of each subcommand, called by ``delaystab_ros.cli.main``).
+    """
+    from . import cli
+    step = cli.node_value('plant', 'step')
     p = subparsers.add_parser('rate', help='measured convergence rate beside rho_tau (Thm IV.1)')
-    p.add_argument('--alpha', type=float, default=0.5)
-    p.add_argument('--delay', type=float, default=0.1)
-    p.add_argument('--initial', type=float, nargs=3, default=[1.0, 0.0, 0.25],
+    p.add_argument('--alpha', type=cli.finite, default=0.5)
+    p.add_argument('--delay', type=cli.nonnegative, default=0.1)
+    p.add_argument('--initial', type=cli.finite, nargs=3, default=[1.0, 0.0, 0.25],
                    metavar=('X', 'Y', 'Z'))
     p.add_argument('--history', default='iota+', choices=('constant', 'iota+', 'iota-'))
-    p.add_argument('--window', type=float, nargs=2, default=[5.0, 20.0], metavar=('T0', 'T1'),
-                   help='fit window of log||state||; the run lasts T1')
+    p.add_argument('--window', type=cli.nonnegative, nargs=2, default=[5.0, 20.0],
+                   metavar=('T0', 'T1'), help='fit window of log||state||, 0 <= T0 < T1; the '
+                                              'run lasts T1')
     p.add_argument('--engine', choices=ENGINES, default='ros')
-    p.add_argument('--step', type=float, default=DEFAULT_STEP, help='h for --engine ros')
-    p.add_argument('--png', help='write a figure of log||state|| with the fit')
+    p.add_argument('--step', type=step, default=DEFAULT_STEP, help='h for --engine ros')
+    p.add_argument('--png', type=cli.out_file, help='write a figure of log||state|| with the fit')
     p.add_argument('--json', action='store_true')
-    p.set_defaults(func=cmd_rate)
+    p.set_defaults(func=cmd_rate, check=cli.check_rate)
 
     p = subparsers.add_parser('heatmap', help='so(3) heatmap of log||y(T)|| over (alpha, tau)')
-    p.add_argument('--alphas', type=float, nargs='+', default=[0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
-    p.add_argument('--delays', type=float, nargs='+', default=[0.0, 0.1, 0.2, 0.3])
-    p.add_argument('--T', type=float, default=20.0)
+    p.add_argument('--alphas', type=cli.finite, nargs='+',
+                   default=[0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
+    p.add_argument('--delays', type=cli.nonnegative, nargs='+', default=[0.0, 0.1, 0.2, 0.3])
+    p.add_argument('--T', type=cli.positive, default=20.0)
     p.add_argument('--order', choices=('consistent', 'printed', 'both'), default='consistent',
                    help='so(3) law order (ERRATA 7); both: one ensemble with +-alpha')
     p.add_argument('--engine', choices=ENGINES, default='reference')
     p.add_argument('--history', choices=('constant', 'iota'), default='constant',
                    help="'constant' (default; the only one for alpha ensembles through the "
                         "graph)")
-    p.add_argument('--step', type=float, default=DEFAULT_STEP,
+    p.add_argument('--step', type=step, default=DEFAULT_STEP,
                    help='h for --engine ros (and the tau = 0 row of the reference heatmap)')
-    p.add_argument('--png')
+    p.add_argument('--png', type=cli.out_file)
     p.add_argument('--json', action='store_true')
-    p.set_defaults(func=cmd_heatmap)
+    p.set_defaults(func=cmd_heatmap, check=cli.check_heatmap)
 
     p = subparsers.add_parser('basin-sweep',
                               help='basin boundary coefficient against tau (Figs 6, 7)')
-    p.add_argument('--alpha', type=float, default=1.0)
-    p.add_argument('--delays', type=float, nargs='+', default=[0.05, 0.1, 0.2])
+    p.add_argument('--alpha', type=cli.positive, default=1.0,
+                   help='alpha > 0 (the basin z* = c r^2 exists for a positive gain)')
+    p.add_argument('--delays', type=cli.nonnegative, nargs='+', default=[0.05, 0.1, 0.2])
     p.add_argument('--engine', choices=ENGINES, default='reference')
     p.add_argument('--history', default='iota+', choices=('constant', 'iota+', 'iota-'))
-    p.add_argument('--members', type=int, default=41, help='ensemble size per graph run')
-    p.add_argument('--step', type=float, default=DEFAULT_STEP)
+    p.add_argument('--members', type=cli.positive_int, default=41,
+                   help='ensemble size per graph run')
+    p.add_argument('--step', type=step, default=DEFAULT_STEP)
     p.add_argument('--verify', action='store_true', help='reference: bracket check per tau')
-    p.add_argument('--png')
+    p.add_argument('--png', type=cli.out_file)
     p.add_argument('--json', action='store_true')
-    p.set_defaults(func=cmd_basin_sweep)
+    p.set_defaults(func=cmd_basin_sweep, check=cli.check_basin_sweep)
     return subparsers
 
 

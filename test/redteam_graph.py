@@ -166,8 +166,7 @@ rclpy.init()
 node = Node('intruder')
 ex = SingleThreadedExecutor()
 ex.add_node(node)
-DATA = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                  reliability=ReliabilityPolicy.RELIABLE)
+from delaystab_ros.ros.topics import DATA_QOS as DATA   # the loop's own QoS, copied
 EVENTS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                     reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.TRANSIENT_LOCAL)

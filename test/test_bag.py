@@ -286,20 +286,28 @@ def _store():
 _STORE = None
 
 
+def _key(run):
+    from delaystab_ros.ros.conversions import RunKey
+    return RunKey(run, f'{run:016x}')
+
+
 def _state(run, k, h_ns=1_000_000):
     from delaystab_ros.ros.conversions import vectors_to_msg
     return _raw(vectors_to_msg(np.array([[1.0 / (k + 1), 0.0, 0.1]]), ['x', 'y', 'z'],
-                               k * h_ns, run, step=k))
+                               k * h_ns, _key(run), step=k))
 
 
 def _event(**fields):
-    from delaystab_ros.ros.conversions import event_msg
+    from delaystab_ros.ros.events import event_msg
+    fields['run'] = _key(fields['run'])
+    fields.setdefault('node', 'plant')
     return _raw(event_msg(**fields))
 
 
 def _start(run, steps=3):
     return _event(event='start', run=run, system='planar', n=2, dim=3, batch=1, step=1e-3,
                   step_ns=1_000_000, duration=steps * 1e-3, steps=steps, mode='sim', t0_ns=0,
+                  clock='sim', applied_members=1,
                   names=['x', 'y', 'z'], initial_state=[1.0, 0.0, 0.1], node='plant')
 
 

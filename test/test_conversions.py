@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from delaystab_ros.ros.conversions import (NS, MessageError, applied_to_msg, msg_to_applied,
-                                           msg_to_vectors, parse_tag, retag, time_to_ns,
-                                           vectors_to_msg)
+from delaystab_ros.ros.conversions import (NS, PRIME, MessageError, RunKey, applied_to_msg,
+                                           msg_to_applied, msg_to_vectors, parse_tag, retag,
+                                           time_to_ns, vectors_to_msg)
 
 NAMES = ['x', 'y', 'z']
 
@@ -12,9 +12,22 @@ NAMES = ['x', 'y', 'z']
 def test_batch_round_trip_is_exact():
     states = np.random.default_rng(3).normal(size=(7, 3))
     msg = vectors_to_msg(states, NAMES, -12_345_678_901, 4, step=17)
-    back, stamp, run = msg_to_vectors(msg, NAMES, batch=7)
-    assert np.array_equal(back, states) and stamp == -12_345_678_901 and run == 4
-    assert parse_tag(msg.header.frame_id) == (4, 17)
+    back, stamp, tag = msg_to_vectors(msg, NAMES, batch=7)
+    assert np.array_equal(back, states) and stamp == -12_345_678_901 and tag.run == 4
+    assert parse_tag(msg.header.frame_id) == (4, None, 17)
+
+
+def test_a_run_key_travels_in_the_tag_and_bad_tags_are_refused():
+    run = RunKey(12, '0123456789abcdef')
+    msg = vectors_to_msg(np.zeros((1, 3)), NAMES, 0, run, step=5)
+    assert msg.header.frame_id == 'run12.0123456789abcdef@5'
+    tag = msg_to_vectors(msg, NAMES)[2]
+    assert tag.run_key == run and tag.step == 5
+    assert parse_tag('run12.0123456789abcdef@prime').step == PRIME
+    for bad in ('run12.0123@5', 'run12.0123456789ABCDEF', 'run.0123456789abcdef', 'run1@x',
+                'run1@' + '9' * 19, 'x' * 65, 'run1.0123456789abcdef.0@1'):
+        with pytest.raises(MessageError):
+            parse_tag(bad)
 
 
 @pytest.mark.parametrize('values, names, why', [
@@ -41,8 +54,8 @@ def test_applied_records_round_trip():
     controls = np.random.default_rng(5).normal(size=(3, 4, 2))   # 3 records x 4 members
     msg = applied_to_msg(times, controls, ['u', 'v'], 7, step=300)
     assert time_to_ns(msg.header.stamp) == round(0.3 * NS)       # the last record's t_applied
-    got_t, got_u, run = msg_to_applied(msg, ['u', 'v'], 4)
-    assert np.array_equal(got_t, times) and np.array_equal(got_u, controls) and run == 7
+    got_t, got_u, tag = msg_to_applied(msg, ['u', 'v'], 4)
+    assert np.array_equal(got_t, times) and np.array_equal(got_u, controls) and tag.run == 7
 
 
 def test_an_applied_record_of_the_older_layout_is_still_read():

@@ -178,8 +178,8 @@ def test_runtime_changes_take_effect_at_a_recorded_step_and_replay_bitwise(tmp_p
         assert not ok[key], key
         assert key[1] in reasons[key]
     assert 'max_delay' in reasons[('delay_relay', 'delay', '1.5')]
-    # rclpy's own range check answers first here; its reason names the range too.
-    assert 'Min: 0.0' in reasons[('delay_relay', 'delay', '-0.1')]
+    # Our reason, not rclpy's range check: it names the limit max_delay sets.
+    assert 'max_delay = 1.0' in reasons[('delay_relay', 'delay', '-0.1')]
     assert 'integer' in reasons[('controller', 'alpha', '2')]
     events = [e for e in live.events() if e['event'] == 'parameter']
     by_name = {e['name']: e for e in events}

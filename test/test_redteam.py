@@ -238,29 +238,40 @@ def test_sigstop_of_monitor_and_bag_recorder_pauses_the_sim_loop_and_loses_nothi
     assert bag_summary['complete'] is True and bag_summary['gaps'] == []
 
 
-def test_sigstop_of_the_monitor_in_wall_mode_is_a_gap_on_record(tmp_path):
+def test_sigstop_in_wall_mode_is_a_gap_on_record_and_in_the_bag(tmp_path):
+    from delaystab_ros.bag import recompute_bag_summary
     out = tmp_path / 'out'
+    observers = ('monitor', 'bag_recorder')
     with domain() as d, Graph(d, tmp_path,
                               write_params(tmp_path / 'p.yaml', out, 7.0, mode='wall')) as g:
-        g.start(*NODES)
+        g.start('bag_recorder', *NODES)
         traj = run_dir(out) / 'trajectory.csv'
         wait_for(lambda: traj.exists() and traj.read_bytes().count(b'\n') > 1500, 60,
                  'the first rows')
-        g.signal('monitor', signal.SIGSTOP)
-        time.sleep(3.0)
-        g.signal('monitor', signal.SIGCONT)
+        for victim in observers:
+            g.signal(victim, signal.SIGSTOP)
+        time.sleep(3.0)   # wall time goes on: ~3,000 states, more than DDS keeps (1000)
+        for victim in observers:
+            g.signal(victim, signal.SIGCONT)
         summary = finish(g, out, 60)
-        assert_all_alive(g)
+        bag = out / 'bags' / 'run1_bag'
+        wait_for(lambda: (bag / 'metadata.yaml').exists(), 20, 'the closed bag')
+        assert_all_alive(g, (*NODES, 'bag_recorder'))
         g.stop()
-        assert_clean_logs(g)
+        assert_clean_logs(g, (*NODES, 'bag_recorder'))
     assert summary['complete'] is False, summary
     assert summary['gaps'], summary
     gap = summary['gaps'][0]
-    assert gap['to_step'] - gap['from_step'] + 1 >= 500   # ~3 s at 1 kHz, past DDS's 1000
+    assert gap['to_step'] - gap['from_step'] + 1 >= 500
     assert gap['t_to'] - gap['t_from'] > 0.5
     assert summary['verdict']['level'] == 'WARN' and 'gap' in summary['verdict']['message']
     replayed = recompute_summary(run_dir(out))
-    assert replayed['complete'] is False and replayed['gaps']
+    assert replayed['complete'] is False and replayed['gaps'] == summary['gaps']
+    bag_summary = recompute_bag_summary(bag)
+    assert bag_summary['complete'] is False and bag_summary['gaps'], bag_summary
+    # Both lost the states of the same stretch of wall time.
+    b = bag_summary['gaps'][0]
+    assert b['from_step'] <= gap['to_step'] and gap['from_step'] <= b['to_step']
 
 
 # -- 6. disk full ------------------------------------------------------------------
@@ -362,7 +373,7 @@ def test_a_second_plant_and_a_second_graph_are_named_and_change_nothing(tmp_path
         wait_for(lambda: traj.exists() and traj.read_bytes().count(b'\n') > 200, 60, 'rows')
         g.params = other
         g.start('plant', label='plant_b')
-        wait_for(lambda: 'another plant' in g.log('plant'), 20, 'the ERROR naming it')
+        wait_for(lambda: 'live publishers' in g.log('delay_relay'), 20, 'the ERROR naming it')
         time.sleep(1.0)   # the intruder stays a while
         g.stop('plant_b')
         for n in NODES:

@@ -71,6 +71,11 @@ def _call(record, k):
         record.event({'event': 'param', 'name': 'gain', 'value': k, 't': t})
 
 
+def _lines(k):
+    """The lines the k-th call writes (all files)."""
+    return 3 + 3 * (k % 3 == 0) + 2 * (k % 17 == 0) + (k % 50 == 0)
+
+
 def _fill(record, extra=40, limit=100_000):
     """Calls until the disk is full, then ``extra`` more; the number of calls made."""
     k = 0
@@ -151,8 +156,10 @@ def test_full_disk_whole_lines_kept_then_retried_byte_for_byte(tiny_disk, tmp_pa
     assert replayed['samples'] == rows_on_disk // 3 and replayed['gaps'] == []
 
     filler.unlink()  # space again
+    first = record.failed
     assert record.retry() is True
     assert record.pending_bytes == 0 and record.complete
+    assert record.failed is None and record.first_error == first  # all on disk again
     reference = _reference(tmp_path / 'normal', calls)
     for name in FILES:
         assert (folder / name).read_bytes() == reference[name], name
@@ -195,6 +202,11 @@ def test_close_on_a_full_disk_leaves_no_tmp_and_no_success(tiny_disk):
     assert replayed['complete'] is False
     if written:
         assert json.loads((folder / 'summary.json').read_text())['status'] == 'write_failed'
+    # delaystab replay on it: the summary, and no figure (no room) rather than an error.
+    from delaystab_ros.replay import replay
+    out = replay(str(folder))
+    assert out['complete'] is False and out['figure'] is None
+    assert ENOSPC_TEXT in out['figure_error'] and not (folder / 'replay.png').exists()
 
 
 def test_max_pending_bytes_overflow_is_counted_and_summarized(tiny_disk):
@@ -208,6 +220,7 @@ def test_max_pending_bytes_overflow_is_counted_and_summarized(tiny_disk):
     filler.unlink()
     assert record.retry() is True  # what was kept goes out; the dropped lines are gone
     assert record.pending_bytes == 0 and record.lost_lines == lost and not record.complete
+    assert ENOSPC_TEXT in record.failed  # lines lost: failed for good
     for k in range(calls, calls + 30):  # on disk again, after a hole
         _call(record, k)
     summary = {'run': 1, 'status': 'completed', 'complete': True}
@@ -221,8 +234,9 @@ def test_max_pending_bytes_overflow_is_counted_and_summarized(tiny_disk):
     # No 'gaps' in this summary: derived from the recorded times, the dropped states.
     assert len(replayed['gaps']) == 1
     gap = replayed['gaps'][0]
-    assert gap['t_to'] == pytest.approx(calls * STEP) and gap['to_step'] == calls
-    assert gap['t_from'] < gap['t_to'] - 1.5 * STEP
+    # Dropped from the overflow on, all files alike, until the retry: one hole.
+    assert 3 * (gap['to_step'] - gap['from_step'] + 1) <= lost <= \
+        sum(_lines(k) for k in range(gap['from_step'] - 1, calls))
 
 
 def test_disk_full_before_run_json_then_recovered(tmp_path):
@@ -244,7 +258,7 @@ def test_disk_full_before_run_json_then_recovered(tmp_path):
             _call(record, k)
         assert record.retry() is False and record.pending_bytes > 0
         (disk / 'filler').unlink()
-        assert record.retry() is True and record.complete
+        assert record.retry() is True and record.complete and record.failed is None
         record.close()
         reference = _reference(tmp_path / 'normal', 20)
         for name in FILES:
@@ -341,5 +355,5 @@ def test_recompute_summary_derives_gaps_from_a_record_with_record_every(tmp_path
     record.close({'run': 1, 'status': 'completed', 'complete': True})
     out = recompute_summary(str(tmp_path / 'run1'))
     assert out['complete'] is True and out['rows'] == 3 * len(steps)
-    assert out['gaps'] == [{'from_step': 96, 'to_step': 160, 't_from': 96 * STEP,
-                            't_to': 160 * STEP}]
+    assert out['gaps'] == [{'from_step': 97, 'to_step': 159, 't_from': 97 * STEP,
+                            't_to': 159 * STEP}]

@@ -141,8 +141,9 @@ def test_jitter_and_drops_are_recorded_and_heavy_loss_warns(install, tmp_path, d
     assert abs(sent['dropped'] / total - drop_rate) < 0.08, why
     assert s['carried_delay']['max'] > DELAY + 1e-3, why   # the jitter shows
     if drop_rate >= 0.5:
-        assert s['verdict']['level'] == 'WARN' and 'controls missing' in \
-            s['verdict']['message'], why
+        # Half the controls lost and (in 4 s) not converged: the loop starved, and says so.
+        assert not s['converged'] and s['fresh_control_fraction'] < 0.75, why
+        assert s['verdict']['level'] == 'WARN' and 'starved' in s['verdict']['message'], why
     else:
         assert s['verdict']['level'] in ('OK', 'WARN'), why
 

@@ -299,6 +299,8 @@ class BagRecorder(GraphMember, Node):
                 self.announced[run] = (event, raw, recv_ns)
                 while len(self.announced) > 8:
                     self.announced.pop(min(self.announced))
+                if any(r == run and topic == topics.STATE for r, topic, _, _ in self.early):
+                    self._start(*self.announced.pop(run))   # its first state came first
                 return
             self._start(event, raw, recv_ns)
             return

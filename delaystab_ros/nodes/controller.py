@@ -29,6 +29,8 @@ class Controller(GraphMember, Node):
     def __init__(self, **kwargs):
         super().__init__('controller', **kwargs)
         self._init_member()
+        self.batch = None        # members of the current run (its start event), once known
+        self.run = None
         self.params = ParameterSet(self, [
             Spec('alpha', 'double', 1.0, 'gain alpha of the switching term',
                  range=(-100.0, 100.0)),
@@ -39,8 +41,6 @@ class Controller(GraphMember, Node):
                  'consistent: u = -x + alpha x cross sign(y) for so(3) (the planar law); '
                  'printed: the order printed in eq:so3_control', choices=ORDERS),
         ], on_change=self._on_param)
-        self.batch = None        # members of the current run (its start event), once known
-        self.run = None
         self.sub = self.subscribe(JointState, topics.DELAYED_STATE, self._on_state,
                                   topics.DATA_QOS)
         self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)

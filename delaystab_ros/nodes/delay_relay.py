@@ -49,7 +49,7 @@ class DelayRelay(GraphMember, Node):
             Spec('max_delay', 'double', 1.0, 'largest delay the relay keeps history for [s]',
                  range=(0.0, 100.0), read_only=True),
             Spec('delay', 'double', 0.1, 'delay tau this relay adds [s], at most max_delay',
-                 range=(0.0, 'max_delay')),
+                 range=(0.0, 'max_delay'), check=self._check_delay),
             Spec('side', 'string', 'sensor', 'sensor: delays states; actuator: delays controls',
                  choices=('sensor', 'actuator'), read_only=True),
             Spec('history', 'string', 'iota+', 'pre-history phi on [-tau, 0]',
@@ -347,8 +347,11 @@ class DelayRelay(GraphMember, Node):
                                  f"max_buffer_bytes = {self.params['max_buffer_bytes']}: dropped")
             return
         due_sys_ns += int(round(self._jitter() * NS))
-        # Stamps are ROS (system) time; the wait itself runs on the steady clock.
-        due = steady_ns() + (due_sys_ns - self.get_clock().now().nanoseconds)
+        # Stamps are ROS (system) time; the wait itself runs on the steady clock.  The
+        # system clock is read first: time passing between the two reads then makes
+        # the hold longer, never shorter than the delay.
+        now_sys = self.get_clock().now().nanoseconds
+        due = steady_ns() + (due_sys_ns - now_sys)
         self.sequence += 1
         heapq.heappush(self.queue, (due, self.sequence, msg))
 

@@ -104,6 +104,8 @@ class Monitor(GraphMember, Node):
             self.announced[key] = event
             while len(self.announced) > MAX_ANNOUNCED:
                 self.announced.pop(min(self.announced))
+            if any(k == key and handler == self._on_state for k, handler, _, _ in self.early):
+                self._begin(self.announced.pop(key))   # its first state came first
             return
         if key != self.key:
             if key not in self.finished:
@@ -126,7 +128,7 @@ class Monitor(GraphMember, Node):
         if kind == 'parameter' and event['name'] == 'duration':
             self.planned_steps = None   # the plant moved the end: any later step may be it
         if kind == 'end':
-            if 'error' not in event and self.planned_steps is not None and \
+            if not self.wall and 'error' not in event and self.planned_steps is not None and \
                     event['steps'] != self.planned_steps:
                 self.reject('run event', f"end at step {event['steps']} does not fit run "
                                          f"{key.run}, planned for {self.planned_steps} steps")
@@ -160,6 +162,13 @@ class Monitor(GraphMember, Node):
         self.step_ns = cfg['step_ns']
         system = LieSystem(int(cfg['n']))
         window = self.params['fit_window']
+        if len(window) and not 0 <= window[0] < window[1] <= cfg['duration']:
+            reason = (f'parameter fit_window {list(window)} is not inside run {cfg["run"]} '
+                      f"[0, {cfg['duration']:g}] s")
+            self.get_logger().error(f"run {cfg['run']} refused: {reason}")
+            self.diagnose('ERROR', f"run {cfg['run']} refused: {reason}", run=cfg['run'])
+            self.publish_event(event='refuse', run=RunKey(cfg['run'], cfg['key']),
+                               reason=reason)
         if len(window) == 0:
             window = [0.5 * cfg['duration'], cfg['duration']]
         self.tracker = ConvergenceTracker(system, np.reshape(cfg['initial_state'],
@@ -179,7 +188,7 @@ class Monitor(GraphMember, Node):
         self.relay_stats = {}     # relay node -> its latest counts (drops, releases)
         self.wall = cfg['mode'] == 'wall'
         self.t0_ns = None if self.wall else 0
-        self.planned_steps = cfg['steps']
+        self.planned_steps = cfg['steps']   # sim mode; a wall run ends after the ticks it got
         self.applied_members = int(cfg['applied_members'])
         self.last_seen_ns = steady_ns()
         self.lost = False

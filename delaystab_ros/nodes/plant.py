@@ -19,7 +19,7 @@ from std_srvs.srv import Trigger
 
 from ..core.systems import system_from_name
 from ..ros import topics
-from ..ros.common import GraphMember, publisher_names, run_node, steady_ns
+from ..ros.common import GraphMember, run_node, steady_ns
 from ..ros.conversions import (NS, PRIME, MessageError, RunKey, applied_to_msg, clock_msg,
                                msg_to_vectors, new_key, outgoing, vectors_to_msg)
 from ..ros.events import parse_progress
@@ -32,6 +32,7 @@ AUTOSTART_SETTLE_NS = 300_000_000
 WALL_SETTLE_NS = 2_000_000_000
 PRIME_RETRY_S = 0.05
 RETRY_S = 0.25  # re-offer a state whose answer has not come back after this long
+WALL_APPLIED_FLUSH_NS = 50_000_000  # wall mode: applied records wait at most this long
 
 
 class Plant(GraphMember, Node):
@@ -70,9 +71,9 @@ class Plant(GraphMember, Node):
                  'these to controls.csv; /delaystab/control carries all); used from the next run',
                  range=(1, 1_000_000)),
             Spec('applied_every', 'integer', 50,
-                 'sim mode: applied-control records sent together on /delaystab/applied '
-                 '(1: a message per step; the rest of a run, a hold or a reset flushes them); '
-                 'wall mode sends each at once', range=(1, 100_000)),
+                 'applied-control records sent together on /delaystab/applied (1: a message '
+                 'per step; the rest of a run, a hold or a reset flushes them; wall mode also '
+                 'flushes records 50 ms old)', range=(1, 100_000)),
             Spec('stale_after', 'double', 0.01,
                  'wall mode: a control older than this (since its arrival) is stale [s]',
                  range=(0.0, 3600.0)),
@@ -101,7 +102,6 @@ class Plant(GraphMember, Node):
         self.observer_count = -1
         self.flow_since = None    # steady ns the loop began waiting for an observer
         self.flow_reported = None
-        self.other_plants = None  # text naming another state publisher, while there is one
         self.k = 0
         self.n_steps = 0
         self.state = None
@@ -239,7 +239,7 @@ class Plant(GraphMember, Node):
         return missing
 
     def flush_applied(self):
-        """Send the applied-control records not sent yet (sim mode), in one message."""
+        """Send the applied-control records not sent yet, in one message."""
         if not self.applied_times:
             return
         self.applied_pub.publish(applied_to_msg(
@@ -282,8 +282,8 @@ class Plant(GraphMember, Node):
             return
         if self.peers_missing(by_name=self.k == 0):
             return  # the watchdog retries and reports
-        if self.other_plants is not None or not self._observers_keep_up():
-            return  # the watchdog (or the observers' progress) starts it again
+        if not self._observers_keep_up():
+            return  # the observers' progress (or the watchdog) starts it again
         self.holding = False
         self._publish_state()
         self.waiting = True
@@ -344,30 +344,6 @@ class Plant(GraphMember, Node):
                    'they catch up, so the record loses nothing')
         self.get_logger().warning(message)
         self.diagnose('WARN', message, t=self.t_now(), run=self.run_id)
-
-    def _watch_other_plants(self):
-        """A second publisher on the state topic: another plant, or another graph."""
-        # The cheap count first; it counts every type (a String publisher too).
-        count = self.count_publishers(topics.STATE)
-        if count > 1:
-            count = len(publisher_names(self, topics.STATE, JointState))
-        if count <= 1:
-            if self.other_plants is not None:
-                self.other_plants = None
-                self.get_logger().info(f'{topics.STATE} has one publisher again')
-                self.diagnose('OK', f'{topics.STATE} has one publisher again')
-            return
-        if self.other_plants is None:
-            me = self.get_fully_qualified_name()
-            others = publisher_names(self, topics.STATE, JointState)
-            if me in others:
-                others.remove(me)
-            self.other_plants = ', '.join(others) or 'another participant'
-            text = (f'another plant publishes on {topics.STATE}: {self.other_plants} '
-                    f'(besides {me}); the loop waits (sim) and no run starts until it is gone '
-                    '(a second graph needs its own ROS_DOMAIN_ID or namespace)')
-            self.get_logger().error(text)
-            self.diagnose('ERROR', text, topic=topics.STATE)
 
     def _publish_state(self):
         # Wall mode stamps ROS (system) time, the clock the relay and the monitor read:
@@ -543,19 +519,27 @@ class Plant(GraphMember, Node):
         t_sys = self.get_clock().now().nanoseconds
         if self.fresh:
             self.fresh = False
-            self.applied_pub.publish(applied_to_msg(
-                [t_sys / NS, self.control_source_ns / NS, self.control_arrival_sys / NS],
-                self.control[None, :self.applied_members], self.system.control_names,
-                self.run_key))
+            # Batched as in sim mode: a message per tick to the monitor alone cost it
+            # a tenth of a core at 1 kHz (benchmarks/bench_wall_load.py).
+            if not self.applied_times:
+                self.applied_since_ns = now
+            self.applied_times.append(
+                (t_sys / NS, self.control_source_ns / NS, self.control_arrival_sys / NS))
+            self.applied_controls.append(self.control[:self.applied_members].copy())
+            self.applied_step = self.k
+        if self.applied_times and (len(self.applied_times) >= self.params['applied_every'] or
+                                   now - self.applied_since_ns >= WALL_APPLIED_FLUSH_NS):
+            self.flush_applied()
         self._publish_state()
 
     def _on_event(self, msg):
         event = self.read_event(msg)
         if event is None:
             return
+        # Run ids continue those the graph has seen (a restarted plant must not reuse
+        # one): its own start events died with it, the other nodes' events are kept.
+        self.seen_run = max(self.seen_run, event['run'])
         if event['event'] == 'start':
-            # Run ids continue those the graph has seen (a restarted plant must not reuse one).
-            self.seen_run = max(self.seen_run, event['run'])
             return
         if not self.running or RunKey(event['run'], event['key']) != self.run_key:
             return
@@ -576,7 +560,7 @@ class Plant(GraphMember, Node):
             self._end_run(error=text)
 
     def _autostart(self):
-        if self.peers_missing(by_name=True) or self.other_plants is not None:
+        if self.peers_missing(by_name=True):
             self.autostart_at = None
             return
         now = steady_ns()
@@ -591,7 +575,6 @@ class Plant(GraphMember, Node):
             self.new_run()
 
     def _watchdog(self):
-        self._watch_other_plants()
         if self.pending_autostart:
             self._autostart()
         if not self.running:
@@ -609,7 +592,7 @@ class Plant(GraphMember, Node):
             if not self.holding:
                 self._advance()
             if self.running and not self.waiting and not self.holding and \
-                    self.flow_since is None and self.other_plants is None:
+                    self.flow_since is None:
                 self._report_missing(steady_ns() - self.sent_ns)
             return
         silent = steady_ns() - self.sent_ns

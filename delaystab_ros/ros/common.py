@@ -11,6 +11,7 @@ import time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from std_msgs.msg import String
 
@@ -76,6 +77,7 @@ class GraphMember:
         self.rejected = {}      # reason kind -> count, reported in diagnostics and summaries
         self._said = {}         # reason kind -> steady ns it was last logged
         self._crowded = {}      # topic -> text naming its publishers, while it has too many
+        self._alive = {}        # topic -> publishers alive on it (liveliness events)
         self.internal_errors = 0
 
     def publish_event(self, **fields):
@@ -116,8 +118,20 @@ class GraphMember:
         self.diagnose('WARN', text, count=self.rejected[kind])
 
     def subscribe(self, msg_type, topic, callback, qos, **kwargs):
-        """``create_subscription`` with :meth:`guarded` around the callback."""
+        """``create_subscription`` with :meth:`guarded` around the callback; on a topic of
+        the loop (DATA_QOS) it also follows how many publishers are alive."""
+        if qos is topics.DATA_QOS:
+            kwargs['event_callbacks'] = SubscriptionEventCallbacks(
+                liveliness=self.guarded(lambda e: self._alive.__setitem__(topic, e.alive_count)),
+                incompatible_qos=self.guarded(lambda e: self._incompatible(topic, e)))
         return self.create_subscription(msg_type, topic, self.guarded(callback), qos, **kwargs)
+
+    def _incompatible(self, topic, event):
+        names = publisher_names(self, topic)
+        self.reject('foreign publisher',
+                    f'a publisher on {topic} offers QoS the loop does not take '
+                    f'({event.last_policy_kind.name}); its messages are not received; '
+                    f'publishers: {", ".join(names)}')
 
     def guarded(self, callback):
         """``callback`` that never raises: an exception is a bug or an input nobody
@@ -149,7 +163,8 @@ class GraphMember:
         there nothing on the topic is used, an ERROR names every publisher,
         and the sim-mode loop waits; it goes on when the topic is back to one.
         """
-        if sub.get_publisher_count() <= 1:
+        alive = self._alive.get(sub.topic_name)
+        if (sub.get_publisher_count() if alive is None else alive) <= 1:
             if sub.topic_name in self._crowded:
                 del self._crowded[sub.topic_name]
                 self.get_logger().info(f'{sub.topic_name} has one publisher again')
@@ -158,8 +173,9 @@ class GraphMember:
         self.rejected['foreign publisher'] = self.rejected.get('foreign publisher', 0) + 1
         if sub.topic_name not in self._crowded:
             names = publisher_names(self, sub.topic_name, sub.msg_type)
-            text = (f'{sub.topic_name} has {len(names)} publishers ({", ".join(names)}); '
-                    'the loop has one: nothing on it is used until the extra one is gone')
+            text = (f'{sub.topic_name} has {alive or len(names)} live publishers (of '
+                    f'{", ".join(names)}); the loop has one: nothing on it is used until the '
+                    'extra one is gone (a second graph needs its own ROS_DOMAIN_ID)')
             self._crowded[sub.topic_name] = text
             self.get_logger().error(text)
             self.diagnose('ERROR', text, topic=sub.topic_name)

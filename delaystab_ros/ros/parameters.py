@@ -45,6 +45,7 @@ _TYPES = {
 RCLPY_PARAMETERS = {'use_sim_time': 'bool', 'start_type_description_service': 'bool'}
 RCLPY_PREFIXES = ('qos_overrides.',)
 
+_REFUSED = '\x00 refused by delaystab before the descriptor check'
 _COMMAND_LINE: Optional[list] = None   # params_file.Entry list of the process's --ros-args
 
 
@@ -355,7 +356,12 @@ def check_values(node_class, values: Mapping[str, Any]) -> List[tuple]:
     probe._probe_values = dict(accepted)
     for s in specs:
         if s.name in accepted and s.check is not None:
-            reason = s.check(accepted[s.name])
+            try:
+                reason = s.check(accepted[s.name])
+            except AttributeError:
+                # The check reads state a live node sets after its ParameterSet (the
+                # batch of the current run): there is none before a run, nothing to check.
+                continue
             if reason:
                 problems.append((s.name, f'{s.name}: {reason}'))
     return problems
@@ -407,6 +413,7 @@ class ParameterSet:
         if problems:
             raise ParameterError(f'invalid parameters for node {node.get_name()!r}: '
                                  + '; '.join(problems))
+        self._refused = {}   # name -> our reason, from _pre_set to _on_set of one set
         node.add_pre_set_parameters_callback(self._pre_set)
         node.add_on_set_parameters_callback(self._on_set)
 
@@ -462,19 +469,41 @@ class ParameterSet:
     def __getitem__(self, name):
         return self.node.get_parameter(name).value
 
+    def _pending_values(self, params):
+        values = {n: self.node.get_parameter(n).value for n in self.specs}
+        values.update({p.name: p.value for p in params if p.name in self.specs})
+        return values
+
     def _pre_set(self, params):
-        return [self.specs[p.name].normalize(p) if p.name in self.specs else p
-                for p in params]
+        # rclpy checks a descriptor's range before it asks _on_set, and would
+        # answer with its own reason (no max_delay in it): a value we refuse
+        # goes on as a stand-in without a range, so that _on_set gives ours.
+        self._refused.clear()
+        self._restore_types()   # a set refused by rclpy itself never reached _on_set
+        params = [self.specs[p.name].normalize(p) if p.name in self.specs else p
+                  for p in params]
+        values = self._pending_values(params)
+        out = []
+        for p in params:
+            spec = self.specs.get(p.name)
+            reason = spec.validate(p, values) if spec is not None else None
+            if reason:
+                self._refused[p.name] = reason
+                p = Parameter(p.name, Parameter.Type.STRING, _REFUSED)
+            out.append(p)
+        return out
 
     def _on_set(self, params):
         # Every value is checked before any takes effect: a set is atomic, and a
         # node must not act on half of a set that is then refused.
         ours = [p for p in params if p.name in self.specs]  # use_sim_time etc. are rclpy's
-        values = {n: self.node.get_parameter(n).value for n in self.specs}
-        values.update({p.name: p.value for p in ours})
+        values = self._pending_values(ours)
         try:
             for p in ours:
-                reason = self.specs[p.name].validate(p, values)
+                if p.type_ == Parameter.Type.STRING and p.value == _REFUSED:
+                    reason = self._refused.get(p.name, f'{p.name}: refused')
+                else:
+                    reason = self.specs[p.name].validate(p, values)
                 if reason:
                     self.node.get_logger().warning(f'rejected parameter change: {reason}')
                     return SetParametersResult(successful=False, reason=reason)
@@ -487,7 +516,11 @@ class ParameterSet:
             self.node.get_logger().error(f'parameter change failed: {reason}')
             return SetParametersResult(successful=False, reason=reason)
         finally:
-            # With dynamic_typing rclpy writes the offered value's type into the
-            # descriptor before asking us; a refused value must not leave it there.
-            for p in ours:
-                self._descriptors[p.name].type = _TYPES[self.specs[p.name].type][0]
+            self._refused.clear()
+            self._restore_types()
+
+    def _restore_types(self):
+        # With dynamic_typing rclpy writes the offered value's type into the
+        # descriptor before asking us; a refused value must not leave it there.
+        for name, d in self._descriptors.items():
+            d.type = _TYPES[self.specs[name].type][0]

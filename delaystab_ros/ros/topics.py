@@ -1,5 +1,7 @@
 """Topic names and QoS of the graph (the README's table is generated from the same facts)."""
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rclpy.duration import Duration
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
 
 STATE = '/delaystab/state'
 DELAYED_STATE = '/delaystab/delayed_state'
@@ -11,9 +13,17 @@ DIAGNOSTICS = '/diagnostics'
 
 # Lockstep has one message in flight per topic; wall mode at 1 kHz needs room
 # for a slow subscriber, and reliable delivery keeps the record complete.
+# Liveliness with a 1 s lease: a publisher killed with SIGKILL is 'not alive'
+# within a second (DDS keeps listing it until its participant's lease, ~20 s),
+# which is what lets a node tell a second live publisher on a topic of the
+# loop from a dead one (GraphMember.sole_source).  A publisher offering less
+# (the default, an infinite lease) does not match and its messages never arrive.
+LIVELINESS_LEASE = Duration(seconds=1)
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+                      durability=DurabilityPolicy.VOLATILE,
+                      liveliness=LivelinessPolicy.AUTOMATIC,
+                      liveliness_lease_duration=LIVELINESS_LEASE)
 # A late joiner must still learn which run is on and with what parameters.
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE,
