@@ -47,6 +47,8 @@ from pathlib import Path
 
 import yaml
 
+from delaystab_ros.runner import reserved_domain_id
+
 NODES = ('monitor', 'delay_relay', 'controller', 'plant')   # the plant waits for its peers
 STEPS_MS = (1, 2, 5)
 HOGS = (0, 1, 2)
@@ -67,18 +69,6 @@ def cpu_seconds(pid):
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / HZ       # fields 14, 15: utime, stime
-
-
-@contextlib.contextmanager
-def reserved_domain():
-    """domain_coordinator.domain_id() for the block, released without throwing into it."""
-    from domain_coordinator import domain_id
-    cm = domain_id()
-    value = cm.__enter__()
-    try:
-        yield value
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def write_params(tmp, out, h, duration):
@@ -130,7 +120,7 @@ def run_one(bin_dir, h_ms, hogs, duration, listen=False):
     if listen:
         cmds['listener'] = [sys.executable, str(Path(__file__).resolve()), '--listen']
     procs, hog_procs = {}, []
-    with reserved_domain() as domain:
+    with reserved_domain_id() as domain:
         env = {k: v for k, v in os.environ.items() if k not in ('ROS_LOCALHOST_ONLY',
                                                                  'ROS_STATIC_PEERS')}
         env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',

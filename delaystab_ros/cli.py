@@ -450,9 +450,13 @@ def cmd_run(args):
     png = os.path.join(args.out, 'run.png')
     alpha = _value(params, 'controller', 'alpha')
     history = _value(params, 'delay_relay', 'history')
-    plot_run(result.directory, png,
-             title=f"alpha = {alpha}, delay = {_value(params, 'delay_relay', 'delay')}, "
-                   f"h = {_value(params, 'plant', 'step')}, history = {history}")
+    try:
+        plot_run(result.directory, png,
+                 title=f"alpha = {alpha}, delay = {_value(params, 'delay_relay', 'delay')}, "
+                       f"h = {_value(params, 'plant', 'step')}, history = {history}")
+    except (OSError, ValueError) as exc:   # a full disk, a record cut short
+        print(f'delaystab run: no figure: {exc}', file=sys.stderr)
+        png = None
     summary = dict(result.summary, record=result.directory, figure=png,
                    wall_time=result.wall_time, steps_per_second=result.steps / result.wall_time)
     if _value(params, 'plant', 'mode') == 'wall':
@@ -460,8 +464,11 @@ def cmd_run(args):
         summary['reference_at_measured_delay'] = compare_with_reference(
             result.directory, result.summary, alpha, history=history,
             order=_value(params, 'controller', 'order'))
-    with open(os.path.join(args.out, 'summary.json'), 'w') as f:
-        jsonfile.dump(_clean(summary), f)
+    try:
+        jsonfile.write_atomic(os.path.join(args.out, 'summary.json'), _clean(summary))
+    except OSError as exc:
+        raise SystemExit(f'delaystab run: cannot write {args.out}/summary.json: '
+                         f'{exc.strerror or exc} (the record is in {result.directory})')
     if args.json:
         _emit(summary, True)
     else:

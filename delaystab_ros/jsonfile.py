@@ -23,3 +23,20 @@ def dumps(obj, allow_nan=False) -> str:
 def dump(obj, f, allow_nan=False):
     """Write :func:`dumps` of ``obj`` to the open text file ``f``."""
     f.write(dumps(obj, allow_nan=allow_nan))
+
+
+def write_atomic(path, obj):
+    """Write :func:`dumps` of ``obj`` to ``path`` whole or not at all (a tmp file
+    renamed over it); OSError if it cannot be written, with no tmp file left."""
+    import os
+    tmp = f'{path}.tmp'
+    try:
+        with open(tmp, 'w') as f:
+            f.write(dumps(obj))
+        os.replace(tmp, path)
+    except OSError:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise

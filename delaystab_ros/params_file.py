@@ -413,7 +413,9 @@ def node_classes() -> dict:
     from .nodes.delay_relay import DelayRelay
     from .nodes.monitor import Monitor
     from .nodes.plant import Plant
+    # The split placement's two relays are delay_relays under other names.
     return {'plant': Plant, 'controller': Controller, 'delay_relay': DelayRelay,
+            'delay_relay_sensor': DelayRelay, 'delay_relay_actuator': DelayRelay,
             'monitor': Monitor, 'bag_recorder': BagRecorder}
 
 
@@ -427,9 +429,10 @@ def load_params_file(path, nodes=NODES) -> dict:
     """``{node: {parameter: value}}`` the nodes ``nodes`` (root namespace) get from ``path``.
 
     What rclpy would give each node, with two refusals rclpy does not make:
-    an entry that reaches none of ``nodes``, and a parameter no node declares
-    (both with the closest valid name).  A wildcard entry's parameter goes
-    only to the nodes that declare it, as a node ignores the rest.
+    an entry that reaches no delaystab node (the bag_recorder's and the split
+    relays' entries are checked, not returned), and a parameter no node it
+    reaches declares (both with the closest valid name).  A wildcard entry's
+    parameter goes only to the nodes that declare it, as a node ignores the rest.
 
     Raises
     ------
@@ -438,16 +441,17 @@ def load_params_file(path, nodes=NODES) -> dict:
     """
     from .ros.parameters import RCLPY_PARAMETERS, node_specs
     classes = node_classes()
-    declared = {n: [s.name for s in node_specs(classes[n])[1]] for n in nodes}
+    known = list(dict.fromkeys([*nodes, *classes]))
+    declared = {n: [s.name for s in node_specs(classes[n])[1]] for n in known}
     anywhere = sorted({name for names in declared.values() for name in names})
     entries = read_params_file(path)
     out = {n: {} for n in nodes}
     for entry in entries:
-        reached = [n for n in nodes if entry.matches('/' + n)]
+        reached = [n for n in known if entry.matches('/' + n)]
         if not reached:
             raise ParamsFileError(
-                f'{entry.source}: {entry.key!r} names none of the nodes delaystab run starts '
-                f'({", ".join("/" + n for n in nodes)}){closest(entry.key.lstrip("/"), nodes)}')
+                f'{entry.source}: {entry.key!r} names none of the delaystab nodes '
+                f'({", ".join("/" + n for n in known)}){closest(entry.key.lstrip("/"), known)}')
         for name, value in entry.params.items():
             builtin = name in RCLPY_PARAMETERS or name.startswith('qos_overrides.')
             users = [n for n in reached if builtin or name in declared[n]]
@@ -457,5 +461,6 @@ def load_params_file(path, nodes=NODES) -> dict:
                 raise ParamsFileError(f'{entry.where(name)}: {name!r} is not a parameter of '
                                       f'{where}{closest(name, known)}')
             for n in users:
-                out[n][name] = value
+                if n in out:
+                    out[n][name] = value
     return out

@@ -90,8 +90,25 @@ def _overrides(values: dict):
 
 def reserve_domain_id(stack):
     """A DDS domain id no other run on this machine holds, kept until ``stack`` closes."""
+    return stack.enter_context(reserved_domain_id())
+
+
+@contextlib.contextmanager
+def reserved_domain_id():
+    """domain_coordinator.domain_id(), held for the block.
+
+    Released without throwing the block's exception into it: domain_id()'s
+    generator catches OSError around its ``yield`` (to try the next id), so a
+    FileNotFoundError in the block would otherwise surface as "generator didn't
+    stop after throw()".
+    """
     from domain_coordinator import domain_id
-    return stack.enter_context(domain_id())
+    cm = domain_id()
+    value = cm.__enter__()
+    try:
+        yield value
+    finally:
+        cm.__exit__(None, None, None)
 
 
 def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,

@@ -86,3 +86,28 @@ def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path
         for n in nodes + [injector]:
             n.destroy_node()
         foreign.destroy_node()
+
+
+def test_an_exception_in_a_callback_is_logged_counted_and_the_node_goes_on(tmp_path):
+    # A bug a check missed must not stop the node (the record would stop with it).
+    with contextlib.ExitStack() as stack:
+        ctx = new_context(stack)
+        controller = Controller(context=ctx)
+        listener = Node('listener', context=ctx)
+        diags = []
+        listener.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
+                                     lambda m: diags.extend(m.status), topics.DIAGNOSTICS_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (controller, listener):
+            ex.add_node(n)
+
+        def broken(msg):
+            raise KeyError('step')
+        assert controller.guarded(broken)(None) is None
+        assert controller.internal_errors == 1
+        assert controller.rejected['internal error'] == 1
+        spin_until(ex, lambda: any("internal error in broken: KeyError: 'step'" in d.message
+                                   for d in diags), 10)
+        assert controller.guarded(lambda m: 2 * m)(21) == 42   # and it still works
+        for n in (controller, listener):
+            n.destroy_node()

@@ -35,6 +35,7 @@ import pytest
 import yaml
 
 from delaystab_ros.core.sampled import simulate_sampled
+from delaystab_ros.runner import reserved_domain_id  # noqa: F401 (test_wall imports it here)
 from delaystab_ros.core.systems import planar
 
 REPO = Path(__file__).resolve().parents[1]
@@ -78,24 +79,6 @@ def hard_deadline():
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
-
-
-@contextlib.contextmanager
-def reserved_domain_id():
-    """domain_coordinator.domain_id(), held for the block.
-
-    Released without throwing the block's exception into it: domain_id()'s
-    generator catches OSError around its ``yield`` (to try the next id), so a
-    FileNotFoundError in the test would otherwise surface as "generator didn't
-    stop after throw()".
-    """
-    from domain_coordinator import domain_id
-    cm = domain_id()
-    value = cm.__enter__()
-    try:
-        yield value
-    finally:
-        cm.__exit__(None, None, None)
 
 
 # -- the colcon install -------------------------------------------------------------

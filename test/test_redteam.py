@@ -9,7 +9,6 @@ lacks).
 """
 from __future__ import annotations
 
-import contextlib
 import signal
 import subprocess
 import time
@@ -18,23 +17,13 @@ from pathlib import Path
 import pytest
 
 from delaystab_ros.replay import recompute_summary
+from delaystab_ros.runner import reserved_domain_id
 from redteam_graph import (NODES, Graph, no_traceback, read_summary, rss_mb, wait_for,
                            write_params)
 
 DURATION = 3.0           # s of sim time: 3,000 steps, long enough to attack mid-run
 STEPS = 3000
 RUN_TIMEOUT = 90.0       # s of wall time for one run
-
-
-@contextlib.contextmanager
-def domain():
-    from domain_coordinator import domain_id
-    cm = domain_id()
-    value = cm.__enter__()
-    try:
-        yield value
-    finally:
-        cm.__exit__(None, None, None)
 
 
 def run_dir(out: Path) -> Path:
@@ -62,7 +51,7 @@ def clean_run(tmp_path_factory):
     """trajectory.csv and controls.csv of an undisturbed run of the same parameters."""
     tmp = tmp_path_factory.mktemp('clean')
     out = tmp / 'out'
-    with domain() as d, Graph(d, tmp, write_params(tmp / 'p.yaml', out, DURATION)) as g:
+    with reserved_domain_id() as d, Graph(d, tmp, write_params(tmp / 'p.yaml', out, DURATION)) as g:
         g.start(*NODES)
         summary = finish(g, out)
         assert summary['status'] == 'completed' and summary['complete'], summary
@@ -83,24 +72,25 @@ def assert_same_record(out: Path, clean, summary):
     assert summary['final_norm'] == clean['summary']['final_norm']
 
 
-def attacked_run(tmp, clean, script, *args, before=False, extra=None, expect=None):
+def attacked_run(tmp, clean, script, *args, before=False, extra=None, expect=None,
+                 observers=()):
     """One run with the attacker ``script`` beside it; the record must equal the clean one."""
     out = tmp / 'out'
-    with domain() as d, Graph(d, tmp, write_params(tmp / 'p.yaml', out, DURATION, extra=extra)) \
+    with reserved_domain_id() as d, Graph(d, tmp, write_params(tmp / 'p.yaml', out, DURATION, extra=extra)) \
             as g:
         if before:
             g.attack('intruder', script, *args)
             wait_for(lambda: 'intruder up' in g.log('intruder'), 30, 'the intruder')
-        g.start(*NODES)
+        g.start(*observers, *NODES)
         if not before:
             g.attack('intruder', script, *args)
         summary = finish(g, out)
-        assert_all_alive(g)
+        assert_all_alive(g, (*NODES, *observers))
         if expect is not None:
             node, text = expect
             wait_for(lambda: text in g.log(node), 10, f'{text!r} in the log of {node}')
         g.stop()
-        assert_clean_logs(g)
+        assert_clean_logs(g, (*NODES, *observers))
         assert_same_record(out, clean, summary)
         return summary, g
 
@@ -121,7 +111,7 @@ def test_malformed_run_events_kill_no_node_and_a_restarted_monitor_survives_them
     assert summary['rejected'].get('run event', 0) >= 1, summary['rejected']
     # The topic is transient-local: a monitor started now gets the same events at once.
     out2 = tmp_path / 'out2'
-    with domain() as d, Graph(d, tmp_path, write_params(tmp_path / 'p2.yaml', out2)) as g:
+    with reserved_domain_id() as d, Graph(d, tmp_path, write_params(tmp_path / 'p2.yaml', out2)) as g:
         g.attack('intruder', MALFORMED_EVENTS, 60)
         wait_for(lambda: 'intruder up' in g.log('intruder'), 30, 'the intruder')
         g.start('monitor')
@@ -170,8 +160,8 @@ HUGE_STAMP = '''
 tags = []
 node.create_subscription(JointState, '/delaystab/state',
                          lambda m: tags.append(m.header.frame_id), DATA)
-while len(tags) < 100:
-    spin(0.01)
+while len(tags) < 5:
+    spin(0.001)
 pub = node.create_publisher(JointState, '/delaystab/state', DATA)   # once the run is on
 end = time.monotonic() + 1.0
 while time.monotonic() < end:
@@ -186,7 +176,8 @@ while time.monotonic() < end:
 
 def test_a_state_stamped_2_31_is_refused_and_the_record_is_whole(tmp_path, clean_run):
     summary, g = attacked_run(tmp_path, clean_run, HUGE_STAMP,
-                              expect=('monitor', '/intruder'))
+                              expect=('delay_relay', 'live publishers'))
+    assert '/intruder' in g.log('delay_relay') + g.log('monitor')
     assert summary['t_end'] == pytest.approx(DURATION)
 
 
@@ -214,7 +205,7 @@ def test_sigstop_of_monitor_and_bag_recorder_pauses_the_sim_loop_and_loses_nothi
         tmp_path, clean_run):
     from delaystab_ros.bag import read_bag_states, recompute_bag_summary
     out = tmp_path / 'out'
-    with domain() as d, Graph(d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) \
+    with reserved_domain_id() as d, Graph(d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) \
             as g:
         g.start('bag_recorder', *NODES)
         traj = run_dir(out) / 'trajectory.csv'
@@ -242,7 +233,7 @@ def test_sigstop_in_wall_mode_is_a_gap_on_record_and_in_the_bag(tmp_path):
     from delaystab_ros.bag import recompute_bag_summary
     out = tmp_path / 'out'
     observers = ('monitor', 'bag_recorder')
-    with domain() as d, Graph(d, tmp_path,
+    with reserved_domain_id() as d, Graph(d, tmp_path,
                               write_params(tmp_path / 'p.yaml', out, 7.0, mode='wall')) as g:
         g.start('bag_recorder', *NODES)
         traj = run_dir(out) / 'trajectory.csv'
@@ -282,7 +273,7 @@ def test_a_full_disk_leaves_a_line_complete_record_and_the_sim_loop_waits(tmp_pa
                       capture_output=True).returncode != 0:
         pytest.skip('cannot mount a tmpfs here (needs root)')
     try:
-        with domain() as d, Graph(d, tmp_path,
+        with reserved_domain_id() as d, Graph(d, tmp_path,
                                   write_params(tmp_path / 'p.yaml', out, DURATION)) as g:
             g.start(*NODES)
             wait_for(lambda: 'cannot write the record' in g.log('monitor'), 60, 'the ERROR')
@@ -306,10 +297,21 @@ def test_a_full_disk_leaves_a_line_complete_record_and_the_sim_loop_waits(tmp_pa
         subprocess.run(['umount', '-l', str(out)], capture_output=True)
 
 
+def test_a_bag_recorder_that_cannot_write_does_not_hold_the_loop(tmp_path, clean_run):
+    blocker = tmp_path / 'not_a_folder'
+    blocker.write_text('a file where the bags should go')
+    summary, g = attacked_run(tmp_path, clean_run, 'spin(0.1)',
+                              extra={'bag_recorder': {'out_dir': str(blocker / 'bags')}},
+                              observers=('bag_recorder',))
+    assert 'cannot record run 1' in g.log('bag_recorder')
+
+
 # -- 7. a flood of huge states of an unknown run ------------------------------------
 FLOOD = '''
 pub = node.create_publisher(JointState, '/delaystab/state', DATA)
 matched(pub, 3)
+print('matched', flush=True)
+spin(2.0)   # the test reads the nodes' memory before the flood
 values = [0.25] * 999_999
 for i in range(40):
     m = JointState(name=['x', 'y', 'z'], position=values)
@@ -323,21 +325,31 @@ print('flood sent', flush=True)
 
 def test_a_flood_of_unknown_run_states_stays_bounded_in_memory(tmp_path, clean_run):
     out = tmp_path / 'out'
-    with domain() as d, Graph(d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) \
+    with reserved_domain_id() as d, Graph(d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) \
             as g:
+        watched = ('monitor', 'bag_recorder', 'delay_relay')
         g.start('monitor', 'bag_recorder', 'delay_relay', 'controller')
         g.attack('intruder', FLOOD)
-        wait_for(lambda: 'flood sent' in g.log('intruder'), 120, 'the flood')
-        peaks = {n: rss_mb(g.procs[n].pid) for n in ('monitor', 'bag_recorder', 'delay_relay')}
+        wait_for(lambda: 'matched' in g.log('intruder'), 60, 'the intruder matched')
+        base = {n: rss_mb(g.procs[n].pid) for n in watched}
+        peaks = dict(base)
+        while 'flood sent' not in g.log('intruder'):
+            assert g.alive('intruder') or 'flood sent' in g.log('intruder'), g.log('intruder')
+            for n in watched:
+                peaks[n] = max(peaks[n], rss_mb(g.procs[n].pid))
+            time.sleep(0.05)
         g.wait_exit('intruder', 30)
         g.start('plant')
         summary = finish(g, out)
         assert_all_alive(g, (*NODES, 'bag_recorder'))
         g.stop()
         assert_clean_logs(g, (*NODES, 'bag_recorder'))
-    # 40 x 8 MB arrived; each node holds at most max_early_bytes (64 MB) of them.
-    assert all(mb < 400 for mb in peaks.values()), peaks
-    assert 'dropped' in g.log('monitor')
+    # 40 x 8 MB (320 MB) arrived; each node holds at most max_early_bytes (64 MB) of
+    # them, plus a message or two in flight and DDS's own buffers.
+    growth = {n: peaks[n] - base[n] for n in peaks}
+    assert all(mb < 64 + 100 for mb in growth.values()), (growth, base)
+    assert 'dropped' in g.log('monitor') and 'dropped' in g.log('bag_recorder')
+    assert summary['early_dropped'] >= 40 - 8, summary   # at most 8 of 8 MB fit in 64 MB
     assert_same_record(out, clean_run, summary)
 
 
@@ -346,10 +358,13 @@ def test_alphas_that_do_not_fit_the_batch_refuse_the_run_and_naming_the_paramete
     out = tmp_path / 'out'
     params = write_params(tmp_path / 'p.yaml', out, DURATION,
                           extra={'controller': {'alphas': [1.0, 2.0]}})
-    with domain() as d, Graph(d, tmp_path, params) as g:
+    with reserved_domain_id() as d, Graph(d, tmp_path, params) as g:
         g.start(*NODES)
         wait_for(lambda: 'refused' in g.log('plant'), 60, 'the refusal')
         assert 'alphas' in g.log('plant') and 'alphas' in g.log('controller')
+        summary = finish(g, out)
+        assert summary['status'] == 'ended_with_error' and summary['complete'] is False
+        assert 'alphas' in summary['error'] and summary['verdict']['level'] == 'ERROR'
         assert_all_alive(g)
         g.stop()
         assert_clean_logs(g)
@@ -364,7 +379,7 @@ def test_alphas_that_do_not_fit_the_batch_refuse_the_run_and_naming_the_paramete
 # -- 9. a second plant, a second graph ---------------------------------------------
 def test_a_second_plant_and_a_second_graph_are_named_and_change_nothing(tmp_path, clean_run):
     out = tmp_path / 'out'
-    with domain() as d, Graph(d, tmp_path,
+    with reserved_domain_id() as d, Graph(d, tmp_path,
                               write_params(tmp_path / 'p.yaml', out, 4 * DURATION)) as g:
         # B: a whole second graph recording elsewhere; its plant comes first.
         other = write_params(tmp_path / 'b.yaml', tmp_path / 'out_b', 4 * DURATION)
@@ -393,7 +408,7 @@ def test_mismatched_modes_and_clocks_are_refused_naming_both_nodes(tmp_path):
     out = tmp_path / 'out'
     params = write_params(tmp_path / 'p.yaml', out, DURATION, mode='wall',
                           extra={'delay_relay': {'mode': 'sim'}})
-    with domain() as d, Graph(d, tmp_path, params) as g:
+    with reserved_domain_id() as d, Graph(d, tmp_path, params) as g:
         g.start(*NODES)
         wait_for(lambda: 'refused' in g.log('plant'), 60, 'the refusal')
         assert 'delay_relay' in g.log('plant') and 'mode' in g.log('plant')

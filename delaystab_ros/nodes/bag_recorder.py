@@ -58,7 +58,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..ros import topics
-from ..ros.common import GraphMember, run_node
+from ..ros.common import Announcements, EarlyBuffer, GraphMember, run_node
 from ..ros.conversions import NS, MessageError, RunKey, parse_tag, time_to_ns
 from ..ros.events import parse_event, progress_msg
 from ..ros.parameters import ParameterSet, Spec
@@ -202,12 +202,11 @@ class BagRecorder(GraphMember, Node):
         for name in self.topic_names:
             cls, qos, _ = TOPICS[name]
             self.subs.append(self.subscribe(cls, name, self._callback(name), qos, raw=True))
-        if hasattr(self, 'watch_types'):
-            self.watch_types()
+        self.watch_types()
         self.run = None             # start event of the latest run
         self.key = None             # its RunKey
-        self.announced = {}         # RunKey -> (start event, raw, recv_ns) before its first state
-        self.early_bytes = 0
+        self.announced = Announcements()  # RunKey -> (start event, raw, recv_ns), unconfirmed
+        self.taken = None           # (RunKey, step) of the latest state taken off the wire
         self.next_step = 0          # the state step the bag expects next
         self.gaps = []              # [first, last] state steps the bag never got
         self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
@@ -218,7 +217,7 @@ class BagRecorder(GraphMember, Node):
         self.last_state_ns = None   # stamp of the run's latest state
         self.bag = None             # RunBag of self.run, once it has data
         self.pending = []           # (topic, raw, recv_ns) of self.run before its bag opens
-        self.early = deque()        # (run, topic, raw, recv_ns): overtook their start event
+        self.early = EarlyBuffer(MAX_EARLY, self.params['max_early_bytes'])  # overtook a start
         self.idle_clock = deque(maxlen=MAX_IDLE_CLOCK)
         self.finished_runs = set()
         self.late = {}              # run -> messages that came after its bag closed
@@ -249,6 +248,10 @@ class BagRecorder(GraphMember, Node):
             self._write_untagged(topic, raw, recv_ns)  # still a message on the topic
             return
         run = tag.run_key
+        if topic == topics.STATE and tag.key is not None and tag.step is not None:
+            self.taken = (run, tag.step)   # off the wire, whatever becomes of it
+            if tag.step % topics.PROGRESS_EVERY == 0 and (run != self.key or self.bag is None):
+                self._progress()
         if topic == topics.STATE and run != self.key and run in self.announced:
             self._start(*self.announced.pop(run))   # its first state: the run is real
         if topic == topics.STATE and run == self.key:
@@ -272,10 +275,11 @@ class BagRecorder(GraphMember, Node):
             self._progress()
 
     def _progress(self):
-        """Tell the plant which states are in the bag (sim mode: it waits for this)."""
-        if self.key is not None and self.bag is not None and self.next_step > 0:
-            self.progress_pub.publish(progress_msg(self.get_fully_qualified_name(), self.key,
-                                                   self.next_step - 1))
+        """Tell the plant which states are off the wire (sim mode: it waits for this):
+        written to the bag, or held, or refused; none is left for DDS to drop."""
+        if self.taken is not None:
+            self.progress_pub.publish(progress_msg(self.get_fully_qualified_name(),
+                                                   *self.taken))
 
     def _on_event(self, raw, recv_ns):
         if self._closed:
@@ -296,10 +300,8 @@ class BagRecorder(GraphMember, Node):
             if topics.STATE in self.topic_names:
                 # Announced only: the bag begins with the run's first state (a start
                 # event made up by hand must not close the bag being written).
-                self.announced[run] = (event, raw, recv_ns)
-                while len(self.announced) > 8:
-                    self.announced.pop(min(self.announced))
-                if any(r == run and topic == topics.STATE for r, topic, _, _ in self.early):
+                self.announced.announce(run, (event, raw, recv_ns))
+                if self.early.has(run, lambda item: item[0] == topics.STATE):
                     self._start(*self.announced.pop(run))   # its first state came first
                 return
             self._start(event, raw, recv_ns)
@@ -340,14 +342,9 @@ class BagRecorder(GraphMember, Node):
             return  # an old run this recorder never saw start: nothing to file it under
         # Topics are not ordered with each other: a run's first messages can
         # overtake its start event. Hold them until it arrives.
-        if len(self.early) >= MAX_EARLY or \
-                self.early_bytes + len(raw) > self.params['max_early_bytes']:
-            self.reject('message', f'{len(self.early)} messages ({self.early_bytes} bytes) of '
-                                   f'runs not (yet) started already held; dropped one of run '
-                                   f'{run.run}')
-        else:
-            self.early.append((run, topic, raw, recv_ns))
-            self.early_bytes += len(raw)
+        refused = self.early.hold(run, (topic, raw, recv_ns), len(raw))
+        if refused:
+            self.reject('message', refused)
 
     def _hold_pending(self, topic, raw, recv_ns):
         if len(self.pending) >= MAX_PENDING:
@@ -368,23 +365,18 @@ class BagRecorder(GraphMember, Node):
         self.idle_clock.clear()
         if not TAGGED.intersection(self.topic_names):
             self._open_bag()  # nothing will tell us the run has data
-        early, self.early, self.early_bytes = self.early, deque(), 0
-        for run, topic, r, t in early:
-            if run == self.key:
-                if topic == topics.STATE:
-                    stamp_ns, _ = header_of(r)
-                    self.last_state_ns = stamp_ns if self.last_state_ns is None \
-                        else max(self.last_state_ns, stamp_ns)
-                elif topic == topics.RUN_EVENT:
-                    self._note_event(parse_event(deserialize_message(r, String)))
-                self._route(run, topic, r, t)
-                if topic == topics.STATE and self.bag is not None:
-                    step = parse_tag(header_of(r)[1]).step
-                    if step is not None and step >= 0:
-                        self._note_step(step)
-            elif run.run > self.key.run:
-                self.early.append((run, topic, r, t))
-                self.early_bytes += len(r)
+        for topic, r, t in self.early.take(self.key):
+            if topic == topics.STATE:
+                stamp_ns, _ = header_of(r)
+                self.last_state_ns = stamp_ns if self.last_state_ns is None \
+                    else max(self.last_state_ns, stamp_ns)
+            elif topic == topics.RUN_EVENT:
+                self._note_event(parse_event(deserialize_message(r, String)))
+            self._route(self.key, topic, r, t)
+            if topic == topics.STATE and self.bag is not None:
+                step = parse_tag(header_of(r)[1]).step
+                if step is not None and step >= 0:
+                    self._note_step(step)
         self._maybe_close()
 
     def _note_event(self, event):
@@ -452,7 +444,8 @@ class BagRecorder(GraphMember, Node):
         gaps = list(self.gaps)
         if self.end is not None and self.next_step <= self.end['steps']:
             gaps.append([self.next_step, self.end['steps']])   # never came before the close
-        complete = status == 'completed' and not gaps and topics.STATE in self.topic_names
+        complete = status == 'completed' and not gaps and topics.STATE in self.topic_names \
+            and (self.end is None or 'error' not in self.end)
         missing = ' '.join(f'{a}-{b}' for a, b in gaps)
         self.bag = None
         self.finished_runs.add(self.key)

@@ -17,9 +17,9 @@ from std_msgs.msg import String
 from ..core.feedback import ORDERS, feedback
 from ..core.systems import LieSystem
 from ..ros import topics
-from ..ros.common import GraphMember, run_node
-from ..ros.conversions import (NS, MessageError, infer_dimension, msg_to_vectors, outgoing,
-                               vectors_to_msg)
+from ..ros.common import Announcements, GraphMember, run_node
+from ..ros.conversions import (NS, MessageError, RunKey, infer_dimension, msg_to_vectors,
+                               outgoing, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 
@@ -41,6 +41,7 @@ class Controller(GraphMember, Node):
                  'consistent: u = -x + alpha x cross sign(y) for so(3) (the planar law); '
                  'printed: the order printed in eq:so3_control', choices=ORDERS),
         ], on_change=self._on_param)
+        self.announced = Announcements()
         self.sub = self.subscribe(JointState, topics.DELAYED_STATE, self._on_state,
                                   topics.DATA_QOS)
         self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
@@ -59,19 +60,28 @@ class Controller(GraphMember, Node):
 
     def _on_event(self, msg):
         event = self.read_event(msg)
-        if event is None or event['event'] != 'start':
-            return
-        self.batch, self.run = event['batch'], (event['run'], event['key'])
+        if event is not None and event['event'] == 'start':
+            # Only announced: the run is the one whose states arrive (a start made up
+            # by hand must not set the batch the alphas are checked against).
+            self.announced.announce(RunKey(event['run'], event['key']), event)
+
+    def _begin(self, key):
+        """The first state of run ``key``: take its batch; refuse alphas that do not fit."""
+        event = self.announced.pop(key, None)
+        self.run = key
+        if event is None:
+            return  # a run this controller never saw announced (started mid-run)
+        self.batch = event['batch']
         alphas = self.params['alphas']
         if len(alphas) and len(alphas) != self.batch:
-            reason = (f'parameter alphas has {len(alphas)} values but run {event["run"]} has '
+            reason = (f'parameter alphas has {len(alphas)} values but run {key.run} has '
                       f'{self.batch} member(s)')
-            self.get_logger().error(f'run {event["run"]} refused: {reason}')
-            self.diagnose('ERROR', f'run {event["run"]} refused: {reason}', run=event['run'])
-            self.publish_event(event='refuse', run=event['run'], key=event['key'], reason=reason)
+            self.get_logger().error(f'run {key.run} refused: {reason}')
+            self.diagnose('ERROR', f'run {key.run} refused: {reason}', run=key.run)
+            self.publish_event(event='refuse', run=key, reason=reason)
             return
         gain = f'{len(alphas)} alphas' if len(alphas) else f"alpha = {self.params['alpha']:g}"
-        self.get_logger().info(f'run {event["run"]}: {gain}, order {self.params["order"]}')
+        self.get_logger().info(f'run {key.run}: {gain}, order {self.params["order"]}')
 
     def _on_param(self, name, value):
         self.changed.append((name, list(value) if name == 'alphas' else value))
@@ -95,6 +105,8 @@ class Controller(GraphMember, Node):
             if system is None:  # built once per dimension: it is not cheap
                 system = self.systems[n] = LieSystem(n)
             states, stamp_ns, tag = msg_to_vectors(msg, system.component_names)
+            if tag.key is not None and tag.run_key != self.run:
+                self._begin(tag.run_key)
             alpha = self._gain(states.shape[0])
         except MessageError as exc:
             self.reject('state', str(exc))
@@ -108,8 +120,9 @@ class Controller(GraphMember, Node):
         for name, value in self.changed:
             # Effective from this control on; the monitor maps the source stamp
             # to the application time through the plant's /delaystab/applied.
-            self.publish_event(event='parameter', run=tag.run_key, name=name, value=value,
-                               source_t=stamp_ns / NS)
+            if tag.key is not None:
+                self.publish_event(event='parameter', run=tag.run_key, name=name, value=value,
+                                   source_t=stamp_ns / NS)
         self.changed.clear()
 
 

@@ -30,7 +30,8 @@ from ..core.history import KINDS, make_history
 from ..core.sampled import delay_steps
 from ..core.systems import LieSystem
 from ..ros import topics
-from ..ros.common import GraphMember, run_node, steady_ns
+from ..ros.common import (Announcements, EarlyBuffer, GraphMember, clock_name, run_node,
+                          steady_ns)
 from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_vectors, outgoing,
                                parse_tag, retag, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
@@ -105,10 +106,9 @@ class DelayRelay(GraphMember, Node):
         self.events_sub = self.subscribe(String, topics.RUN_EVENT, self._on_event,
                                          topics.EVENT_QOS)
         self.watch_types()
-        self.runs = {}           # RunKey -> config from its start event (not yet confirmed)
+        self.runs = Announcements()   # RunKey -> start event no input has confirmed yet
         self.run = None          # config of the run being relayed
-        self.pending = deque()   # inputs that arrived before their run's start event
-        self.pending_bytes = 0
+        self.pending = EarlyBuffer(MAX_PENDING, self.params['max_early_bytes'])
         self.late_inputs = 0
         self.buffer = deque()
         self.last = None         # (k, outgoing message): a repeated input is answered again
@@ -154,11 +154,8 @@ class DelayRelay(GraphMember, Node):
         # A start event is only announced here: the run begins when its first
         # input (from the one publisher on the input topic) carries its key, so
         # a start event made up by hand changes nothing.
-        self.runs[run] = event
-        while len(self.runs) > 8:
-            self.runs.pop(min(self.runs))
-        waiting, self.pending, self.pending_bytes = self.pending, deque(), 0
-        for m in waiting:
+        self.runs.announce(run, event)
+        for m in self.pending.take(run):
             self._on_input(m)
 
     def _start(self, cfg):
@@ -185,7 +182,7 @@ class DelayRelay(GraphMember, Node):
         self.rng = np.random.default_rng(self.params['seed'] + int(cfg['run']))
         self.run['t0_ns'] = cfg.get('wall_t0_ns') if cfg.get('mode') == 'wall' else 0
         self.last_stamp = None
-        clock = 'sim' if self.uses_sim_time() else 'system'
+        clock = clock_name(self)
         if self.run['refused']:
             text = f"run {cfg['run']} refused: {self.run['refused']}"
             self.get_logger().error(text)
@@ -208,7 +205,7 @@ class DelayRelay(GraphMember, Node):
         if cfg['mode'] != self.mode:
             return (f"the plant runs mode {cfg['mode']}, {self.get_name()} mode {self.mode} "
                     '(set mode on both)')
-        clock = 'sim' if self.uses_sim_time() else 'system'
+        clock = clock_name(self)
         if cfg['clock'] != clock:
             return (f"the plant reads {cfg['clock']} time, {self.get_name()} {clock} time "
                     '(set use_sim_time alike on every node)')
@@ -234,7 +231,7 @@ class DelayRelay(GraphMember, Node):
             return  # a straggler of a finished run must not wipe the current one
         if self.run is None or run != self.run['key']:
             if run not in self.runs:
-                self._hold(msg)
+                self._hold(run, msg)
                 return
             self._start(self.runs.pop(run))
         cfg = self.run
@@ -283,18 +280,11 @@ class DelayRelay(GraphMember, Node):
                                effective_delay=cfg['d'] * cfg['h'])
         self.changed.clear()
 
-    def _hold(self, msg):
-        """Keep an input whose run's start event has not arrived (topics are not
-        ordered with each other), bounded in count and in bytes."""
+    def _hold(self, key, msg):
         size = 8 * (len(msg.position) + len(msg.effort)) + 64 * len(msg.name) + 256
-        if len(self.pending) >= MAX_PENDING or \
-                self.pending_bytes + size > self.params['max_early_bytes']:
-            self.reject('input', f'no start event for {msg.header.frame_id[:40]!r}; '
-                                 f'{len(self.pending)} inputs ({self.pending_bytes} bytes) '
-                                 'already held: dropped')
-            return
-        self.pending.append(msg)
-        self.pending_bytes += size
+        refused = self.pending.hold(key, msg, size)
+        if refused:
+            self.reject('input', refused)
 
     # -- wall mode --------------------------------------------------------------
     def _wall_input(self, msg, stamp_ns, step):

@@ -14,7 +14,6 @@ disk (``delaystab replay`` recomputes the summary from it).
 from __future__ import annotations
 
 import os
-from collections import deque
 
 import numpy as np
 from rclpy.node import Node
@@ -25,7 +24,7 @@ from ..core.record import ConvergenceTracker, DelayStats
 from ..run_record import RunRecord, take_effect
 from ..core.systems import LieSystem
 from ..ros import topics
-from ..ros.common import GraphMember, run_node, steady_ns
+from ..ros.common import Announcements, EarlyBuffer, GraphMember, run_node, steady_ns
 from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_applied, msg_to_vectors,
                                parse_tag)
 from ..ros.events import progress_msg
@@ -76,12 +75,12 @@ class Monitor(GraphMember, Node):
         self.run = None          # start event of the run being recorded
         self.key = None          # its RunKey
         self.record = None
-        self.announced = {}      # RunKey -> start event its first state has not confirmed yet
+        self.announced = Announcements(MAX_ANNOUNCED)  # starts no state has confirmed yet
         self.summaries = {}      # run id -> summary, for the in-process runner
         self.ended = {}          # RunKey -> end event waiting for its last state
         self.pending_changes = []
-        self.early = deque()     # (key, handler, msg, bytes): came before their run began
-        self.early_bytes = 0
+        self.early = EarlyBuffer(MAX_EARLY, self.params['max_early_bytes'])  # (handler, msg)
+        self.taken = None        # (RunKey, step) of the latest state taken off the wire
         self.finished = set()    # RunKeys recorded and closed
         self.last_seen_ns = self.last_watch_ns = steady_ns()
         self.lost = False
@@ -101,10 +100,8 @@ class Monitor(GraphMember, Node):
             # Only announced: the record begins with the first state that carries
             # this key (from the one publisher of the state topic), so a start
             # event made up by hand neither opens a record nor cuts the current one.
-            self.announced[key] = event
-            while len(self.announced) > MAX_ANNOUNCED:
-                self.announced.pop(min(self.announced))
-            if any(k == key and handler == self._on_state for k, handler, _, _ in self.early):
+            self.announced.announce(key, event)
+            if self.early.has(key, lambda item: item[0] == self._on_state):
                 self._begin(self.announced.pop(key))   # its first state came first
             return
         if key != self.key:
@@ -143,15 +140,9 @@ class Monitor(GraphMember, Node):
             self._check_record()
 
     def _hold(self, key, handler, msg, size):
-        """Keep what came before its run began (topics are not ordered with each
-        other), bounded in count and bytes; a tag nobody announces ages out."""
-        if len(self.early) >= MAX_EARLY or \
-                self.early_bytes + size > self.params['max_early_bytes']:
-            self.reject('message', f'{len(self.early)} messages ({self.early_bytes} bytes) of '
-                                   f'runs not (yet) started already held; dropped one of {key}')
-            return
-        self.early.append((key, handler, msg, size))
-        self.early_bytes += size
+        refused = self.early.hold(key, (handler, msg), size)
+        if refused:
+            self.reject('message', refused)
 
     def _begin(self, cfg):
         if self.run is not None:
@@ -182,7 +173,6 @@ class Monitor(GraphMember, Node):
         self.gaps = []
         self.rows_written = 0
         self.refusals = []
-        self.acked = -1
         self.end_seen_ns = None
         self.relay_delays = {}    # relay node -> [(since t, delay it holds)] (transport = rest)
         self.relay_stats = {}     # relay node -> its latest counts (drops, releases)
@@ -209,12 +199,9 @@ class Monitor(GraphMember, Node):
                 f'controls.csv holds the controls of {self.applied_members} member(s): the '
                 f"plant's applied_members = {self.applied_members} is below record_members = "
                 f'{self.record.members} (trajectory.csv has all {self.record.members})')
-        early, self.early, self.early_bytes = self.early, deque(), 0
-        for key, handler, msg, size in early:
-            if key == self.key:
-                handler(msg)
-            elif key not in self.finished and key.run >= self.key.run:
-                self._hold(key, handler, msg, size)
+        self.pending_changes = []
+        for handler, msg in self.early.take(self.key):
+            handler(msg)
 
     def _check_record(self):
         """Say once when the record cannot be written; the sim loop waits for it."""
@@ -274,14 +261,15 @@ class Monitor(GraphMember, Node):
         s['controls_applied'] = self.count_applied
         s['repeated_states'] = self.repeats
         s['rows_written'] = self.rows_written
+        s['early_dropped'] = self.early.dropped   # held for a run that did not start
         s['record_every'] = int(self.params['record_every'])
         end = self.ended.get(self.key, {})
         s['gaps'] = list(self.gaps)
         if end and self.next_step <= end['steps']:
             # The states after the last one taken never came.
             s['gaps'].append(self._gap_entry(self.next_step, end['steps']))
-        s['complete'] = bool(end) and how.startswith('completed') and not s['gaps'] and \
-            (self.wall or self.count_applied >= end['steps']) and not self.record.failed
+        s['complete'] = bool(end) and how == 'completed' and not s['gaps'] and \
+            self.count_applied >= self._applied_expected(end) and not self.record.failed
         if self.refusals:
             s['refused'] = list(self.refusals)
         for key in ('late_controls', 'reoffers', 'missed_ticks', 'late_ticks', 'stale_ticks',
@@ -291,6 +279,10 @@ class Monitor(GraphMember, Node):
         if 'rejected' in end:
             s['rejected_by'] = {end['node']: end['rejected']}
         return s
+
+    def _applied_expected(self, end):
+        """Applied-control records the plant says it sent (sim mode: one per step)."""
+        return int(end.get('applied', 0 if self.wall else end['steps']))
 
     def _verdict(self, summary):
         if self.lost:
@@ -326,9 +318,13 @@ class Monitor(GraphMember, Node):
             return None
         if tag.step == PRIME:
             return None  # wall mode's loop check before t = 0: not part of the run
+        key = tag.run_key
+        if sub is self.state_sub and tag.step is not None and tag.key is not None:
+            self.taken = (key, tag.step)
+            if key != self.key and tag.step % topics.PROGRESS_EVERY == 0:
+                self._progress()
         if not self.sole_source(sub):
             return None
-        key = tag.run_key
         if key == self.key:
             return tag
         if key in self.finished:
@@ -405,19 +401,24 @@ class Monitor(GraphMember, Node):
         self.count_states += 1
         if self.record.failed:
             self._check_record()
-        elif k % topics.PROGRESS_EVERY == 0:
+        if k % topics.PROGRESS_EVERY == 0:
             self._progress()
         self._finish_if_complete()
 
     def _progress(self):
-        """Tell the plant what is safely on record (sim mode: it waits for this)."""
-        if self.run is None or self.record.pending_bytes or self.record.lost_lines:
+        """Tell the plant which states are off the wire (sim mode: it waits for this).
+
+        Every state taken counts, recorded or not (held for a run not started,
+        refused): what matters to the plant is that DDS holds no more of them.
+        Only rows waiting for a full disk hold the word back, so the loop waits
+        for the disk instead of losing them.
+        """
+        if self.taken is None:
             return
-        step = self.next_step - 1
-        if step > self.acked:
-            self.acked = step
-        self.progress_pub.publish(progress_msg(self.get_fully_qualified_name(), self.key,
-                                               self.acked))
+        key, step = self.taken
+        if key == self.key and self.record.pending_bytes:
+            return
+        self.progress_pub.publish(progress_msg(self.get_fully_qualified_name(), key, step))
 
     def _on_applied(self, msg):
         if self._check_run(msg, self._on_applied, self.applied_sub) is None:
@@ -463,14 +464,17 @@ class Monitor(GraphMember, Node):
         if end is None or self.tracker.last_t < end['t'] - 0.5 * self.h:
             if not grace_over:
                 return
-        if not self.wall and end is not None and self.count_applied < end['steps'] \
+        if end is not None and self.count_applied < self._applied_expected(end) \
                 and not grace_over:
             return
         if self.record.pending_bytes and not grace_over:
             return  # a full disk: the rows still wait to be written
-        missing = '' if self.wall or end is None or self.count_applied >= end['steps'] else \
-            f" (missing {end['steps'] - self.count_applied} applied-control records)"
-        self._finish('completed' + missing)
+        if end is not None and 'error' in end:
+            self._finish('ended_with_error')
+            return
+        short = 0 if end is None else self._applied_expected(end) - self.count_applied
+        self._finish('completed' + (f' (missing {short} applied-control records)'
+                                    if short > 0 else ''))
 
     def _watch(self):
         now = steady_ns()

@@ -20,9 +20,9 @@ from std_srvs.srv import Trigger
 from ..core.systems import system_from_name
 from ..ros import topics
 from ..ros.common import GraphMember, run_node, steady_ns
-from ..ros.conversions import (NS, PRIME, MessageError, RunKey, applied_to_msg, clock_msg,
-                               msg_to_vectors, new_key, outgoing, vectors_to_msg)
-from ..ros.events import parse_progress
+from ..ros.conversions import (NS, PRIME, RUN_ID_MAX, MessageError, RunKey, applied_to_msg,
+                               clock_msg, msg_to_vectors, new_key, outgoing, vectors_to_msg)
+from ..ros.events import MAX_TEXT, parse_progress
 from ..ros.parameters import ParameterSet, Spec
 
 CLOCK_QOS = 10
@@ -88,7 +88,7 @@ class Plant(GraphMember, Node):
         self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self.control_sub = self.subscribe(JointState, topics.CONTROL, self._on_control,
                                           topics.DATA_QOS)
-        self.create_service(Trigger, '~/reset', self.guarded(self._on_reset))
+        self.serve(Trigger, '~/reset', self._on_reset)
         self.subscribe(String, topics.PROGRESS, self._on_progress, topics.PROGRESS_QOS)
         self.watch_types()
         if self.mode == 'wall' and self.uses_sim_time():
@@ -99,7 +99,6 @@ class Plant(GraphMember, Node):
         self.old_keys = set()     # keys of this plant's earlier runs (their stragglers are late)
         self.observed = {}        # observer node -> last step it has taken (sim flow control)
         self.observers = []       # observers subscribed to the state topic
-        self.observer_count = -1
         self.flow_since = None    # steady ns the loop began waiting for an observer
         self.flow_reported = None
         self.k = 0
@@ -172,7 +171,7 @@ class Plant(GraphMember, Node):
         self.observed = {}
         self.flow_since = self.flow_reported = None
         # Counts reported with this run's end, not since the node started.
-        self.late_controls = self.reoffers = 0
+        self.late_controls = self.reoffers = self.applied_sent = 0
         self.closing_answered = False
         self.rejected = {}
         self.initial = init
@@ -245,6 +244,7 @@ class Plant(GraphMember, Node):
         self.applied_pub.publish(applied_to_msg(
             self.applied_times, np.stack(self.applied_controls), self.system.control_names,
             self.run_key, step=self.applied_step))
+        self.applied_sent += len(self.applied_times)
         self.applied_times, self.applied_controls = [], []
 
     def _end_run(self, **extra):
@@ -256,6 +256,7 @@ class Plant(GraphMember, Node):
             self.on_finish(self.run_id)
         self.publish_event(event='end', run=self.run_key, t=self.t_now(), steps=self.k,
                            late_controls=self.late_controls, reoffers=self.reoffers,
+                           applied=self.applied_sent,
                            rejected=self.rejected,
                            **self.wall_counts, **extra)
         how = f"error: {extra['error']}" if 'error' in extra else 'completed'
@@ -296,8 +297,6 @@ class Plant(GraphMember, Node):
         does not take them (a monitor stopped by SIGSTOP, a disk that is full):
         past that, states would be lost while the record still looked whole.
         """
-        if self.observer_count != self.state_pub.get_subscription_count():
-            self._refresh_observers()
         behind = [o for o in self.observers
                   if self.k - self.observed.get(o, -1) > topics.FLOW_WINDOW]
         if not behind:
@@ -308,15 +307,17 @@ class Plant(GraphMember, Node):
             return True
         if self.flow_since is None:
             self.flow_since = steady_ns()
+            self._refresh_observers()   # one that has left is not waited for
+            return self._observers_keep_up()
         self.flow_behind = behind
         return False
 
     def _refresh_observers(self):
-        self.observer_count = self.state_pub.get_subscription_count()
-        self.observers = sorted({
-            f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-            for i in self.get_subscriptions_info_by_topic(topics.STATE)
-            if i.node_name.startswith(OBSERVERS)})
+        """The nodes that take every state and say so on /delaystab/progress (monitor,
+        bag_recorder); at the watchdog's rate, not per step: graph queries cost."""
+        readers = {_node_name(i) for i in self.get_subscriptions_info_by_topic(topics.STATE)}
+        self.observers = sorted(readers & {
+            _node_name(i) for i in self.get_publishers_info_by_topic(topics.PROGRESS)})
 
     def _on_progress(self, msg):
         try:
@@ -378,7 +379,7 @@ class Plant(GraphMember, Node):
         except MessageError as exc:
             self.reject('control', str(exc))
             return
-        if tag.key != self.run_key.key:
+        if tag.run_key != self.run_key:
             if tag.key not in self.old_keys:
                 self.reject('control', f'tag {msg.header.frame_id!r} is not of run '
                                        f'{self.run_id} (another graph, or made up)')
@@ -468,7 +469,7 @@ class Plant(GraphMember, Node):
                     text = '; '.join(missing)
                     self.get_logger().error(f'run {self.run_id} not started: missing {text}')
                     self.diagnose('ERROR', f'missing peer: {text}', run=self.run_id)
-                    self._end_run(error=f'peers missing at start: {text}')
+                    self._end_run(error=f'peers missing at start: {text}'[:MAX_TEXT])
                 return
             if self.primer is None:
                 # Prime the loop before t = 0: the first messages over freshly
@@ -538,23 +539,16 @@ class Plant(GraphMember, Node):
             return
         # Run ids continue those the graph has seen (a restarted plant must not reuse
         # one): its own start events died with it, the other nodes' events are kept.
-        self.seen_run = max(self.seen_run, event['run'])
+        # Any node can send an event, so an id that leaves no room is not taken.
+        if event['run'] < RUN_ID_MAX // 2:
+            self.seen_run = max(self.seen_run, event['run'])
         if event['event'] == 'start':
             return
         if not self.running or RunKey(event['run'], event['key']) != self.run_key:
             return
-        reason = None
         if event['event'] == 'refuse':
-            reason = event['reason']
-        elif event['event'] == 'relay':
-            clock = 'sim' if self.uses_sim_time() else 'system'
-            if event['mode'] != self.mode:
-                reason = f"it runs mode {event['mode']}, the plant mode {self.mode}"
-            elif event['clock'] != clock:
-                reason = f"it reads {event['clock']} time, the plant {clock} time"
-        if reason is not None:
-            text = (f"run {self.run_id} refused: {event['node']} and "
-                    f'{self.get_name()} do not fit: {reason}')
+            text = (f"run {self.run_id} refused by {event['node']}: "
+                    f"{event['reason']}")[:MAX_TEXT // 2]
             self.get_logger().error(text)
             self.diagnose('ERROR', text, run=self.run_id)
             self._end_run(error=text)
@@ -575,6 +569,7 @@ class Plant(GraphMember, Node):
             self.new_run()
 
     def _watchdog(self):
+        self._refresh_observers()
         if self.pending_autostart:
             self._autostart()
         if not self.running:
@@ -641,7 +636,8 @@ class Plant(GraphMember, Node):
             text = f'the monitor (no diagnostics for {silent:.1f} s)'
             self.get_logger().error(f'wall loop at t = {self.t_now():.6f}: missing {text}')
             self.diagnose('ERROR', f'missing peer: {text}', t=self.t_now(), run=self.run_id)
-            self.publish_event(event='peer_missing', run=self.run_key, peer=text, t=self.t_now())
+            self.publish_event(event='peer_missing', run=self.run_key, peer=text[:MAX_TEXT],
+                               t=self.t_now())
         elif silent <= self.params['peer_timeout'] and self.monitor_lost:
             self.monitor_lost = False
             self.diagnose('OK', f'the monitor is back; run {self.run_id} continues')
@@ -657,13 +653,18 @@ class Plant(GraphMember, Node):
             self.missing = text
             self.get_logger().error(f'{self.mode} loop at t = {self.t_now():.6f}: missing {text}')
             self.diagnose('ERROR', f'missing peer: {text}', t=self.t_now(), run=self.run_id)
-            self.publish_event(event='peer_missing', run=self.run_key, peer=text, t=self.t_now())
+            self.publish_event(event='peer_missing', run=self.run_key, peer=text[:MAX_TEXT],
+                               t=self.t_now())
 
 
     def close(self):
         """At shutdown: send the applied-control records not sent yet."""
         if self.context.ok():
             self.flush_applied()
+
+
+def _node_name(info):
+    return f'{info.node_namespace.rstrip("/")}/{info.node_name}'
 
 
 def _whole_nanoseconds(value):

@@ -7,6 +7,8 @@ import re
 import signal
 import sys
 import time
+from collections import deque
+from typing import Optional
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -77,7 +79,8 @@ class GraphMember:
         self.rejected = {}      # reason kind -> count, reported in diagnostics and summaries
         self._said = {}         # reason kind -> steady ns it was last logged
         self._crowded = {}      # topic -> text naming its publishers, while it has too many
-        self._alive = {}        # topic -> publishers alive on it (liveliness events)
+        self._dead = {}         # topic -> matched publishers whose liveliness lapsed
+        self._topics = {}       # subscription -> (topic as given, as resolved)
         self.internal_errors = 0
 
     def publish_event(self, **fields):
@@ -117,14 +120,26 @@ class GraphMember:
         self.get_logger().warning(f'{text} ({self.rejected[kind]} so far)')
         self.diagnose('WARN', text, count=self.rejected[kind])
 
+    def serve(self, srv_type, name, callback):
+        """``create_service`` whose callback never raises: a failure is a refused
+        request (success false, the reason), not an exception in the executor."""
+        def refused(args, text):
+            response = args[1]
+            response.success, response.message = False, text
+            return response
+        return self.create_service(srv_type, name, self.guarded(callback, refused))
+
     def subscribe(self, msg_type, topic, callback, qos, **kwargs):
         """``create_subscription`` with :meth:`guarded` around the callback; on a topic of
         the loop (DATA_QOS) it also follows how many publishers are alive."""
         if qos is topics.DATA_QOS:
             kwargs['event_callbacks'] = SubscriptionEventCallbacks(
-                liveliness=self.guarded(lambda e: self._alive.__setitem__(topic, e.alive_count)),
+                liveliness=self.guarded(lambda e: self._dead.__setitem__(topic,
+                                                                         e.not_alive_count)),
                 incompatible_qos=self.guarded(lambda e: self._incompatible(topic, e)))
-        return self.create_subscription(msg_type, topic, self.guarded(callback), qos, **kwargs)
+        sub = self.create_subscription(msg_type, topic, self.guarded(callback), qos, **kwargs)
+        self._topics[sub] = (topic, sub.topic_name)   # as given (the events' key), resolved
+        return sub
 
     def _incompatible(self, topic, event):
         names = publisher_names(self, topic)
@@ -133,9 +148,10 @@ class GraphMember:
                     f'({event.last_policy_kind.name}); its messages are not received; '
                     f'publishers: {", ".join(names)}')
 
-    def guarded(self, callback):
+    def guarded(self, callback, on_error=None):
         """``callback`` that never raises: an exception is a bug or an input nobody
-        checked, and must not stop the node (the record would stop with it)."""
+        checked, and must not stop the node (the record would stop with it).
+        ``on_error(args, text)`` gives what to return instead (a service's response)."""
         def run(*args):
             try:
                 return callback(*args)
@@ -149,7 +165,7 @@ class GraphMember:
                     self.diagnose('ERROR', text, count=self.internal_errors)
                 except Exception:  # noqa: BLE001 - a context shutting down
                     pass
-                return None
+                return None if on_error is None else on_error(args, text)
         run.__name__ = getattr(callback, '__name__', 'callback')
         return run
 
@@ -163,22 +179,25 @@ class GraphMember:
         there nothing on the topic is used, an ERROR names every publisher,
         and the sim-mode loop waits; it goes on when the topic is back to one.
         """
-        alive = self._alive.get(sub.topic_name)
-        if (sub.get_publisher_count() if alive is None else alive) <= 1:
-            if sub.topic_name in self._crowded:
-                del self._crowded[sub.topic_name]
-                self.get_logger().info(f'{sub.topic_name} has one publisher again')
-                self.diagnose('OK', f'{sub.topic_name} has one publisher again')
+        # Matched minus lapsed: a killed publisher stays matched until DDS drops its
+        # participant (~20 s), but its liveliness lapses within LIVELINESS_LEASE.
+        given, topic = self._topics[sub]   # sub.topic_name is a pybind call: once per sub
+        alive = sub.get_publisher_count() - self._dead.get(given, 0)
+        if alive <= 1:
+            if self._crowded and topic in self._crowded:
+                del self._crowded[topic]
+                self.get_logger().info(f'{topic} has one publisher again')
+                self.diagnose('OK', f'{topic} has one publisher again')
             return True
         self.rejected['foreign publisher'] = self.rejected.get('foreign publisher', 0) + 1
-        if sub.topic_name not in self._crowded:
-            names = publisher_names(self, sub.topic_name, sub.msg_type)
-            text = (f'{sub.topic_name} has {alive or len(names)} live publishers (of '
+        if topic not in self._crowded:
+            names = publisher_names(self, topic, sub.msg_type)
+            text = (f'{topic} has {alive} live publishers (of '
                     f'{", ".join(names)}); the loop has one: nothing on it is used until the '
                     'extra one is gone (a second graph needs its own ROS_DOMAIN_ID)')
-            self._crowded[sub.topic_name] = text
+            self._crowded[topic] = text
             self.get_logger().error(text)
-            self.diagnose('ERROR', text, topic=sub.topic_name)
+            self.diagnose('ERROR', text, topic=topic)
         return False
 
     def watch_types(self, period_s: float = 1.0):
@@ -209,7 +228,7 @@ class GraphMember:
                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def uses_sim_time(self) -> bool:
-        return bool(self.get_parameter('use_sim_time').value)
+        return clock_name(self) == 'sim'
 
 
 def publisher_names(node, topic, msg_type=None):
@@ -315,3 +334,87 @@ def make_executor(kind, context):
         from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor(context=context)
     raise ValueError(f'executor must be one of {EXECUTORS}, got {kind!r}')
+
+
+class EarlyBuffer:
+    """Messages that came before their run began, held until it does.
+
+    Topics are not ordered with each other, so a run's first messages can
+    overtake its start event.  Anyone can also send messages tagged for a run
+    that never comes, so what is held is bounded in count, in bytes and in
+    age: past ``max_age_s`` a message is dropped (its run would have started
+    by then), and to make room for a new one the oldest go first (a flood of
+    made-up tags then pushes out its own messages, not the real run's next
+    ones).  Each entry is ``(key, item)``; the caller says what a message
+    weighs.  ``dropped`` counts what was let go.
+    """
+
+    def __init__(self, max_count, max_bytes, max_age_s=5.0):
+        self.max_count, self.max_bytes = int(max_count), int(max_bytes)
+        self.max_age_ns = int(max_age_s * NS)
+        self.entries = deque()     # (steady ns, key, item, bytes)
+        self.bytes = 0
+        self.dropped = 0
+
+    def __len__(self):
+        return len(self.entries)
+
+    def hold(self, key, item, size) -> Optional[str]:
+        """Keep ``item``; a reason if that let something go (``item`` itself if it
+        alone is larger than the whole budget), else None."""
+        now = steady_ns()
+        before = self.dropped
+        while self.entries and self.entries[0][0] < now - self.max_age_ns:
+            self._drop_oldest()
+        aged = self.dropped - before
+        if size > self.max_bytes:
+            self.dropped += 1
+            return (f'a message of {size} bytes for run {getattr(key, "run", key)} is larger '
+                    f'than the {self.max_bytes} bytes held for runs not (yet) started: dropped')
+        while self.entries and (len(self.entries) >= self.max_count or
+                                self.bytes + size > self.max_bytes):
+            self._drop_oldest()
+        self.entries.append((now, key, item, size))
+        self.bytes += size
+        full = self.dropped - before - aged
+        if full:
+            return (f'{full} message(s) of runs not (yet) started dropped to make room '
+                    f'({len(self.entries)} held, {self.bytes} bytes)')
+        return None
+
+    def _drop_oldest(self):
+        self.bytes -= self.entries.popleft()[3]
+        self.dropped += 1
+
+    def take(self, key) -> list:
+        """The items held for ``key``, in arrival order; they are no longer held."""
+        mine, rest = [], deque()
+        for entry in self.entries:
+            (mine if entry[1] == key else rest).append(entry)
+        self.entries = rest
+        self.bytes = sum(e[3] for e in rest)
+        return [e[2] for e in mine]
+
+    def has(self, key, test=lambda item: True) -> bool:
+        return any(e[1] == key and test(e[2]) for e in self.entries)
+
+
+class Announcements(dict):
+    """Start events not yet confirmed by a state of their run (RunKey -> event), the
+    newest ``limit`` of them (a real start is confirmed by its first state within
+    milliseconds; only a flood of made-up ones within those could push it out)."""
+
+    def __init__(self, limit=8):
+        super().__init__()
+        self.limit = limit
+
+    def announce(self, key, event):
+        self.pop(key, None)
+        self[key] = event
+        while len(self) > self.limit:
+            self.pop(next(iter(self)))
+
+
+def clock_name(node) -> str:
+    """The clock a node's ROS time follows: 'sim' (/clock) or 'system'."""
+    return 'sim' if node.get_parameter('use_sim_time').value else 'system'

@@ -68,6 +68,7 @@ def clock_msg(ns: int) -> Clock:
 
 PRIME = -1  # the 'step' of a wall-mode priming message (run<id>.<key>@prime)
 KEY_DIGITS = 16  # a run key: 64 random bits in hex
+RUN_ID_MAX = 10 ** 15 - 1   # run ids have at most 15 digits, in tags and events alike
 MAX_TAG = 64
 
 
@@ -77,8 +78,8 @@ class RunKey(NamedTuple):
     The plant draws the key (64 random bits) at every run start and sends it
     in the start event and in every tag of the run, so a message of another
     graph, of an old run or made up by hand is told apart from the run's own
-    (README, "Threat model").  ``key`` is None only in records written before
-    runs had keys.
+    (README, "Threat model").  ``key`` is None only for a keyless tag
+    (``run<id>``), which no node of the graph takes as its run's.
     """
 
     run: int
@@ -124,17 +125,14 @@ def parse_tag(frame_id: str) -> Tag:
         raise MessageError(f'frame_id of {len(frame_id)} characters is not a run tag')
     head, sep, step = frame_id.partition('@')
     run, dot, key = head.partition('.')
-    if not run.startswith('run') or not run[3:].isdigit() or len(run) > 21 or \
+    if not run.startswith('run') or not run[3:].isdigit() or len(run) > 18 or \
             (dot and not _is_key(key)) or \
-            (sep and not ((step.isdigit() and len(step) <= 18) or step == 'prime')):
+            (sep and not ((step.isdigit() and len(step) <= 18) or step == 'prime')) or \
+            int(run[3:]) == 0:
         raise MessageError(f"frame_id {frame_id!r} is not a run tag "
                            "'run<id>.<key>[@<step>|@prime]'")
     k = None if not sep else (PRIME if step == 'prime' else int(step))
     return Tag(int(run[3:]), key if dot else None, k)
-
-
-def parse_run_tag(frame_id: str) -> RunKey:
-    return parse_tag(frame_id).run_key
 
 
 def vectors_to_msg(values, names, stamp_ns: int, run_id: int, field: str = 'position',

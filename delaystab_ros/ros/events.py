@@ -31,7 +31,7 @@ import math
 
 from std_msgs.msg import String
 
-from .conversions import KEY_DIGITS, MessageError
+from .conversions import KEY_DIGITS, RUN_ID_MAX, MessageError
 
 MAX_EVENT_BYTES = 64 << 20   # a start event of a 1,000,000-member ensemble is ~60 MB
 MAX_TEXT = 2000
@@ -109,7 +109,7 @@ def _counts(v):
     return None
 
 
-COMMON = {'run': _int(1, 2 ** 62), 'key': _key, 'node': _text()}
+COMMON = {'run': _int(1, RUN_ID_MAX), 'key': _key, 'node': _text()}
 _COUNT = _int(0)
 SCHEMA = {
     'start': {'system': _text(), 'n': _int(2, 64), 'dim': _int(1, 4096),
@@ -132,7 +132,7 @@ SCHEMA = {
 # Fields a kind may carry, checked when present.
 OPTIONAL = {
     'end': {'late_controls': _COUNT, 'reoffers': _COUNT, 'rejected': _counts,
-            'error': _text(), 'missed_ticks': _COUNT, 'late_ticks': _COUNT,
+            'applied': _COUNT, 'error': _text(), 'missed_ticks': _COUNT, 'late_ticks': _COUNT,
             'stale_ticks': _COUNT, 'out_of_order_controls': _COUNT},
     'parameter': {'t': _float(), 'step': _COUNT, 'source_t': _float(),
                   'effective_delay': _float(lo=0.0)},
