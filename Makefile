@@ -29,6 +29,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_engine.py
 	$(BIN)/python benchmarks/bench_graph.py
+	$(BIN)/python benchmarks/bench_wall_load.py
 
 reproduce: $(STAMP)
 	$(BIN)/delaystab reproduce --out docs/reproduce

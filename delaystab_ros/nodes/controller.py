@@ -45,7 +45,7 @@ class Controller(GraphMember, Node):
         self.sub = self.subscribe(JointState, topics.DELAYED_STATE, self._on_state,
                                   topics.DATA_QOS)
         self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
-        self.pub = self.create_publisher(JointState, topics.CONTROL, topics.DATA_QOS)
+        self.pub = self.data_publisher(JointState, topics.CONTROL)
         self.control_msg = outgoing()
         self.watch_types()
         self.systems = {}
@@ -60,10 +60,16 @@ class Controller(GraphMember, Node):
 
     def _on_event(self, msg):
         event = self.read_event(msg)
-        if event is not None and event['event'] == 'start':
+        if event is None:
+            return
+        key = RunKey(event['run'], event['key'])
+        if event['event'] == 'start':
             # Only announced: the run is the one whose states arrive (a start made up
             # by hand must not set the batch the alphas are checked against).
-            self.announced.announce(RunKey(event['run'], event['key']), event)
+            self.announced.announce(key, event)
+        elif event['event'] == 'end' and key == self.run:
+            self.get_logger().info(f'run {key.run} ended: {self.computed} controls computed')
+            self.computed = 0
 
     def _begin(self, key):
         """The first state of run ``key``: take its batch; refuse alphas that do not fit."""

@@ -100,7 +100,7 @@ class DelayRelay(GraphMember, Node):
         self.side = self.params['side']
         in_topic, out_topic = ((topics.STATE, topics.DELAYED_STATE) if self.side == 'sensor'
                                else (topics.CONTROL, topics.DELAYED_CONTROL))
-        self.pub = self.create_publisher(JointState, out_topic, topics.DATA_QOS)
+        self.pub = self.data_publisher(JointState, out_topic)
         self.out_msg = outgoing()
         self.sub = self.subscribe(JointState, in_topic, self._on_input, topics.DATA_QOS)
         self.events_sub = self.subscribe(String, topics.RUN_EVENT, self._on_event,

@@ -82,9 +82,9 @@ class Plant(GraphMember, Node):
         self.system = system_from_name(self.params['system'], self.params['n'])
         self.h = float(self.params['step'])
         self.h_ns = int(round(self.h * NS))
-        self.state_pub = self.create_publisher(JointState, topics.STATE, topics.DATA_QOS)
+        self.state_pub = self.data_publisher(JointState, topics.STATE)
         self.state_msg = outgoing()
-        self.applied_pub = self.create_publisher(JointState, topics.APPLIED, topics.DATA_QOS)
+        self.applied_pub = self.data_publisher(JointState, topics.APPLIED)
         self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self.control_sub = self.subscribe(JointState, topics.CONTROL, self._on_control,
                                           topics.DATA_QOS)

@@ -15,7 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
-from std_msgs.msg import String
+from std_msgs.msg import Empty, String
 
 from . import topics
 from .conversions import NS, MessageError
@@ -80,7 +80,8 @@ class GraphMember:
         self._said = {}         # reason kind -> steady ns it was last logged
         self._crowded = {}      # topic -> text naming its publishers, while it has too many
         self._dead = {}         # topic -> matched publishers whose liveliness lapsed
-        self._topics = {}       # subscription -> (topic as given, as resolved)
+        self._topics = {}       # subscription -> its resolved topic name
+        self._sentinels = []    # liveliness sentinels of this node's data publishers
         self.internal_errors = 0
 
     def publish_event(self, **fields):
@@ -131,22 +132,25 @@ class GraphMember:
 
     def subscribe(self, msg_type, topic, callback, qos, **kwargs):
         """``create_subscription`` with :meth:`guarded` around the callback; on a topic of
-        the loop (DATA_QOS) it also follows how many publishers are alive."""
-        if qos is topics.DATA_QOS:
-            kwargs['event_callbacks'] = SubscriptionEventCallbacks(
-                liveliness=self.guarded(lambda e: self._dead.__setitem__(topic,
-                                                                         e.not_alive_count)),
-                incompatible_qos=self.guarded(lambda e: self._incompatible(topic, e)))
+        the loop (DATA_QOS) it also follows how many of its publishers are alive, by the
+        liveliness of their sentinels (ros.topics)."""
         sub = self.create_subscription(msg_type, topic, self.guarded(callback), qos, **kwargs)
-        self._topics[sub] = (topic, sub.topic_name)   # as given (the events' key), resolved
+        resolved = sub.topic_name
+        self._topics[sub] = resolved   # sub.topic_name is a pybind call: once per sub
+        if qos is topics.DATA_QOS:
+            self.create_subscription(
+                Empty, topics.sentinel(resolved), lambda msg: None, topics.SENTINEL_QOS,
+                event_callbacks=SubscriptionEventCallbacks(
+                    liveliness=self.guarded(
+                        lambda e: self._dead.__setitem__(resolved, e.not_alive_count))))
         return sub
 
-    def _incompatible(self, topic, event):
-        names = publisher_names(self, topic)
-        self.reject('foreign publisher',
-                    f'a publisher on {topic} offers QoS the loop does not take '
-                    f'({event.last_policy_kind.name}); its messages are not received; '
-                    f'publishers: {", ".join(names)}')
+    def data_publisher(self, msg_type, topic):
+        """A publisher on a topic of the loop (DATA_QOS) with its liveliness sentinel."""
+        pub = self.create_publisher(msg_type, topic, topics.DATA_QOS)
+        self._sentinels.append(self.create_publisher(Empty, topics.sentinel(pub.topic_name),
+                                                     topics.SENTINEL_QOS))
+        return pub
 
     def guarded(self, callback, on_error=None):
         """``callback`` that never raises: an exception is a bug or an input nobody
@@ -180,9 +184,9 @@ class GraphMember:
         and the sim-mode loop waits; it goes on when the topic is back to one.
         """
         # Matched minus lapsed: a killed publisher stays matched until DDS drops its
-        # participant (~20 s), but its liveliness lapses within LIVELINESS_LEASE.
-        given, topic = self._topics[sub]   # sub.topic_name is a pybind call: once per sub
-        alive = sub.get_publisher_count() - self._dead.get(given, 0)
+        # participant (~20 s), but its sentinel's liveliness lapses within a second.
+        topic = self._topics[sub]
+        alive = sub.get_publisher_count() - self._dead.get(topic, 0)
         if alive <= 1:
             if self._crowded and topic in self._crowded:
                 del self._crowded[topic]

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import array
 import math
+import re
 import secrets
 from typing import NamedTuple, Optional
 
@@ -115,24 +116,18 @@ def run_tag(run, step: int | None = None) -> str:
     return base + '@' + ('prime' if step == PRIME else str(int(step)))
 
 
-def _is_key(text: str) -> bool:
-    return len(text) == KEY_DIGITS and all(c in '0123456789abcdef' for c in text)
+# One match per message: run id (no leading zero, at most 15 digits), key, step.
+_TAG = re.compile(r'run([1-9][0-9]{0,14})(?:\.([0-9a-f]{16}))?(?:@([0-9]{1,18}|prime))?')
 
 
 def parse_tag(frame_id: str) -> Tag:
     """The :class:`Tag` of a ``frame_id``; MessageError if it is not a run tag."""
-    if len(frame_id) > MAX_TAG:
-        raise MessageError(f'frame_id of {len(frame_id)} characters is not a run tag')
-    head, sep, step = frame_id.partition('@')
-    run, dot, key = head.partition('.')
-    if not run.startswith('run') or not run[3:].isdigit() or len(run) > 18 or \
-            (dot and not _is_key(key)) or \
-            (sep and not ((step.isdigit() and len(step) <= 18) or step == 'prime')) or \
-            int(run[3:]) == 0:
-        raise MessageError(f"frame_id {frame_id!r} is not a run tag "
+    m = _TAG.fullmatch(frame_id) if len(frame_id) <= MAX_TAG else None
+    if m is None:
+        raise MessageError(f"frame_id {frame_id[:MAX_TAG]!r} is not a run tag "
                            "'run<id>.<key>[@<step>|@prime]'")
-    k = None if not sep else (PRIME if step == 'prime' else int(step))
-    return Tag(int(run[3:]), key if dot else None, k)
+    run, key, step = m.groups()
+    return Tag(int(run), key, None if step is None else PRIME if step == 'prime' else int(step))
 
 
 def vectors_to_msg(values, names, stamp_ns: int, run_id: int, field: str = 'position',

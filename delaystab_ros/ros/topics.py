@@ -13,17 +13,28 @@ DIAGNOSTICS = '/diagnostics'
 
 # Lockstep has one message in flight per topic; wall mode at 1 kHz needs room
 # for a slow subscriber, and reliable delivery keeps the record complete.
-# Liveliness with a 1 s lease: a publisher killed with SIGKILL is 'not alive'
-# within a second (DDS keeps listing it until its participant's lease, ~20 s),
-# which is what lets a node tell a second live publisher on a topic of the
-# loop from a dead one (GraphMember.sole_source).  A publisher offering less
-# (the default, an infinite lease) does not match and its messages never arrive.
-LIVELINESS_LEASE = Duration(seconds=1)
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE,
-                      liveliness=LivelinessPolicy.AUTOMATIC,
-                      liveliness_lease_duration=LIVELINESS_LEASE)
+                      durability=DurabilityPolicy.VOLATILE)
+# Each data publisher of the loop has a sentinel beside it, a publisher on
+# '<topic>/alive' that never sends, with liveliness AUTOMATIC and a 1 s lease:
+# a publisher killed with SIGKILL stays matched until DDS drops its
+# participant (~20 s), but its sentinel's liveliness lapses within a second,
+# which is how a reader tells a second live publisher on a topic of the loop
+# from a dead one (GraphMember.sole_source).  Liveliness on the data topics
+# themselves would do the same, but costs Fast DDS ~40 us on every write.
+LIVELINESS_LEASE = Duration(seconds=1)
+SENTINEL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          liveliness=LivelinessPolicy.AUTOMATIC,
+                          liveliness_lease_duration=LIVELINESS_LEASE)
+
+
+def sentinel(topic: str) -> str:
+    """The liveliness sentinel's topic of the (resolved) data topic ``topic``."""
+    return topic.rstrip('/') + '/alive'
+
+
 # A late joiner must still learn which run is on and with what parameters.
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE,
