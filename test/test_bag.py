@@ -330,11 +330,15 @@ def test_recorder_lifecycle_early_messages_history_supersede_interrupt(lone_reco
     assert [c['run'] for c in closed] == [2] and closed[0]['status'] == 'completed'
     rec._on_tagged(topics.APPLIED, _state(2, 3), 130)   # after its bag closed
     assert rec.late == {2: 1}
-    # Run 3 is superseded by run 4, which the shutdown interrupts.
+    # Run 3 is superseded by run 4 (a reset: the plant ends run 3 first), which the
+    # shutdown interrupts.
     rec._on_event(_start(3), 200)
     rec._on_tagged(topics.STATE, _state(3, 0), 201)
     rec._on_event(_start(4), 300)
-    rec._on_tagged(topics.STATE, _state(4, 0), 301)
+    rec._on_tagged(topics.STATE, _state(4, 0), 301)    # run 3 still on: held, not a reset
+    assert rec.key.run == 3
+    rec._on_event(_event(event='end', run=3, t=1e-3, steps=1, superseded_by=4), 302)
+    assert rec.key.run == 4                            # its held state begins run 4
     rec.close()
     assert [(c['run'], c['status']) for c in closed] == [(2, 'completed'), (3, 'superseded'),
                                                          (4, 'interrupted')]

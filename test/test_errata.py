@@ -1,8 +1,8 @@
-"""One test group per item of /work/shared/ERRATA.md, each pinned with numbers.
+"""One test group per item of docs/ERRATA.md, each pinned with numbers.
 
 Every expected value is derived here independently of the formula under test
 (numerical solution of eq:coupled_uv, solve_ivp, sample-and-hold integration,
-Newton on the characteristic equation) or is the number stated in ERRATA.md.
+Newton on the characteristic equation) or is the number stated in docs/ERRATA.md.
 """
 import cmath
 

@@ -58,7 +58,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..ros import topics
-from ..ros.common import Announcements, EarlyBuffer, GraphMember, run_node
+from ..ros.common import Announcements, EarlyBuffer, GraphMember, run_node, steady_ns
 from ..ros.conversions import NS, MessageError, RunKey, parse_tag, time_to_ns
 from ..ros.events import parse_event, progress_msg
 from ..ros.parameters import ParameterSet, Spec
@@ -68,6 +68,7 @@ MAX_EARLY = 10_000        # messages held for a run whose start event has not ar
 MAX_PENDING = 10_000      # messages of a started run held until its bag opens
 MAX_IDLE_CLOCK = 10       # /clock ticks held between runs (one can overtake a start event)
 MAX_DRAIN = 1_000_000     # messages taken in one drain (a live graph never stops)
+LOST_NS = 2_000_000_000   # a run whose states stopped this long gives way to a new one
 
 # topic -> (message class, QoS the recorder subscribes with, QoS the graph offers)
 _CLOCK_OFFERED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -207,10 +208,12 @@ class BagRecorder(GraphMember, Node):
         self.key = None             # its RunKey
         self.announced = Announcements()  # RunKey -> (start event, raw, recv_ns), unconfirmed
         self.taken = None           # (RunKey, step) of the latest state taken off the wire
+        self.state_seen_ns = 0      # steady ns of the current run's latest state
         self.next_step = 0          # the state step the bag expects next
         self.gaps = []              # [first, last] state steps the bag never got
         self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
-        self.wall_timer(0.25, self._progress)
+        self.end_seen_ns = None     # steady ns the current run's end event came
+        self.wall_timer(0.25, self._watch)
         self.end = None             # its end event, once seen
         self.h = 0.0
         self.t0_ns = 0
@@ -252,9 +255,11 @@ class BagRecorder(GraphMember, Node):
             self.taken = (run, tag.step)   # off the wire, whatever becomes of it
             if tag.step % topics.PROGRESS_EVERY == 0 and (run != self.key or self.bag is None):
                 self._progress()
-        if topic == topics.STATE and run != self.key and run in self.announced:
+        if topic == topics.STATE and run != self.key and run in self.announced and \
+                self._may_start():
             self._start(*self.announced.pop(run))   # its first state: the run is real
         if topic == topics.STATE and run == self.key:
+            self.state_seen_ns = steady_ns()
             self.last_state_ns = stamp_ns if self.last_state_ns is None \
                 else max(self.last_state_ns, stamp_ns)
         self._route(run, topic, raw, recv_ns)
@@ -262,6 +267,19 @@ class BagRecorder(GraphMember, Node):
                 tag.step >= 0 and self.bag is not None:
             self._note_step(tag.step)
         self._maybe_close()
+
+    def _may_start(self):
+        """A new run's bag may begin once the current run has ended (the plant ends a
+        run before it starts the next) or its states stopped: states of another
+        run while this one goes on are a second plant's."""
+        return self.run is None or self.end is not None or \
+            steady_ns() - self.state_seen_ns > LOST_NS
+
+    def _start_held(self):
+        for run in list(self.announced):
+            if self.early.has(run, lambda item: item[0] == topics.STATE):
+                self._start(*self.announced.pop(run))
+                return
 
     def _note_step(self, k):
         if k < self.next_step:
@@ -273,6 +291,16 @@ class BagRecorder(GraphMember, Node):
         self.next_step = k + 1
         if k % topics.PROGRESS_EVERY == 0:
             self._progress()
+
+    def _watch(self):
+        """4 Hz: the progress word, and a run whose end came but whose last states never
+        will (lost to a stalled recorder in wall mode) is closed, its gaps said."""
+        self._progress()
+        if self.bag is not None and self.end is not None and self.end_seen_ns is not None \
+                and steady_ns() - self.end_seen_ns > LOST_NS and not self._draining:
+            self._drain()
+            if self.bag is not None:
+                self._close_bag('completed' if self._complete() else 'ended, states missing')
 
     def _progress(self):
         """Tell the plant which states are off the wire (sim mode: it waits for this):
@@ -301,7 +329,8 @@ class BagRecorder(GraphMember, Node):
                 # Announced only: the bag begins with the run's first state (a start
                 # event made up by hand must not close the bag being written).
                 self.announced.announce(run, (event, raw, recv_ns))
-                if self.early.has(run, lambda item: item[0] == topics.STATE):
+                if self._may_start() and \
+                        self.early.has(run, lambda item: item[0] == topics.STATE):
                     self._start(*self.announced.pop(run))   # its first state came first
                 return
             self._start(event, raw, recv_ns)
@@ -309,6 +338,11 @@ class BagRecorder(GraphMember, Node):
         if run == self.key:
             self._note_event(event)
         self._route(run, topics.RUN_EVENT, raw, recv_ns)
+        if run == self.key and event['event'] == 'end' and 'superseded_by' in event and \
+                self.bag is not None:
+            self._drain()
+            self._close_bag('superseded')
+            return
         self._maybe_close()
 
     def _on_untagged(self, topic, raw, recv_ns):
@@ -354,7 +388,7 @@ class BagRecorder(GraphMember, Node):
 
     def _start(self, event, raw, recv_ns):
         if self.bag is not None:
-            self._close_bag('superseded')
+            self._close_bag('superseded', start_next=False)
         self.run, self.end, self.bag = event, None, None
         self.key = RunKey(event['run'], event['key'])
         self.next_step, self.gaps = 0, []
@@ -382,6 +416,7 @@ class BagRecorder(GraphMember, Node):
     def _note_event(self, event):
         if event['event'] == 'end':
             self.end = event
+            self.end_seen_ns = steady_ns()
         elif event['event'] == 'wall_start' and 't0_ns' in event:
             self.t0_ns = int(event['t0_ns'])  # wall mode: stamps count from here
 
@@ -439,7 +474,7 @@ class BagRecorder(GraphMember, Node):
         if self.bag is not None and self._complete():
             self._close_bag('completed')
 
-    def _close_bag(self, status):
+    def _close_bag(self, status, start_next=True):
         bag, run = self.bag, self.key.run
         gaps = list(self.gaps)
         if self.end is not None and self.next_step <= self.end['steps']:
@@ -464,6 +499,8 @@ class BagRecorder(GraphMember, Node):
                                f'{bag.path}')
         if self.on_bag_closed is not None:
             self.on_bag_closed(info)
+        if start_next:
+            self._start_held()
 
     def _drain(self):
         """Take and handle every message already delivered to the subscriptions."""

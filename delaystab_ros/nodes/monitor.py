@@ -24,7 +24,8 @@ from ..core.record import ConvergenceTracker, DelayStats
 from ..run_record import RunRecord, take_effect
 from ..core.systems import LieSystem
 from ..ros import topics
-from ..ros.common import Announcements, EarlyBuffer, GraphMember, run_node, steady_ns
+from ..ros.common import (Announcements, EarlyBuffer, GraphMember, publisher_names, run_node,
+                          steady_ns)
 from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_applied, msg_to_vectors,
                                parse_tag)
 from ..ros.events import progress_msg
@@ -101,7 +102,8 @@ class Monitor(GraphMember, Node):
             # this key (from the one publisher of the state topic), so a start
             # event made up by hand neither opens a record nor cuts the current one.
             self.announced.announce(key, event)
-            if self.early.has(key, lambda item: item[0] == self._on_state):
+            if self._may_begin() and \
+                    self.early.has(key, lambda item: item[0] == self._on_state):
                 self._begin(self.announced.pop(key))   # its first state came first
             return
         if key != self.key:
@@ -132,7 +134,10 @@ class Monitor(GraphMember, Node):
                 return
             self.ended[key] = event
             self.end_seen_ns = steady_ns()
-            self._finish_if_complete()
+            if 'superseded_by' in event:
+                self._finish(f"superseded by run {event['superseded_by']}")
+            else:
+                self._finish_if_complete()
         elif kind == 'parameter' and 'source_t' in event:
             self.pending_changes.append(event)   # resolved at application, see _on_applied
         else:
@@ -171,6 +176,8 @@ class Monitor(GraphMember, Node):
         self.repeats = 0
         self.next_step = 0
         self.gaps = []
+        self.conflicts = 0        # steps that came twice with different values
+        self.last_applied_t = -np.inf
         self.rows_written = 0
         self.refusals = []
         self.end_seen_ns = None
@@ -242,6 +249,7 @@ class Monitor(GraphMember, Node):
             self.on_finish(summary)
         if self.context.ok():
             self.diagnose(level, message, run=run, t=summary['t_end'])
+        self._begin_held()
 
     def summary(self, how='running'):
         s = {'run': self.run['run'], 'status': how, 'system': self.run['system'],
@@ -268,7 +276,9 @@ class Monitor(GraphMember, Node):
         if end and self.next_step <= end['steps']:
             # The states after the last one taken never came.
             s['gaps'].append(self._gap_entry(self.next_step, end['steps']))
+        s['conflicts'] = self.conflicts
         s['complete'] = bool(end) and how == 'completed' and not s['gaps'] and \
+            not self.conflicts and \
             self.count_applied >= self._applied_expected(end) and not self.record.failed
         if self.refusals:
             s['refused'] = list(self.refusals)
@@ -293,6 +303,9 @@ class Monitor(GraphMember, Node):
         initial = self.tracker.system.norm(self.tracker.initial)
         if np.any(norm > self.params['diverge_factor'] * initial):
             return 'ERROR', 'diverging: ||state|| grew beyond diverge_factor x initial'
+        if summary['conflicts']:
+            return 'ERROR', (f"record not to be trusted: {summary['conflicts']} step(s) came "
+                             'twice with different states under the run\'s own key')
         if summary['gaps']:
             missing = sum(g['to_step'] - g['from_step'] + 1 for g in summary['gaps'])
             return 'WARN', (f"record incomplete: {missing} state(s) missing in "
@@ -323,8 +336,10 @@ class Monitor(GraphMember, Node):
             self.taken = (key, tag.step)
             if key != self.key and tag.step % topics.PROGRESS_EVERY == 0:
                 self._progress()
-        if not self.sole_source(sub):
-            return None
+        # No one-publisher rule here, unlike the loop's nodes: the loop pauses on its
+        # own when a topic is crowded, and an observer that refused what the loop
+        # took would lose it (each node sees a new publisher at its own moment).
+        # The key, the step sequence and the stamp grid sort the messages instead.
         if key == self.key:
             return tag
         if key in self.finished:
@@ -332,11 +347,24 @@ class Monitor(GraphMember, Node):
         if tag.key is None:
             self.reject('message', f'tag {msg.header.frame_id!r} carries no run key')
             return None
-        if sub is self.state_sub and key in self.announced:
+        if sub is self.state_sub and key in self.announced and self._may_begin():
             self._begin(self.announced.pop(key))
             return tag
         self._hold(key, handler, msg, 8 * (len(msg.position) + len(msg.effort)) + 256)
         return None
+
+    def _may_begin(self):
+        """May a new run's record begin now?  Only once the one being recorded has
+        ended (the plant ends a run before it starts the next) or its plant is
+        lost: states of another run while this one goes on are a second plant's."""
+        return self.run is None or self.key in self.ended or self.lost
+
+    def _begin_held(self):
+        """Begin an announced run whose first states wait in the early buffer."""
+        for key in list(self.announced):
+            if self.early.has(key, lambda item: item[0] == self._on_state):
+                self._begin(self.announced.pop(key))
+                return
 
     def _gap_entry(self, first, last, t_next=None):
         """Steps ``first..last`` missing; in wall mode the times are those of the samples
@@ -368,6 +396,13 @@ class Monitor(GraphMember, Node):
         if k < self.next_step:
             if k == self.next_step - 1 and np.array_equal(states, self.tracker.last_state):
                 self.repeats += 1  # offered again after a lost answer
+            elif k == self.next_step - 1:
+                # Two different states of one step: someone else writes on the topic
+                # with this run's tags. The record cannot tell which was the plant's.
+                self.conflicts += 1
+                self.reject('state', f'a second, different state for step {k}: the '
+                                     'record is not to be trusted')
+                self._conflict(k)
             else:
                 self.reject('state', f'stamp went backwards: step {k} after step '
                                      f'{self.next_step - 1}')
@@ -405,6 +440,15 @@ class Monitor(GraphMember, Node):
             self._progress()
         self._finish_if_complete()
 
+    def _conflict(self, k):
+        if self.conflicts == 1:
+            text = (f"run {self.run['run']}: two different states for step {k} under the "
+                    f'run\'s own key; publishers on {topics.STATE}: '
+                    f'{", ".join(publisher_names(self, topics.STATE))}; the record is marked '
+                    'incomplete')
+            self.get_logger().error(text)
+            self.diagnose('ERROR', text, run=self.run['run'])
+
     def _progress(self):
         """Tell the plant which states are off the wire (sim mode: it waits for this).
 
@@ -431,6 +475,11 @@ class Monitor(GraphMember, Node):
             return
         t0 = (self.t0_ns or 0) / NS
         every = self.params['record_every']
+        if times[0, 0] <= self.last_applied_t or np.any(np.diff(times[:, 0]) <= 0):
+            self.reject('applied control', f'records applied at {times[0, 0]:.9f} s are not '
+                                           f'after the last one ({self.last_applied_t:.9f} s)')
+            return
+        self.last_applied_t = times[-1, 0]
         for (t_applied_abs, t_source_abs, t_arrival_abs), u in zip(times.tolist(), controls):
             t_applied = t_applied_abs - t0
             self.delays.add(t_applied_abs - t_source_abs)
@@ -503,6 +552,7 @@ class Monitor(GraphMember, Node):
                                't': self.tracker.last_t})
             self.diagnose('ERROR', 'missing peer: plant (no state for peer_timeout)',
                           run=self.run['run'], t=self.tracker.last_t)
+            self._begin_held()   # a restarted plant's run may be waiting
             return
         s = self.tracker
         if s.samples:

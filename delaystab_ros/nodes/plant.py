@@ -28,6 +28,7 @@ from ..ros.parameters import ParameterSet, Spec
 CLOCK_QOS = 10
 CLOCK_MIN_PERIOD_NS = 10_000_000  # /clock at most 100 Hz of wall time
 OBSERVERS = ('monitor', 'bag_recorder')  # nodes that watch the loop without closing it
+OBSERVERS_EVERY_NS = 250_000_000  # sim mode: who the observers are, re-read this often
 AUTOSTART_SETTLE_NS = 300_000_000
 WALL_SETTLE_NS = 2_000_000_000
 PRIME_RETRY_S = 0.05
@@ -99,6 +100,7 @@ class Plant(GraphMember, Node):
         self.old_keys = set()     # keys of this plant's earlier runs (their stragglers are late)
         self.observed = {}        # observer node -> last step it has taken (sim flow control)
         self.observers = []       # observers subscribed to the state topic
+        self.observers_read_ns = 0
         self.flow_since = None    # steady ns the loop began waiting for an observer
         self.flow_reported = None
         self.k = 0
@@ -163,7 +165,10 @@ class Plant(GraphMember, Node):
         """Reset to the initial state at t = 0; the run starts once the peers are matched."""
         init = np.asarray(self.params['initial_state'], dtype=float).reshape(-1, self.system.dim)
         self.system.check_state(init)
-        self.flush_applied()  # a reset mid-run: the old run's records first
+        if self.running:
+            # A reset mid-run ends the old run first, so no reader has to guess
+            # whether a new run's first states are a reset or a second plant.
+            self._end_run(superseded_by=max(self.run_id, self.seen_run) + 1)
         if self.run_key is not None:
             self.old_keys.add(self.run_key.key)
         self.run_id = max(self.run_id, self.seen_run) + 1
@@ -259,7 +264,9 @@ class Plant(GraphMember, Node):
                            applied=self.applied_sent,
                            rejected=self.rejected,
                            **self.wall_counts, **extra)
-        how = f"error: {extra['error']}" if 'error' in extra else 'completed'
+        how = (f"error: {extra['error']}" if 'error' in extra else
+               f"superseded by run {extra['superseded_by']}" if 'superseded_by' in extra
+               else 'completed')
         self.get_logger().info(f'run {self.run_id} ended at t = {self.t_now():.6f} s after '
                                f'{self.k} steps ({how}); the monitor has the record')
 
@@ -315,6 +322,7 @@ class Plant(GraphMember, Node):
     def _refresh_observers(self):
         """The nodes that take every state and say so on /delaystab/progress (monitor,
         bag_recorder); at the watchdog's rate, not per step: graph queries cost."""
+        self.observers_read_ns = steady_ns()
         readers = {_node_name(i) for i in self.get_subscriptions_info_by_topic(topics.STATE)}
         self.observers = sorted(readers & {
             _node_name(i) for i in self.get_publishers_info_by_topic(topics.PROGRESS)})
@@ -569,7 +577,8 @@ class Plant(GraphMember, Node):
             self.new_run()
 
     def _watchdog(self):
-        self._refresh_observers()
+        if self.mode == 'sim' and steady_ns() - self.observers_read_ns > OBSERVERS_EVERY_NS:
+            self._refresh_observers()
         if self.pending_autostart:
             self._autostart()
         if not self.running:

@@ -14,7 +14,8 @@ Kinds (who sends them, what they carry beyond ``event``, ``run``, ``key``,
 
 * ``start`` (plant): system, n, dim, batch, step, step_ns, duration, steps,
   mode, clock, applied_members, names, initial_state, t0_ns.
-* ``end`` (plant): t, steps; optional counts and an ``error`` text.
+* ``end`` (plant): t, steps; optional counts, an ``error`` text, and
+  ``superseded_by`` when a reset ended the run before its time.
 * ``parameter`` (any): name, value; ``t`` and ``step`` where it took effect,
   or ``source_t`` (the controller: the stamp of the first state it was used on).
 * ``relay`` (delay_relay at its first input of a run): side, mode, clock,
@@ -132,8 +133,9 @@ SCHEMA = {
 # Fields a kind may carry, checked when present.
 OPTIONAL = {
     'end': {'late_controls': _COUNT, 'reoffers': _COUNT, 'rejected': _counts,
-            'applied': _COUNT, 'error': _text(), 'missed_ticks': _COUNT, 'late_ticks': _COUNT,
-            'stale_ticks': _COUNT, 'out_of_order_controls': _COUNT},
+            'applied': _COUNT, 'error': _text(), 'superseded_by': _int(1, RUN_ID_MAX),
+            'missed_ticks': _COUNT, 'late_ticks': _COUNT, 'stale_ticks': _COUNT,
+            'out_of_order_controls': _COUNT},
     'parameter': {'t': _float(), 'step': _COUNT, 'source_t': _float(),
                   'effective_delay': _float(lo=0.0)},
     'relay': {'jitter': _text(), 'jitter_scale': _float(lo=0.0),
