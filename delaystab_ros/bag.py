@@ -277,8 +277,15 @@ class _Run:
         return gaps
 
     def complete(self):
-        return self.end is not None and self.count > 0 and not self.missing() and \
-            self.tracker.last_t >= float(self.end['t']) - 0.5 * self.h
+        """As the monitor decides it: the run ended as planned, with every state and
+        every applied record the plant says it sent."""
+        end = self.end
+        if end is None or 'error' in end or 'superseded_by' in end:
+            return False
+        wall = self.cfg.get('mode', 'sim') == 'wall'
+        applied = int(end.get('applied', 0 if wall else end['steps']))
+        return self.count > 0 and not self.missing() and self.applied >= applied and \
+            self.tracker.last_t >= float(end['t']) - 0.5 * self.h
 
     def summary(self, custom):
         out = {'run': self.run, 'system': self.cfg['system'], 'step': self.h,

@@ -324,7 +324,7 @@ def test_recorder_lifecycle_early_messages_history_supersede_interrupt(lone_reco
     for k in (1, 2):
         rec._on_tagged(topics.STATE, _state(2, k), 100 + k)
     rec._on_untagged('/clock', _raw(Clock()), 50)       # a clock behind: clamped
-    rec._on_event(_event(event='end', run=2, t=3e-3, steps=3), 110)
+    rec._on_event(_event(event='end', run=2, t=3e-3, steps=3, applied=0), 110)
     assert rec.bag is not None                          # the last state is not in yet
     rec._on_tagged(topics.STATE, _state(2, 3), 120)
     assert [c['run'] for c in closed] == [2] and closed[0]['status'] == 'completed'

@@ -14,7 +14,7 @@ from delaystab_ros.nodes.controller import Controller
 from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
-from delaystab_ros.runner import read_trajectory
+from delaystab_ros.runner import read_events, read_trajectory
 from delaystab_ros.ros import topics
 from graph_helpers import new_context, spin_until
 
@@ -92,7 +92,12 @@ def test_reset_service_starts_a_new_run_that_every_node_follows(tmp_path):
         assert future.result().success and 'run 2' in future.result().message
         monitor = nodes[-1]
         spin_until(ex, lambda: 2 in monitor.summaries, 30)
-        assert monitor.summaries[1]['status'].startswith('superseded')
+        assert monitor.summaries[1]['status'] == 'superseded by run 2'
+        assert monitor.summaries[1]['complete'] is False
+        # The reset ended run 1 first: nobody waited for it to look lost.
+        assert 'plant lost' not in monitor.summaries[1]['verdict']['message']
+        assert not [e for e in read_events(str(tmp_path / 'run1'))
+                    if e['event'] == 'peer_missing']
         assert 250 <= monitor.summaries[1]['states_received'] < 601
         assert monitor.summaries[2]['states_received'] == 601
         # Run 2 starts from t = 0 with a fresh relay history: it is the twin again.

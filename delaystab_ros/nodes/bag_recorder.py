@@ -209,6 +209,7 @@ class BagRecorder(GraphMember, Node):
         self.announced = Announcements()  # RunKey -> (start event, raw, recv_ns), unconfirmed
         self.taken = None           # (RunKey, step) of the latest state taken off the wire
         self.state_seen_ns = 0      # steady ns of the current run's latest state
+        self.paused = False         # the plant said it waits for an observer
         self.next_step = 0          # the state step the bag expects next
         self.gaps = []              # [first, last] state steps the bag never got
         self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
@@ -273,7 +274,7 @@ class BagRecorder(GraphMember, Node):
         run before it starts the next) or its states stopped: states of another
         run while this one goes on are a second plant's."""
         return self.run is None or self.end is not None or \
-            steady_ns() - self.state_seen_ns > LOST_NS
+            (not self.paused and steady_ns() - self.state_seen_ns > LOST_NS)
 
     def _start_held(self):
         for run in list(self.announced):
@@ -298,8 +299,9 @@ class BagRecorder(GraphMember, Node):
         self._progress()
         if self.bag is not None and self.end is not None and self.end_seen_ns is not None \
                 and steady_ns() - self.end_seen_ns > LOST_NS and not self._draining:
+            key = self.key
             self._drain()
-            if self.bag is not None:
+            if self.bag is not None and self.key == key:
                 self._close_bag('completed' if self._complete() else 'ended, states missing')
 
     def _progress(self):
@@ -339,9 +341,10 @@ class BagRecorder(GraphMember, Node):
             self._note_event(event)
         self._route(run, topics.RUN_EVENT, raw, recv_ns)
         if run == self.key and event['event'] == 'end' and 'superseded_by' in event and \
-                self.bag is not None:
+                self.bag is not None and not self._draining:
             self._drain()
-            self._close_bag('superseded')
+            if self.key == run and self.bag is not None:   # the drain may have begun the next
+                self._close_bag('superseded')
             return
         self._maybe_close()
 
@@ -392,6 +395,7 @@ class BagRecorder(GraphMember, Node):
         self.run, self.end, self.bag = event, None, None
         self.key = RunKey(event['run'], event['key'])
         self.next_step, self.gaps = 0, []
+        self.state_seen_ns, self.end_seen_ns, self.paused = steady_ns(), None, False
         self.h = float(event.get('step', 0.0))
         self.t0_ns = int(event.get('t0_ns', 0))
         self.last_state_ns = None
@@ -414,7 +418,10 @@ class BagRecorder(GraphMember, Node):
         self._maybe_close()
 
     def _note_event(self, event):
-        if event['event'] == 'end':
+        if event['event'] == 'flow':
+            self.paused = event['paused']   # the plant waits for an observer, not lost
+            self.state_seen_ns = steady_ns()
+        elif event['event'] == 'end':
             self.end = event
             self.end_seen_ns = steady_ns()
         elif event['event'] == 'wall_start' and 't0_ns' in event:
@@ -504,6 +511,8 @@ class BagRecorder(GraphMember, Node):
 
     def _drain(self):
         """Take and handle every message already delivered to the subscriptions."""
+        if self._draining:
+            return 0   # already draining further up: that loop takes them
         self._draining = True
         taken = 0
         try:

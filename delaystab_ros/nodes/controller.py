@@ -63,7 +63,9 @@ class Controller(GraphMember, Node):
         if event is None:
             return
         key = RunKey(event['run'], event['key'])
-        if event['event'] == 'start':
+        if event['event'] == 'start' and key == self.run:
+            self._adopt(key, event)   # its first states overtook it
+        elif event['event'] == 'start':
             # Only announced: the run is the one whose states arrive (a start made up
             # by hand must not set the batch the alphas are checked against).
             self.announced.announce(key, event)
@@ -72,11 +74,14 @@ class Controller(GraphMember, Node):
             self.computed = 0
 
     def _begin(self, key):
-        """The first state of run ``key``: take its batch; refuse alphas that do not fit."""
+        """The first state of run ``key``: its start event, if it came, says the batch."""
+        self.run, self.batch = key, None
         event = self.announced.pop(key, None)
-        self.run = key
-        if event is None:
-            return  # a run this controller never saw announced (started mid-run)
+        if event is not None:
+            self._adopt(key, event)
+
+    def _adopt(self, key, event):
+        """Take the batch of run ``key``; refuse alphas that do not fit it."""
         self.batch = event['batch']
         alphas = self.params['alphas']
         if len(alphas) and len(alphas) != self.batch:

@@ -124,11 +124,17 @@ class Monitor(GraphMember, Node):
             self.t0_ns = int(event['t0_ns'])
         if kind == 'refuse':
             self.refusals.append(f"{event['node']}: {event['reason']}")
+        if kind == 'flow':
+            # The plant waits for an observer (maybe another one): its silence is no loss.
+            self.paused = event['paused']
+            self.last_seen_ns = steady_ns()
         if kind == 'parameter' and event['name'] == 'duration':
             self.planned_steps = None   # the plant moved the end: any later step may be it
         if kind == 'end':
-            if not self.wall and 'error' not in event and self.planned_steps is not None and \
-                    event['steps'] != self.planned_steps:
+            early_end = 'error' in event or 'superseded_by' in event
+            if not self.wall and self.planned_steps is not None and (
+                    event['steps'] > self.planned_steps if early_end
+                    else event['steps'] != self.planned_steps):
                 self.reject('run event', f"end at step {event['steps']} does not fit run "
                                          f"{key.run}, planned for {self.planned_steps} steps")
                 return
@@ -151,7 +157,7 @@ class Monitor(GraphMember, Node):
 
     def _begin(self, cfg):
         if self.run is not None:
-            self._finish(f"superseded by run {cfg['run']}")
+            self._finish(f"superseded by run {cfg['run']}", begin_next=False)
         self.run = cfg
         self.key = RunKey(cfg['run'], cfg['key'])
         self.h = cfg['step']
@@ -177,6 +183,7 @@ class Monitor(GraphMember, Node):
         self.next_step = 0
         self.gaps = []
         self.conflicts = 0        # steps that came twice with different values
+        self.paused = False       # the plant said it waits for an observer
         self.last_applied_t = -np.inf
         self.rows_written = 0
         self.refusals = []
@@ -221,7 +228,7 @@ class Monitor(GraphMember, Node):
             self.get_logger().error(text)
             self.diagnose('ERROR', text, run=self.run['run'], record=self.record.dir)
 
-    def _finish(self, how):
+    def _finish(self, how, begin_next=True):
         if self.run is None:
             return
         summary = self.summary(how)
@@ -249,7 +256,8 @@ class Monitor(GraphMember, Node):
             self.on_finish(summary)
         if self.context.ok():
             self.diagnose(level, message, run=run, t=summary['t_end'])
-        self._begin_held()
+        if begin_next:
+            self._begin_held()
 
     def summary(self, how='running'):
         s = {'run': self.run['run'], 'status': how, 'system': self.run['system'],
@@ -544,6 +552,8 @@ class Monitor(GraphMember, Node):
                 self.params['peer_timeout']:
             self._finish_if_complete(grace_over=True)
             return
+        if self.paused:
+            self.last_seen_ns = now
         if (now - self.last_seen_ns) / NS > self.params['peer_timeout']:
             if self.lost:
                 return  # said once; the state callback says when it is back

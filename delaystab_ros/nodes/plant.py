@@ -29,6 +29,7 @@ CLOCK_QOS = 10
 CLOCK_MIN_PERIOD_NS = 10_000_000  # /clock at most 100 Hz of wall time
 OBSERVERS = ('monitor', 'bag_recorder')  # nodes that watch the loop without closing it
 OBSERVERS_EVERY_NS = 250_000_000  # sim mode: who the observers are, re-read this often
+FLOW_ANNOUNCE_S = 0.25  # a wait for an observer this long is said on run_event
 AUTOSTART_SETTLE_NS = 300_000_000
 WALL_SETTLE_NS = 2_000_000_000
 PRIME_RETRY_S = 0.05
@@ -102,7 +103,7 @@ class Plant(GraphMember, Node):
         self.observers = []       # observers subscribed to the state topic
         self.observers_read_ns = 0
         self.flow_since = None    # steady ns the loop began waiting for an observer
-        self.flow_reported = None
+        self.flow_reported = self.flow_announced = None
         self.k = 0
         self.n_steps = 0
         self.state = None
@@ -174,7 +175,7 @@ class Plant(GraphMember, Node):
         self.run_id = max(self.run_id, self.seen_run) + 1
         self.run_key = RunKey(self.run_id, new_key())
         self.observed = {}
-        self.flow_since = self.flow_reported = None
+        self.flow_since = self.flow_reported = self.flow_announced = None
         # Counts reported with this run's end, not since the node started.
         self.late_controls = self.reoffers = self.applied_sent = 0
         self.closing_answered = False
@@ -310,7 +311,10 @@ class Plant(GraphMember, Node):
             if self.flow_since is not None:
                 if self.flow_reported:
                     self.diagnose('OK', f'observers caught up; run {self.run_id} continues')
-                self.flow_since = self.flow_reported = None
+                if self.flow_announced:
+                    self.publish_event(event='flow', run=self.run_key, paused=False,
+                                       waiting_for='')
+                self.flow_since = self.flow_reported = self.flow_announced = None
             return True
         if self.flow_since is None:
             self.flow_since = steady_ns()
@@ -342,9 +346,17 @@ class Plant(GraphMember, Node):
             self._advance()
 
     def _report_flow(self):
-        """Say once per stall which observer the sim loop is waiting for."""
-        if self.flow_since is None or self.flow_reported or \
-                (steady_ns() - self.flow_since) / NS <= self.params['peer_timeout']:
+        """Say once per stall which observer the sim loop is waiting for: at once on
+        run_event (the other observers then do not take the silence for a lost plant),
+        after peer_timeout as a WARN."""
+        if self.flow_since is None:
+            return
+        waited = (steady_ns() - self.flow_since) / NS
+        if not self.flow_announced and waited > FLOW_ANNOUNCE_S:
+            self.flow_announced = True
+            self.publish_event(event='flow', run=self.run_key, paused=True,
+                               waiting_for=', '.join(self.flow_behind)[:MAX_TEXT])
+        if self.flow_reported or waited <= self.params['peer_timeout']:
             return
         self.flow_reported = True
         text = ', '.join(f'{o} (has taken up to step {self.observed.get(o, -1)})'

@@ -357,6 +357,7 @@ class EarlyBuffer:
         self.max_count, self.max_bytes = int(max_count), int(max_bytes)
         self.max_age_ns = int(max_age_s * NS)
         self.entries = deque()     # (steady ns, key, item, bytes)
+        self.counts = {}           # key -> entries held (a key not here costs no scan)
         self.bytes = 0
         self.dropped = 0
 
@@ -368,8 +369,7 @@ class EarlyBuffer:
         alone is larger than the whole budget), else None."""
         now = steady_ns()
         before = self.dropped
-        while self.entries and self.entries[0][0] < now - self.max_age_ns:
-            self._drop_oldest()
+        self.expire(now)
         aged = self.dropped - before
         if size > self.max_bytes:
             self.dropped += 1
@@ -379,6 +379,7 @@ class EarlyBuffer:
                                 self.bytes + size > self.max_bytes):
             self._drop_oldest()
         self.entries.append((now, key, item, size))
+        self.counts[key] = self.counts.get(key, 0) + 1
         self.bytes += size
         full = self.dropped - before - aged
         if full:
@@ -386,21 +387,42 @@ class EarlyBuffer:
                     f'({len(self.entries)} held, {self.bytes} bytes)')
         return None
 
+    def expire(self, now=None):
+        """Let go of what has been held longer than ``max_age_s``."""
+        limit = (steady_ns() if now is None else now) - self.max_age_ns
+        while self.entries and self.entries[0][0] < limit:
+            self._drop_oldest()
+
     def _drop_oldest(self):
-        self.bytes -= self.entries.popleft()[3]
+        _, key, _, size = self.entries.popleft()
+        self._uncount(key)
+        self.bytes -= size
         self.dropped += 1
 
+    def _uncount(self, key):
+        left = self.counts[key] - 1
+        if left:
+            self.counts[key] = left
+        else:
+            del self.counts[key]
+
     def take(self, key) -> list:
-        """The items held for ``key``, in arrival order; they are no longer held."""
+        """The items held for ``key`` (not too old), in arrival order; no longer held."""
+        self.expire()
+        if key not in self.counts:
+            return []
         mine, rest = [], deque()
         for entry in self.entries:
             (mine if entry[1] == key else rest).append(entry)
         self.entries = rest
-        self.bytes = sum(e[3] for e in rest)
+        del self.counts[key]
+        self.bytes -= sum(e[3] for e in mine)
         return [e[2] for e in mine]
 
     def has(self, key, test=lambda item: True) -> bool:
-        return any(e[1] == key and test(e[2]) for e in self.entries)
+        """Is anything (not too old) held for ``key`` that passes ``test``?"""
+        self.expire()
+        return key in self.counts and any(e[1] == key and test(e[2]) for e in self.entries)
 
 
 class Announcements(dict):

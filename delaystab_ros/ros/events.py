@@ -24,6 +24,8 @@ Kinds (who sends them, what they carry beyond ``event``, ``run``, ``key``,
 * ``wall_start`` (plant, wall mode): t0_ns.
 * ``peer_missing`` (plant): peer, t.
 * ``refuse`` (any node that cannot take part in the run): reason.
+* ``flow`` (plant, sim mode): paused, waiting_for: the loop waits for an
+  observer (its silence is then no lost plant), or goes on again.
 """
 from __future__ import annotations
 
@@ -70,6 +72,10 @@ def _text(choices=None):
             return f'one of {list(choices)}'
         return None
     return check
+
+
+def _bool(v):
+    return None if isinstance(v, bool) else 'true or false'
 
 
 def _key(v):
@@ -129,6 +135,7 @@ SCHEMA = {
     'wall_start': {'t0_ns': _int()},
     'peer_missing': {'peer': _text(), 't': _float()},
     'refuse': {'reason': _text()},
+    'flow': {'paused': _bool, 'waiting_for': _text()},
 }
 # Fields a kind may carry, checked when present.
 OPTIONAL = {
@@ -141,6 +148,10 @@ OPTIONAL = {
     'relay': {'jitter': _text(), 'jitter_scale': _float(lo=0.0),
               'drop_rate': _float(0.0, 1.0)},
 }
+
+
+def _no_constant(name):
+    raise ValueError(f'{name} is not a JSON number')   # strict JSON has no NaN/Infinity
 
 
 def event_msg(**fields) -> String:
@@ -164,8 +175,8 @@ def parse_event(msg: String) -> dict:
     if len(data) > MAX_EVENT_BYTES:
         raise MessageError(f'run event of {len(data)} bytes is larger than {MAX_EVENT_BYTES}')
     try:
-        event = json.loads(data)
-    except (json.JSONDecodeError, RecursionError) as exc:
+        event = json.loads(data, parse_constant=_no_constant)
+    except (json.JSONDecodeError, RecursionError, ValueError) as exc:
         raise MessageError(f'run event is not JSON: {exc}') from None
     if not isinstance(event, dict):
         raise MessageError(f'run event is not a JSON object: {data[:80]!r}')
@@ -218,8 +229,8 @@ def parse_progress(msg: String):
     if len(msg.data) > MAX_TEXT:
         raise MessageError(f'progress message of {len(msg.data)} bytes is too long')
     try:
-        p = json.loads(msg.data)
-    except (json.JSONDecodeError, RecursionError) as exc:
+        p = json.loads(msg.data, parse_constant=_no_constant)
+    except (json.JSONDecodeError, RecursionError, ValueError) as exc:
         raise MessageError(f'progress message is not JSON: {exc}') from None
     if not isinstance(p, dict):
         raise MessageError('progress message is not a JSON object')
