@@ -58,6 +58,13 @@ def clean_run(tmp_path_factory):
         assert_all_alive(g)
         codes = g.stop()
     assert all(c == 0 for c in codes.values()), codes
+    # Each node says in one INFO line that the run began and how it ended.
+    # (3 s is too short to converge, ln(100) ~ 4.6 s: the verdict says 'stalled')
+    assert 'run 1 completed: 0 of 1 converged' in g.log('monitor') and \
+        ', complete; WARN: stalled' in g.log('monitor')
+    for node in ('plant', 'delay_relay', 'controller'):
+        assert 'run 1 ended' in g.log(node), g.log(node)
+    assert 'run 1 started' in g.log('plant') and 'run 1: relaying' in g.log('delay_relay')
     traj = (run_dir(out) / 'trajectory.csv').read_bytes()
     assert traj.count(b'\n') == STEPS + 2  # header + states 0..N
     return {'trajectory': traj, 'controls': (run_dir(out) / 'controls.csv').read_bytes(),

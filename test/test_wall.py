@@ -67,8 +67,12 @@ def test_wall_run_matches_the_dde_at_the_measured_delay(install, tmp_path):
     clean = None
     for attempt in range(3):
         out = tmp_path / f'out{attempt}'
-        # Every 5th state on disk (200 Hz resolves z(t)): CPU the loop keeps.
-        params = wall_params(tmp_path, out, monitor={'record_every': 5})
+        # h = 2 ms: at 1 ms four Python nodes take ~1.7 of this machine's 2 cores and
+        # the tail of the delay is the machine's, not the loop's (README, "Wall mode
+        # under load": p99 106-590 ms at 1 ms, 103-108 ms at 2 ms). Every 2nd state on
+        # disk (250 Hz resolves z(t)): CPU the loop keeps.
+        params = wall_params(tmp_path, out, plant={'step': 2e-3},
+                             monitor={'record_every': 2})
         logs = tmp_path / f'a{attempt}'
         logs.mkdir()
         with reserved_domain_id() as domain, NodeGraph(install, params, domain, logs) as graph:
@@ -249,7 +253,8 @@ def two_hosts():
 
 def test_the_loop_across_two_hosts_over_a_veth_pair(install, tmp_path):
     out = tmp_path / 'out'
-    params = wall_params(tmp_path, out, duration=4.0, plant={'peer_wait': 30.0})
+    # h = 2 ms, as in the DDE match above: the headroom is the machine's (README).
+    params = wall_params(tmp_path, out, duration=4.0, plant={'peer_wait': 30.0, 'step': 2e-3})
     with two_hosts() as hosts, reserved_domain_id() as domain, \
             NodeGraph(install, params, domain, tmp_path) as graph:
         placement = {'monitor': 'plant_host', 'plant': 'plant_host',

@@ -137,8 +137,12 @@ class DelayRelay(GraphMember, Node):
         current = self.run is not None and self.run['key'] == run
         if event['event'] == 'end' and current:
             self._publish_stats()
-            self.get_logger().info(f"run {run.run} ended: {self.stats['released']} released, "
-                                   f"{self.stats['dropped']} dropped")
+            if self.mode == 'sim':
+                last = self.last[0] if self.last is not None else None
+                self.get_logger().info(f'run {run.run} ended: relayed steps 0..{last}')
+            else:
+                self.get_logger().info(f"run {run.run} ended: {self.stats['released']} "
+                                       f"released, {self.stats['dropped']} dropped")
             return
         if event['event'] == 'wall_start':
             # The run's t = 0: a relay (re)started mid-run must not take its first
