@@ -19,7 +19,7 @@ from std_srvs.srv import Trigger
 
 from ..core.systems import system_from_name
 from ..ros import topics
-from ..ros.common import GraphMember, run_node, steady_ns
+from ..ros.common import GraphMember, clock_name, run_node, steady_ns
 from ..ros.conversions import (NS, PRIME, RUN_ID_MAX, MessageError, RunKey, applied_to_msg,
                                clock_msg, msg_to_vectors, new_key, outgoing, vectors_to_msg)
 from ..ros.events import MAX_TEXT, parse_progress
@@ -193,7 +193,7 @@ class Plant(GraphMember, Node):
         self.sent_ns = steady_ns()
         self._reset_wall()
         self.publish_event(event='start', run=self.run_key, system=self.system.name,
-                           t0_ns=self.t0_ns, clock='sim' if self.uses_sim_time() else 'system',
+                           t0_ns=self.t0_ns, clock=clock_name(self),
                            n=self.system.n, dim=self.system.dim, batch=int(init.shape[0]),
                            step=self.h, step_ns=self.h_ns, duration=self.n_steps * self.h,
                            steps=self.n_steps, mode=self.params['mode'],
