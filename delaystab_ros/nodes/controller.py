@@ -43,7 +43,7 @@ class Controller(GraphMember, Node):
         ], on_change=self._on_param)
         self.announced = Announcements()
         self.sub = self.subscribe(JointState, topics.DELAYED_STATE, self._on_state,
-                                  topics.DATA_QOS)
+                                  topics.DATA_QOS, sole_source=True)
         self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
         self.pub = self.data_publisher(JointState, topics.CONTROL)
         self.control_msg = outgoing()

@@ -102,7 +102,8 @@ class DelayRelay(GraphMember, Node):
                                else (topics.CONTROL, topics.DELAYED_CONTROL))
         self.pub = self.data_publisher(JointState, out_topic)
         self.out_msg = outgoing()
-        self.sub = self.subscribe(JointState, in_topic, self._on_input, topics.DATA_QOS)
+        self.sub = self.subscribe(JointState, in_topic, self._on_input, topics.DATA_QOS,
+                                  sole_source=True)
         self.events_sub = self.subscribe(String, topics.RUN_EVENT, self._on_event,
                                          topics.EVENT_QOS)
         self.watch_types()

@@ -237,8 +237,7 @@ class Monitor(GraphMember, Node):
         record, run, key = self.record, self.run['run'], self.key
         self.run, self.record, self.key = None, None, None  # closed once, whatever happens
         written = record.close(summary)
-        if record.failed:
-            summary['status'], summary['complete'] = 'write_failed', False
+        if record.failed:   # close() has marked the summary write_failed, incomplete
             level, message = 'ERROR', f'record incomplete: {record.failed}'
             summary['verdict'] = {'level': level, 'message': message}
         self.finished.add(key)

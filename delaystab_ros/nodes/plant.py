@@ -89,7 +89,7 @@ class Plant(GraphMember, Node):
         self.applied_pub = self.data_publisher(JointState, topics.APPLIED)
         self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
         self.control_sub = self.subscribe(JointState, topics.CONTROL, self._on_control,
-                                          topics.DATA_QOS)
+                                          topics.DATA_QOS, sole_source=True)
         self.serve(Trigger, '~/reset', self._on_reset)
         self.subscribe(String, topics.PROGRESS, self._on_progress, topics.PROGRESS_QOS)
         self.watch_types()

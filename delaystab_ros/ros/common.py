@@ -130,14 +130,17 @@ class GraphMember:
             return response
         return self.create_service(srv_type, name, self.guarded(callback, refused))
 
-    def subscribe(self, msg_type, topic, callback, qos, **kwargs):
-        """``create_subscription`` with :meth:`guarded` around the callback; on a topic of
-        the loop (DATA_QOS) it also follows how many of its publishers are alive, by the
-        liveliness of their sentinels (ros.topics)."""
+    def subscribe(self, msg_type, topic, callback, qos, sole_source=False, **kwargs):
+        """``create_subscription`` with :meth:`guarded` around the callback.
+
+        ``sole_source``: the node takes this topic of the loop from one publisher
+        only (:meth:`sole_source`), so it also follows how many of the topic's
+        publishers are alive, by the liveliness of their sentinels (ros.topics).
+        """
         sub = self.create_subscription(msg_type, topic, self.guarded(callback), qos, **kwargs)
         resolved = sub.topic_name
         self._topics[sub] = resolved   # sub.topic_name is a pybind call: once per sub
-        if qos is topics.DATA_QOS:
+        if sole_source:
             self.create_subscription(
                 Empty, topics.sentinel(resolved), lambda msg: None, topics.SENTINEL_QOS,
                 event_callbacks=SubscriptionEventCallbacks(
