@@ -58,10 +58,10 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from delaystab_ros.core.sampled import simulate_sampled  # noqa: E402
 from delaystab_ros.core.systems import planar  # noqa: E402
-from delaystab_ros.graph_experiments import graph_params  # noqa: E402
+from delaystab_ros.graph.experiments import graph_params  # noqa: E402
 from delaystab_ros.ros import topics  # noqa: E402
 from delaystab_ros.ros.conversions import vectors_to_msg  # noqa: E402
-from delaystab_ros.runner import make_executor, reserve_domain_id, run_graph  # noqa: E402
+from delaystab_ros.graph.runner import make_executor, reserve_domain_id, run_graph  # noqa: E402
 
 ALPHA, TAU, STEP = 1.0, 0.1, 1e-3
 STATE = [1.0, 0.0, 0.3]

@@ -47,7 +47,7 @@ from pathlib import Path
 
 import yaml
 
-from delaystab_ros.runner import reserved_domain_id
+from delaystab_ros.graph.runner import reserved_domain_id
 
 NODES = ('monitor', 'delay_relay', 'controller', 'plant')   # the plant waits for its peers
 STEPS_MS = (1, 2, 5)

@@ -22,7 +22,7 @@ import sys
 
 import numpy as np
 
-from . import jsonfile
+from .record import jsonfile
 
 
 class UsageError(Exception):
@@ -36,21 +36,8 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f'{self.prog}: error: {" ".join(message.split())}\n')
 
 
-def _clean(value):
-    """JSON-safe: numpy to Python, inf/nan to None (strict JSON has neither)."""
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def _emit(result, as_json, title=None):
-    result = _clean(result)
+    result = jsonfile.to_jsonable(result)
     if as_json:
         print(json.dumps(result, indent=1, allow_nan=False))
         return
@@ -217,13 +204,13 @@ def _remove_if_empty(top, path):
 # --------------------------------------------------------------------------
 
 def _node_problems(node, values):
-    from .params_file import node_classes
+    from .ros.params_file import node_classes
     from .ros.parameters import check_values
     return check_values(node_classes()[node], values)
 
 
 def _default(node, name):
-    from .params_file import node_classes
+    from .ros.params_file import node_classes
     from .ros.parameters import node_specs
     return next(s.default for s in node_specs(node_classes()[node])[1] if s.name == name)
 
@@ -268,7 +255,7 @@ def _check_ros_engine(alphas, delays, *, step, duration=None, history='iota+',
                       fit_window=(), initial=(1.0, 0.0, 0.3), delay_flag='--delay',
                       alpha_flag='--alpha', duration_flag=None):
     """The graph parameters an ``--engine ros`` experiment would start, checked by the nodes."""
-    from .graph_experiments import graph_params
+    from .graph.experiments import graph_params
     for alpha in alphas:
         for delay in delays:
             params = graph_params(alpha, delay, list(initial), step=step,
@@ -289,7 +276,7 @@ def check_basin(args):
 
 def cmd_basin(args):
     if args.engine == 'ros':
-        from .graph_experiments import basin_boundary_ros
+        from .graph.experiments import basin_boundary_ros
         result = basin_boundary_ros(args.alpha, args.delay, step=args.step,
                                     history=args.history, progress=not args.json)
     else:
@@ -322,7 +309,7 @@ def _flag(dest):
 
 def _scenario(args):
     """``(params, source)``: the run's ``{node: {parameter: value}}`` and where each came from."""
-    from .params_file import NODES, ParamsFileError, load_params_file
+    from .ros.params_file import NODES, ParamsFileError, load_params_file
     from .ros.parameters import show
     origin = {}
     if args.params_file:
@@ -369,7 +356,7 @@ def load_schedule(path, params, placement):
     each change is checked by the node's spec against the scenario's values
     and the changes before it; read-only parameters cannot change.
     """
-    from .params_file import closest, node_classes
+    from .ros.params_file import closest, node_classes
     from .ros.parameters import node_specs, show
     where = f'--schedule {path}'
     try:
@@ -432,7 +419,7 @@ def check_run(args):
 
 def cmd_run(args):
     from .plots import plot_run
-    from .runner import GraphSession, RunError
+    from .graph.runner import GraphSession, RunError
     params = args.params
     try:
         # Built before the folder is made: a node refusing the scenario for a
@@ -460,12 +447,12 @@ def cmd_run(args):
     summary = dict(result.summary, record=result.directory, figure=png,
                    wall_time=result.wall_time, steps_per_second=result.steps / result.wall_time)
     if _value(params, 'plant', 'mode') == 'wall':
-        from .graph_experiments import compare_with_reference
+        from .graph.experiments import compare_with_reference
         summary['reference_at_measured_delay'] = compare_with_reference(
             result.directory, result.summary, alpha, history=history,
             order=_value(params, 'controller', 'order'))
     try:
-        jsonfile.write_atomic(os.path.join(args.out, 'summary.json'), _clean(summary))
+        jsonfile.write_atomic(os.path.join(args.out, 'summary.json'), jsonfile.to_jsonable(summary))
     except OSError as exc:
         raise SystemExit(f'delaystab run: cannot write {args.out}/summary.json: '
                          f'{exc.strerror or exc} (the record is in {result.directory})')
@@ -493,8 +480,8 @@ def check_replay(args):
 
 
 def cmd_replay(args):
-    from .bag import BagError
-    from .replay import replay
+    from .record.bag import BagError
+    from .record.replay import replay
     try:
         result = replay(args.record, png=args.out)
     except BagError as exc:
@@ -599,7 +586,8 @@ def build_parser():
     p.add_argument('--json', action='store_true')
     p.set_defaults(func=cmd_replay, check=check_replay)
 
-    from . import reproduce, sweeps
+    from . import reproduce
+    from .experiments import sweeps
     sweeps.add_subcommands(sub)      # rate, heatmap, basin-sweep
     reproduce.add_subcommands(sub)   # reproduce
     return parser

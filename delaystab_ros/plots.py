@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 def load_run(directory, member=0):
     """(names, t, states, switch times of member) from a monitor record (whole lines only:
     a record cut by a kill or a full disk is read up to its last complete row)."""
-    from .replay import read_csv_rows
+    from .record.replay import read_csv_rows
     header, data = read_csv_rows(os.path.join(directory, 'trajectory.csv'))
     names = header[2:]
     rows = data[data[:, 1] == member] if data.size else np.zeros((0, 2 + len(names)))

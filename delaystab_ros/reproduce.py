@@ -1,7 +1,7 @@
 """``delaystab reproduce --out DIR [--quick]``: every figure of the paper, recomputed.
 
 Each of the paper's ten figures is regenerated as a PNG through the node
-graph (sim mode, :mod:`delaystab_ros.runner`) and through the continuous
+graph (sim mode, :mod:`delaystab_ros.graph.runner`) and through the continuous
 reference DDE engine (:mod:`delaystab_ros.core.dde`) where that makes sense,
 with the first-order theory (:mod:`delaystab_ros.core.theory`) drawn where the
 paper has one.  Two more figures go beyond the paper: the switching interval
@@ -35,9 +35,10 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 import numpy as np
 
-from . import sweeps
 from .core import theory
 from .core.systems import planar
+from .experiments import sweeps
+from .record.jsonfile import to_jsonable
 
 FIGURE_FILES = {
     1: 'fig01_undelayed_basin.png',
@@ -1728,7 +1729,7 @@ def reproduce(out, quick=False, jobs=None, progress=True, keep_logs=False, cache
     summary['figure_files'] = [FIGURE_FILES[k] for k in range(1, 11)]
     summary['extra_files'] = list(EXTRA_FILES.values())
     _write_report(out, secs, summary, cfg, mode, wall, jobs, task_times)
-    clean = sweeps._jsonable(summary)
+    clean = to_jsonable(summary)
     with open(os.path.join(out, 'report.json'), 'w') as f:
         json.dump(clean, f, indent=1, allow_nan=False)
     say(f'done in {wall:.1f} s: {os.path.join(out, "REPORT.md")}, report.json')

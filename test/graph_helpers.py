@@ -4,7 +4,7 @@ import time
 import rclpy
 from rclpy.context import Context
 
-from delaystab_ros.runner import reserve_domain_id
+from delaystab_ros.graph.runner import reserve_domain_id
 
 
 def spin_until(ex, cond, seconds):

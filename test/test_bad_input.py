@@ -17,7 +17,7 @@ from delaystab_ros.nodes.plant import Plant
 from delaystab_ros.ros import topics
 from graph_helpers import new_context, spin_until
 from delaystab_ros.ros.conversions import applied_to_msg, seconds_to_ns, vectors_to_msg
-from delaystab_ros.runner import read_trajectory, reserve_domain_id
+from delaystab_ros.graph.runner import read_trajectory, reserve_domain_id
 
 
 def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path):

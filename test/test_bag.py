@@ -25,12 +25,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from delaystab_ros import bag as bagmod
-from delaystab_ros.graph_experiments import graph_params
+from delaystab_ros.record import bag as bagmod
+from delaystab_ros.graph.experiments import graph_params
 from delaystab_ros.nodes.bag_recorder import DEFAULT_TOPICS, BagRecorder, header_of
 from delaystab_ros.ros import topics
 from delaystab_ros.ros.conversions import NS, time_to_ns
-from delaystab_ros.runner import read_trajectory, run_graph
+from delaystab_ros.graph.runner import read_trajectory, run_graph
 
 STEPS = 1000
 
@@ -193,7 +193,7 @@ def test_package_reader_and_replay_reproduce_the_monitor_summary(recorded, tmp_p
     # Exported as a monitor record, the existing record replay agrees too.
     record = tmp_path / 'record'
     bagmod.bag_to_record(bag_dir, str(record))
-    from delaystab_ros.replay import recompute_summary
+    from delaystab_ros.record.replay import recompute_summary
     again = recompute_summary(str(record))
     assert again['final_norm'] == monitor['final_norm'] and again['switches'] == \
         monitor['switches']
@@ -243,7 +243,7 @@ def lone_recorder(tmp_path):
     import rclpy
     from rclpy.context import Context
 
-    from delaystab_ros.runner import reserve_domain_id
+    from delaystab_ros.graph.runner import reserve_domain_id
     stack = contextlib.ExitStack()
     ctx = Context()
     rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))

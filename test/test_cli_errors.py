@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from delaystab_ros.runner import reserve_domain_id
+from delaystab_ros.graph.runner import reserve_domain_id
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = next(p for p in (REPO / '.venv' / 'bin', Path(sys.executable).parent)

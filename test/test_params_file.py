@@ -1,6 +1,6 @@
 """Params files and -p rules read as rcl reads them; parameters described as they are.
 
-The reader in ``delaystab_ros.params_file`` is compared value for value, type
+The reader in ``delaystab_ros.ros.params_file`` is compared value for value, type
 for type, with what the installed rcl/rclpy give a node (an rclpy Context
 initialised with the same arguments); the node side of the parameters
 (descriptors, start-up refusals, live sets) is checked on in-process nodes.
@@ -21,10 +21,10 @@ from delaystab_ros.nodes.controller import Controller
 from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
-from delaystab_ros.params_file import (ParamsFileError, command_line_entries,
+from delaystab_ros.ros.params_file import (ParamsFileError, command_line_entries,
                                        load_params_file, node_overrides, scalar_value)
 from delaystab_ros.ros.parameters import ParameterError, check_values, node_specs
-from delaystab_ros.runner import reserve_domain_id
+from delaystab_ros.graph.runner import reserve_domain_id
 
 SCALARS = """\
 controller:

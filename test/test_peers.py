@@ -14,7 +14,7 @@ from delaystab_ros.nodes.controller import Controller
 from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
-from delaystab_ros.runner import read_events, read_trajectory
+from delaystab_ros.graph.runner import read_events, read_trajectory
 from delaystab_ros.ros import topics
 from graph_helpers import new_context, spin_until
 

@@ -35,7 +35,7 @@ import pytest
 import yaml
 
 from delaystab_ros.core.sampled import simulate_sampled
-from delaystab_ros.runner import reserved_domain_id  # noqa: F401 (test_wall imports it here)
+from delaystab_ros.graph.runner import reserved_domain_id  # noqa: F401 (test_wall imports it here)
 from delaystab_ros.core.systems import planar
 
 REPO = Path(__file__).resolve().parents[1]
@@ -393,7 +393,7 @@ def test_monitor_killed_mid_run_leaves_readable_record(install, tmp_path):
         assert not (run_dir / 'summary.json').exists()
         header, rows = complete_rows(traj, 5)
         ctrl_header, ctrl = complete_rows(run_dir / 'controls.csv', 7)
-        from delaystab_ros.replay import recompute_summary
+        from delaystab_ros.record.replay import recompute_summary
         recomputed = recompute_summary(str(run_dir))
     assert header == ['t', 'member', 'x', 'y', 'z']
     assert len(rows) >= 300

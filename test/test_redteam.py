@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from delaystab_ros.replay import recompute_summary
-from delaystab_ros.runner import reserved_domain_id
+from delaystab_ros.record.replay import recompute_summary
+from delaystab_ros.graph.runner import reserved_domain_id
 from redteam_graph import (NODES, Graph, no_traceback, read_summary, rss_mb, wait_for,
                            write_params)
 
@@ -210,7 +210,7 @@ def test_forged_controls_are_refused_while_their_publisher_lives(tmp_path, clean
 # -- 5. SIGSTOP of the monitor and of the bag recorder -------------------------------
 def test_sigstop_of_monitor_and_bag_recorder_pauses_the_sim_loop_and_loses_nothing(
         tmp_path, clean_run):
-    from delaystab_ros.bag import read_bag_states, recompute_bag_summary
+    from delaystab_ros.record.bag import read_bag_states, recompute_bag_summary
     out = tmp_path / 'out'
     with reserved_domain_id() as d, Graph(d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) \
             as g:
@@ -237,7 +237,7 @@ def test_sigstop_of_monitor_and_bag_recorder_pauses_the_sim_loop_and_loses_nothi
 
 
 def test_sigstop_in_wall_mode_is_a_gap_on_record_and_in_the_bag(tmp_path):
-    from delaystab_ros.bag import recompute_bag_summary
+    from delaystab_ros.record.bag import recompute_bag_summary
     out = tmp_path / 'out'
     observers = ('monitor', 'bag_recorder')
     with reserved_domain_id() as d, Graph(d, tmp_path,

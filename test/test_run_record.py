@@ -15,9 +15,9 @@ import subprocess
 import numpy as np
 import pytest
 
-from delaystab_ros import run_record as rr
-from delaystab_ros.replay import recompute_summary
-from delaystab_ros.run_record import RunRecord
+from delaystab_ros.record import writer as rr
+from delaystab_ros.record.replay import recompute_summary
+from delaystab_ros.record.writer import RunRecord
 
 STEP = 1e-3
 CFG = {'n': 2, 'batch': 3, 'run': 1, 'system': 'planar', 'step': STEP, 'duration': 10.0,
@@ -203,7 +203,7 @@ def test_close_on_a_full_disk_leaves_no_tmp_and_no_success(tiny_disk):
     if written:
         assert json.loads((folder / 'summary.json').read_text())['status'] == 'write_failed'
     # delaystab replay on it: the summary, and no figure (no room) rather than an error.
-    from delaystab_ros.replay import replay
+    from delaystab_ros.record.replay import replay
     out = replay(str(folder))
     assert out['complete'] is False and out['figure'] is None
     assert ENOSPC_TEXT in out['figure_error'] and not (folder / 'replay.png').exists()

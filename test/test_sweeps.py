@@ -11,7 +11,8 @@ import json
 import numpy as np
 import pytest
 
-from delaystab_ros import reproduce, sweeps
+from delaystab_ros import reproduce
+from delaystab_ros.experiments import sweeps
 from delaystab_ros.core import experiments, theory
 from delaystab_ros.core.sampled import simulate_sampled
 from delaystab_ros.core.systems import planar, so3
@@ -58,7 +59,7 @@ def test_rate_grid_through_the_graph_equals_the_twin_per_member():
 
 
 def test_a_tau_sweep_is_successive_runs_of_one_graph_equal_to_fresh_graphs(monkeypatch):
-    from delaystab_ros import runner
+    from delaystab_ros.graph import runner
     built = []
     original = runner.GraphSession.__init__
 
@@ -128,7 +129,7 @@ def test_basin_bracket_through_the_graph_brackets_the_twin_boundary():
 
 
 def test_monitor_rule_in_numpy_matches_the_tracker():
-    from delaystab_ros.core.record import ConvergenceTracker
+    from delaystab_ros.core.convergence import ConvergenceTracker
     s = so3()
     init = np.array([[0.2, 1.1, 1.1, 0.1, 0.2, 3.0], [1.0, 0.0, 0.0, 0.0, 0.0, 0.5]])
     final = np.array([[1e-3, 0, 0, 1e-5, 0, 0], [1e-3, 0, 0, 0, 0, 0.4]])

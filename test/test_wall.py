@@ -21,10 +21,10 @@ from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
-from delaystab_ros.graph_experiments import compare_with_reference
+from delaystab_ros.graph.experiments import compare_with_reference
 from delaystab_ros.ros import topics
 from delaystab_ros.ros.conversions import time_to_ns
-from delaystab_ros.runner import read_trajectory
+from delaystab_ros.graph.runner import read_trajectory
 from test_processes import NodeGraph, install, reserved_domain_id  # noqa: F401 (fixture)
 
 DELAY = 0.1
@@ -319,7 +319,7 @@ def test_a_plant_without_peers_ends_its_run_with_an_error_naming_them(tmp_path):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from delaystab_ros.nodes.plant import Plant
-    from delaystab_ros.runner import reserve_domain_id
+    from delaystab_ros.graph.runner import reserve_domain_id
     with contextlib.ExitStack() as stack:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))

@@ -36,7 +36,7 @@ Header stamps are not used: ``/clock``, the run events and the pre-history
 states (negative stamps) have none that fits, and a log time must be one
 clock.  Log times are made non-decreasing within a bag (a message never gets
 an earlier log time than the one written before it); the exact sample time
-of every state is its header stamp, which ``delaystab_ros.bag`` reads.
+of every state is its header stamp, which ``delaystab_ros.record.bag`` reads.
 """
 from __future__ import annotations
 

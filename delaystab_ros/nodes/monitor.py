@@ -20,8 +20,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..core.record import ConvergenceTracker, DelayStats
-from ..run_record import RunRecord, take_effect
+from ..core.convergence import ConvergenceTracker, DelayStats
+from ..record.writer import RunRecord, take_effect
 from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import (Announcements, EarlyBuffer, GraphMember, publisher_names, run_node,

@@ -18,6 +18,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ..core.systems import system_from_name
+from ..record.jsonfile import to_jsonable
 from ..ros import topics
 from ..ros.common import GraphMember, clock_name, run_node, steady_ns
 from ..ros.conversions import (NS, PRIME, RUN_ID_MAX, MessageError, RunKey, applied_to_msg,
@@ -158,7 +159,7 @@ class Plant(GraphMember, Node):
             self.n_steps = max(int(round(value / self.h)), self.k)
         if self.running:
             self.publish_event(event='parameter', run=self.run_key, name=name,
-                               value=_jsonable(value), t=self.t_now(), step=self.k)
+                               value=to_jsonable(value), t=self.t_now(), step=self.k)
         return None
 
     # -- runs ---------------------------------------------------------------
@@ -692,10 +693,6 @@ def _whole_nanoseconds(value):
     if abs(value * NS - round(value * NS)) > 1e-6:
         return f'must be a whole number of nanoseconds (stamps are exact), got {value!r}'
     return None
-
-
-def _jsonable(value):
-    return list(value) if not isinstance(value, (int, float, str, bool)) else value
 
 
 def main(args=None):

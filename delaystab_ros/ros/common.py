@@ -270,7 +270,7 @@ def run_node(node_class, args=None):
     from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
-    from ..params_file import ParamsFileError, command_line_entries
+    from .params_file import ParamsFileError, command_line_entries
     from .parameters import use_command_line
 
     argv = list(args if args is not None else sys.argv)

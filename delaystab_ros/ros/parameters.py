@@ -56,7 +56,7 @@ class ParameterError(ValueError):
 def use_command_line(entries) -> None:
     """Tell :class:`ParameterSet` which entries of the command line gave the overrides.
 
-    ``entries`` is :func:`delaystab_ros.params_file.command_line_entries` of
+    ``entries`` is :func:`delaystab_ros.ros.params_file.command_line_entries` of
     the arguments rclpy was initialised with (``run_node`` does this); it
     tells a wildcard entry's parameter from one written for the node.
     """
@@ -328,7 +328,7 @@ def check_values(node_class, values: Mapping[str, Any]) -> List[tuple]:
         the closest declared one; rclpy's own parameters (``use_sim_time``)
         are checked for their type only.
     """
-    from ..params_file import closest
+    from .params_file import closest
     probe, specs = node_specs(node_class)
     names = [s.name for s in specs]
     problems, given = [], {}
@@ -368,7 +368,7 @@ def check_values(node_class, values: Mapping[str, Any]) -> List[tuple]:
 
 
 def _declared_anywhere() -> set:
-    from ..params_file import node_classes
+    from .params_file import node_classes
     return {s.name for cls in node_classes().values() for s in node_specs(cls)[1]}
 
 
@@ -418,7 +418,7 @@ class ParameterSet:
         node.add_on_set_parameters_callback(self._on_set)
 
     def _unknown(self, overrides) -> List[str]:
-        from ..params_file import closest, node_overrides
+        from .params_file import closest, node_overrides
         node = self.node
         unknown = [n for n in overrides if n not in self.specs and not node.has_parameter(n)
                    and not n.startswith(RCLPY_PREFIXES)]

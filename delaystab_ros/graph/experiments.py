@@ -5,7 +5,7 @@ import tempfile
 
 import numpy as np
 
-from .core import theory
+from ..core import theory
 from .runner import GraphSession
 
 
@@ -76,10 +76,10 @@ def compare_with_reference(directory, summary, alpha, history='iota+', order='co
     Returns the basin verdict, final z and rate of both, and the largest
     deviation of z(t) relative to max |z| of the reference (planar runs).
     """
-    from .core.dde import solve_dde
-    from .core.record import ConvergenceTracker
-    from .core.systems import LieSystem
-    from .replay import read_run_config
+    from ..core.dde import solve_dde
+    from ..core.convergence import ConvergenceTracker
+    from ..core.systems import LieSystem
+    from ..record.replay import read_run_config
     from .runner import read_trajectory
     cfg = read_run_config(directory)
     system = LieSystem(int(cfg['n']))

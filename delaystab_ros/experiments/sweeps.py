@@ -58,8 +58,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .core import theory
-from .core.systems import planar, so3, so3_to_state
+from ..core import theory
+from ..record.jsonfile import to_jsonable
+from ..core.systems import planar, so3, so3_to_state
 
 ENGINES = ('ros', 'reference')
 SO3_X = (0.2, 1.1, 1.1)
@@ -125,21 +126,6 @@ def monitor_converged(system, initial, final, max_norm=None):
         return (x <= X_TOL * x0) & (Y <= Y_FACTOR * x * x + 1e-14 * scale)
 
 
-def _jsonable(value):
-    """numpy to Python; inf/nan to None (strict JSON has neither)."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def _ref_options(delay, max_step=None):
     """solve_dde options: the engine's default grid, or a coarser one (h <= max_step)."""
     if max_step is None or delay <= 0:
@@ -175,7 +161,7 @@ class GraphRun:
 
     @property
     def effective_delay(self) -> float:
-        from .core.sampled import delay_steps
+        from ..core.sampled import delay_steps
         return delay_steps(self.delay, self.step) * self.step
 
     def member_switch_times(self, member):
@@ -238,8 +224,8 @@ def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, du
     out_dir : str, optional
         Keep the record there; default: a temporary folder removed afterwards.
     """
-    from .graph_experiments import graph_params
-    from .runner import run_graph
+    from ..graph.experiments import graph_params
+    from ..graph.runner import run_graph
     sysobj = so3() if system == 'so3' else planar()
     P = np.atleast_2d(np.asarray(states, dtype=float))
     sysobj.check_state(P)
@@ -306,7 +292,7 @@ def graph_sessions():
 
 
 def _session_run(params, executor):
-    from .runner import GraphSession
+    from ..graph.runner import GraphSession
     plant = params['plant']
     key = (plant['system'], plant['n'], plant['step'], executor)
     delay = params['delay_relay']['delay']
@@ -399,7 +385,7 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
         t = run.t
         norms = None if run.trajectories is None else np.linalg.norm(run.trajectories[0], axis=-1)
     else:
-        from .core.dde import solve_dde
+        from ..core.dde import solve_dde
         n = int(n_points) if n_points else int(round(t1 / 0.01)) + 1
         t = np.linspace(0.0, t1, n)
         res = solve_dde(sysobj, alpha, delay, p[None], t1, history=history, t_eval=t,
@@ -424,7 +410,7 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
         out['png'] = png
     if trajectory and norms is not None:
         out['t'], out['norm'] = np.asarray(t).tolist(), np.asarray(norms).tolist()
-    return _jsonable(out)
+    return to_jsonable(out)
 
 
 def _plot_rate(t, norms, out, png):
@@ -480,7 +466,7 @@ def rate_grid(alphas, delays, initial=(1.0, 0.0, 0.25), window=(5.0, 20.0), *,
                 R[i] = [np.nan if v is None else v for v in run.summary['rate']]
                 C[i] = run.summary['converged']
             else:
-                from .core.dde import solve_dde
+                from ..core.dde import solve_dde
                 t = np.linspace(0.0, t1, int(round(t1 / dt)) + 1)
                 res = solve_dde(sysobj, alphas, tau, P, t1, history=history, t_eval=t,
                                 **_ref_options(tau, max_step))
@@ -488,7 +474,7 @@ def rate_grid(alphas, delays, initial=(1.0, 0.0, 0.25), window=(5.0, 20.0), *,
                 R[i] = fit_rates(t, norms, (t0, t1))[0]
                 C[i] = monitor_converged(sysobj, P, res.final_state, norms.max(axis=1))
     rho = theory.rho_delay(alphas[None, :], delays[:, None])
-    return _jsonable(dict(alphas=alphas, delays=delays, initial=p, window=[t0, t1],
+    return to_jsonable(dict(alphas=alphas, delays=delays, initial=p, window=[t0, t1],
                           history=history, engine=engine, rate=R, converged=C, rho_delay=rho,
                           step=step if engine == 'ros' else None,
                           wall_time=time.perf_counter() - wall0))
@@ -565,7 +551,7 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
                 fs = np.asarray(run.summary['final_state'], dtype=float)
                 conv[i] = run.summary['converged']
             elif tau == 0.0:
-                from .core.sampled import simulate_sampled
+                from ..core.sampled import simulate_sampled
                 res = simulate_sampled(sysobj, gains, 0.0, P, T, step, history=history,
                                        order=run_order, record_every=10 ** 9)
                 fs = res.final_state
@@ -573,7 +559,7 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
                 conv[i] = monitor_converged(sysobj, P, fs)
                 sampled_delays.append(float(tau))
             else:
-                from .core.dde import solve_dde
+                from ..core.dde import solve_dde
                 res = solve_dde(sysobj, gains, tau, P, T, history=history, order=run_order,
                                 record_every=10 ** 9, **_ref_options(tau, max_step))
                 fs = res.final_state
@@ -596,7 +582,7 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
     if png is not None:
         plot_heatmap(out, png)
         out['png'] = png
-    return _jsonable(out)
+    return to_jsonable(out)
 
 
 def _heatmap_stats(alphas, delays, L, C):
@@ -730,7 +716,7 @@ def basin_bracket_ros(alpha, delay, *, step=DEFAULT_STEP, history='iota+', membe
     # monotone: converged members form a prefix in every run
     monotone = all(bool(np.all(np.diff(np.asarray(r['converged']).astype(int)) <= 0))
                    for r in runs)
-    return _jsonable(dict(
+    return to_jsonable(dict(
         alpha=alpha, delay=delay, history=history, engine='ros', step=float(step),
         duration=T, members=int(members), runs=len(runs),
         boundary_coefficient=0.5 * (bracket[0] + bracket[1]), bracket=bracket,
@@ -784,7 +770,7 @@ def basin_sweep(alpha, delays, engine='reference', *, history='iota+', members=4
             elif tau == 0.0:
                 r = dict(boundary_coefficient=alpha / 2.0, verified=True, exact=True)
             else:
-                from .core.experiments import basin_boundary_coefficient
+                from ..core.experiments import basin_boundary_coefficient
                 r = basin_boundary_coefficient(alpha, tau, history=history, verify=verify,
                                                **_ref_options(tau, max_step))
             rows.append(r)
@@ -804,7 +790,7 @@ def basin_sweep(alpha, delays, engine='reference', *, history='iota+', members=4
     if png is not None:
         _plot_basin_sweep(out, png)
         out['png'] = png
-    return _jsonable(out)
+    return to_jsonable(out)
 
 
 def _plot_basin_sweep(out, png):
@@ -833,7 +819,7 @@ def _plot_basin_sweep(out, png):
 # --------------------------------------------------------------------------
 
 def _emit(result, as_json, title):
-    result = _jsonable(result)
+    result = to_jsonable(result)
     if as_json:
         print(json.dumps(result, indent=1, allow_nan=False))
         return
@@ -886,7 +872,7 @@ def add_subcommands(subparsers):
     ``--engine ros`` by the nodes' own specs before anything runs
     (``check`` of each subcommand, called by ``delaystab_ros.cli.main``).
     """
-    from . import cli
+    from .. import cli
     step = cli.node_value('plant', 'step')
     p = subparsers.add_parser('rate', help='measured convergence rate beside rho_tau (Thm IV.1)')
     p.add_argument('--alpha', type=cli.finite, default=0.5)
@@ -938,7 +924,7 @@ def add_subcommands(subparsers):
 
 
 def main(argv=None):
-    """Standalone entry (``python -m delaystab_ros.sweeps rate ...``) until the CLI is wired."""
+    """Standalone entry (``python -m delaystab_ros.experiments.sweeps rate ...``) until the CLI is wired."""
     import argparse
     parser = argparse.ArgumentParser(prog='delaystab-sweeps')
     add_subcommands(parser.add_subparsers(dest='command', required=True))

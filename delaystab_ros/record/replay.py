@@ -5,7 +5,7 @@ full disk: the summary is rebuilt from ``run.json`` and ``trajectory.csv``
 alone (whole lines only), and ``summary.json``, when there is one, only says
 whether the record is complete and where its gaps are.  Given a
 bag folder written by the bag_recorder (``run<id>_bag/``), it replays the
-bag instead (``delaystab_ros.bag.replay_bag``).
+bag instead (``delaystab_ros.record.bag.replay_bag``).
 """
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ import os
 
 import numpy as np
 
-from .core.record import ConvergenceTracker
-from .core.systems import LieSystem
+from ..core.convergence import ConvergenceTracker
+from ..core.systems import LieSystem
 
 
 def read_run_config(directory):
@@ -139,7 +139,7 @@ def replay(directory, png=None):
     from .bag import is_bag, replay_bag
     if is_bag(directory):
         return replay_bag(directory, png)
-    from .plots import plot_run
+    from ..plots import plot_run
     summary = recompute_summary(directory)
     png = png or os.path.join(directory, 'replay.png')
     try:

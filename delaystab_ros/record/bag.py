@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.record import ConvergenceTracker
-from .core.systems import LieSystem
-from .ros import topics
-from .ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_applied,
+from ..core.convergence import ConvergenceTracker
+from ..core.systems import LieSystem
+from ..ros import topics
+from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_applied,
                               msg_to_vectors, parse_tag)
-from .ros.events import parse_event
+from ..ros.events import parse_event
 
 
 class BagError(ValueError):
@@ -188,7 +188,7 @@ class _Run:
         self.pending_changes = []
         self.record = None
         if record_dir is not None:
-            from .run_record import RunRecord
+            from .writer import RunRecord
             self.record = RunRecord(record_dir, cfg, record_members)
 
     def _vectors(self, msg, names, field='position'):
@@ -250,7 +250,7 @@ class _Run:
                 if self.applied % self.record_every == 0:
                     self.record.control(t_applied, t_source, t_arrival, u)
                 if self.pending_changes:  # as the monitor: a change's time is its first use
-                    from .run_record import take_effect
+                    from .writer import take_effect
                     self.pending_changes = take_effect(self.pending_changes, t_source + t0,
                                                        t_applied, self.h, self.record)
             self.applied += 1
@@ -354,9 +354,8 @@ def bag_to_record(path, out_dir, record_members=16, record_every=1) -> dict:
     run, custom = _rebuild(path, record_dir=out_dir, record_members=record_members,
                            record_every=record_every)
     summary = run.summary(custom)
-    from .cli import _clean
     with open(os.path.join(out_dir, 'summary.json'), 'w') as f:
-        jsonfile.dump(_clean(summary), f)
+        jsonfile.dump(jsonfile.to_jsonable(summary), f)
     return summary
 
 
@@ -364,7 +363,7 @@ def replay_bag(path, png=None) -> dict:
     """Re-plot a bag's run (member 0, as ``delaystab replay`` does a record) and
     recompute its summary.  The figure goes next to the bag, never into it
     (default ``<bag>_replay.png``)."""
-    from .plots import plot_run
+    from ..plots import plot_run
     base = str(path).rstrip('/')
     png = png or (os.path.splitext(base)[0] if base.endswith('.mcap') else base) + '_replay.png'
     tmp = tempfile.mkdtemp(prefix='delaystab_bag_')

@@ -26,12 +26,12 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
-from .nodes.controller import Controller
-from .nodes.delay_relay import DelayRelay
-from .nodes.monitor import Monitor
-from .nodes.plant import Plant
-from .ros import topics
-from .ros.common import EXECUTORS, keep_large_buffers, make_executor  # noqa: F401
+from ..nodes.controller import Controller
+from ..nodes.delay_relay import DelayRelay
+from ..nodes.monitor import Monitor
+from ..nodes.plant import Plant
+from ..ros import topics
+from ..ros.common import EXECUTORS, keep_large_buffers, make_executor  # noqa: F401
 
 PLACEMENTS = ('sensor', 'actuator', 'split')
 CLOSING_WAIT_S = 2.0  # GraphSession.run: longest wait for the last run's loop to drain

@@ -408,11 +408,11 @@ def node_overrides(entries, fqn) -> Dict[str, tuple]:
 
 def node_classes() -> dict:
     """``{node name: class}`` of every delaystab node."""
-    from .nodes.bag_recorder import BagRecorder
-    from .nodes.controller import Controller
-    from .nodes.delay_relay import DelayRelay
-    from .nodes.monitor import Monitor
-    from .nodes.plant import Plant
+    from ..nodes.bag_recorder import BagRecorder
+    from ..nodes.controller import Controller
+    from ..nodes.delay_relay import DelayRelay
+    from ..nodes.monitor import Monitor
+    from ..nodes.plant import Plant
     # The split placement's two relays are delay_relays under other names.
     return {'plant': Plant, 'controller': Controller, 'delay_relay': DelayRelay,
             'delay_relay_sensor': DelayRelay, 'delay_relay_actuator': DelayRelay,
@@ -439,7 +439,7 @@ def load_params_file(path, nodes=NODES) -> dict:
     ParamsFileError
         With one line naming the file, the node and the parameter.
     """
-    from .ros.parameters import RCLPY_PARAMETERS, node_specs
+    from .parameters import RCLPY_PARAMETERS, node_specs
     classes = node_classes()
     known = list(dict.fromkeys([*nodes, *classes]))
     declared = {n: [s.name for s in node_specs(classes[n])[1]] for n in known}

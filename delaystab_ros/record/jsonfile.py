@@ -9,6 +9,27 @@ one fast.
 from __future__ import annotations
 
 import json
+import math
+
+import numpy as np
+
+
+def to_jsonable(value):
+    """numpy to Python, inf/nan to None (strict JSON has neither), keys to str.
+
+    The one conversion every JSON file and message of the package goes through.
+    """
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def dumps(obj, allow_nan=False) -> str:

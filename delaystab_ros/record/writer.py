@@ -20,7 +20,7 @@ from collections import deque
 import numpy as np
 
 from . import jsonfile
-from .core.systems import LieSystem
+from ..core.systems import LieSystem
 
 
 def take_effect(pending, t_source_abs, t_applied, h, record):

@@ -1,0 +1,1 @@
+"""Experiments over the engines: basin boundary, convergence rate, heatmaps, switching."""

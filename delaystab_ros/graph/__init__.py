@@ -1,0 +1,1 @@
+"""The graph: run a node graph in-process (runner, sessions) and its experiments."""
