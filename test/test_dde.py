@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from delaystab_ros.core.dde import _law, solve_dde, undelayed_planar_state
-from delaystab_ros.core.feedback import feedback_from_signs
+from delaystab_ros.core.dde import solve_dde, undelayed_planar_state
+from delaystab_ros.core.feedback import feedback, law_gain, switching_law
 from delaystab_ros.core.history import make_history
-from delaystab_ros.core.systems import LieSystem, planar, so3, so3_to_state
+from delaystab_ros.core.systems import planar, sln, so3, so3_to_state, son
 
 SP = planar()
 ALPHA, TAU = 1.0, 0.1
@@ -157,17 +157,20 @@ def test_one_delay_per_call():
     assert ok.success
 
 
-@pytest.mark.parametrize('n', [2, 3, 4])
-def test_inner_law_is_the_feedback_law(n):
-    system = LieSystem(n)
-    rng = np.random.default_rng(n)
+@pytest.mark.parametrize('system', [son(2), son(3), son(4), sln(3)], ids=str)
+def test_the_engines_layout_of_the_law_is_the_feedback_law(system):
+    """The engine applies the law on (member, piece, component, node) arrays: same numbers."""
+    rng = np.random.default_rng(system.dim)
+    n = system.n_x
     x = rng.normal(size=(5, 2, n, 4))
     signs = np.sign(rng.normal(size=(5, 2, system.n_y)))
-    gain = rng.uniform(0.5, 2, 5)
-    expected = feedback_from_signs(system, np.swapaxes(x, -1, -2), signs[:, :, None, :],
-                                   gain[:, None, None])
-    np.testing.assert_allclose(_law(system, x.copy(), signs, gain), np.swapaxes(expected, -1, -2),
-                               atol=1e-15)
+    alpha = rng.uniform(0.5, 2, 5)
+    inner = switching_law(system, x, signs, law_gain(system, alpha)[:, None], axis=-2)
+    # feedback() on the states at each node, with Y carrying the same signs
+    states = np.concatenate([np.swapaxes(x, -1, -2),
+                             np.broadcast_to(signs[:, :, None, :], (5, 2, 4, system.n_y))], -1)
+    expected = feedback(system, states, alpha[:, None, None])
+    np.testing.assert_array_equal(inner, np.swapaxes(expected, -1, -2))
 
 
 def test_printed_order_is_the_law_with_minus_alpha():

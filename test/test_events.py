@@ -45,7 +45,10 @@ def test_malformed_events_are_refused_naming_the_field(text, why):
 
 @pytest.mark.parametrize('change, why', [
     (dict(initial_state=[1.0, 0.0, 0.3]), 'expected batch 2 x dim 3'),
-    (dict(dim=6), 'do not fit n = 2'),
+    (dict(dim=6), 'are not those of planar'),
+    (dict(names=['x', 'z', 'y']), 'are not those of planar'),
+    (dict(system='sl3', n=3), 'are not those of sl3'),
+    (dict(system='rk4'), 'unknown system'),
     (dict(step_ns=2_000_000), 'step and step_ns disagree'),
     (dict(applied_members=3), 'applied_members'),
     (dict(mode='fast'), "'mode' must be one of"),

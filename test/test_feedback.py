@@ -1,8 +1,8 @@
-"""The sign-switching laws: the paper's planar law and the two so(3) orders (ERRATA 7)."""
+"""The sign-switching laws: the paper's planar law and the two so(3) orders (docs/ERRATA.md, item 7)."""
 import numpy as np
 
 from delaystab_ros.core.feedback import feedback
-from delaystab_ros.core.systems import LieSystem, planar, so3, so3_to_state
+from delaystab_ros.core.systems import planar, sln, so3, so3_to_state, son
 
 RNG = np.random.default_rng(11)
 
@@ -26,8 +26,19 @@ def test_n3_consistent_order_is_x_cross_sign_y_and_printed_is_sign_y_cross_x():
 
 
 def test_son_law_is_minus_x_plus_alpha_sign_Y_x():
-    s = LieSystem(4)
+    s = son(4)
     p = RNG.normal(size=(20, s.dim))
     x, Y = s.split(p)
     expected = -x + 1.3 * np.einsum('bij,bj->bi', np.sign(Y), x)
     np.testing.assert_allclose(feedback(s, p, 1.3), expected, rtol=0, atol=1e-14)
+
+
+def test_sln_law_is_minus_X_minus_half_alpha_commutator_of_sign_Y():
+    """U = -X - (alpha/2)[sign(Y), X] as matrices: the law's form for sl(n)."""
+    s = sln(3)
+    p = RNG.normal(size=(20, s.dim))
+    X = s.pair.m_matrix(p[:, :s.n_x])
+    _, Y = s.split(p)
+    S = np.sign(Y)
+    expected = -X - 0.65 * (S @ X - X @ S)
+    np.testing.assert_allclose(s.pair.m_matrix(feedback(s, p, 1.3)), expected, rtol=0, atol=1e-14)

@@ -4,14 +4,16 @@ import pytest
 
 from delaystab_ros.core.feedback import feedback
 from delaystab_ros.core.history import make_history
-from delaystab_ros.core.systems import LieSystem, planar
+from delaystab_ros.core.systems import planar, sln, son
 
 RNG = np.random.default_rng(5)
 
 
-@pytest.mark.parametrize('n,kind', [(2, 'iota+'), (2, 'iota-'), (3, 'iota'), (4, 'iota+')])
-def test_iota_is_derivative_consistent_under_its_sign_pattern(n, kind):
-    s = LieSystem(n)
+@pytest.mark.parametrize('s,kind', [(son(2), 'iota+'), (son(2), 'iota-'), (son(3), 'iota'),
+                                    (son(4), 'iota+'), (sln(3), 'iota'), (sln(3), 'iota+')],
+                         ids=str)
+def test_iota_is_derivative_consistent_under_its_sign_pattern(s, kind):
+    n = s.n_x
     p = RNG.normal(size=(30, s.dim))
     alpha, tau = 0.9, 0.15
     h = make_history(s, p, kind, alpha=alpha, delay=tau)
@@ -19,10 +21,13 @@ def test_iota_is_derivative_consistent_under_its_sign_pattern(n, kind):
     past = h(-tau)
     # (I2): the slope is the law applied to phi(-tau) with the assumed signs.
     x_past = past[:, :n]
-    S = np.zeros((30, n, n))
-    i, j = s.upper_indices
-    S[:, i, j], S[:, j, i] = h.signs, -h.signs
-    u0 = -x_past + alpha * np.einsum('bij,bj->bi', S, x_past)
+    # the law written out in matrices: -x + alpha g [S, x], g = 1 (so(n)) or -1/2 (sl(n))
+    X = s.pair.m_matrix(x_past)
+    S = s.pair.h_matrix(h.signs)
+    SX = S @ X - X @ S
+    coords = np.einsum('kij,bij->bk', s.pair.m_basis, SX) / np.einsum(
+        'kij,kij->k', s.pair.m_basis, s.pair.m_basis)
+    u0 = -x_past + alpha * s.pair.switch_gain * coords
     np.testing.assert_allclose(h.slope[:, :n], u0, rtol=0, atol=1e-12)
     np.testing.assert_allclose(h.slope[:, n:], s.rhs(p, u0)[:, n:], rtol=0, atol=1e-12)
     # where the assumed pattern is the true sign of Y(-tau), it is the law itself

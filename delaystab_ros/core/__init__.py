@@ -3,4 +3,4 @@
 Nothing under this package imports rclpy: the dynamics, feedback laws, history
 embeddings, first-order theory and the reference DDE engine run anywhere.
 """
-from .systems import LieSystem, planar, so3  # noqa: F401
+from .systems import CartanSystem, make_system, planar, sln, so3, son  # noqa: F401

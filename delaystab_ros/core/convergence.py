@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .systems import LieSystem
+from .systems import CartanSystem
 
 RESERVOIR = 100_000
 # log||state|| is floored where ||state||^2 would underflow (||state|| < 1.5e-154).
@@ -28,7 +28,7 @@ class ConvergenceTracker:
     (sums kept online, so memory does not grow with the run).
     """
 
-    def __init__(self, system: LieSystem, initial, fit_window, x_tol=1e-2, y_factor=100.0):
+    def __init__(self, system: CartanSystem, initial, fit_window, x_tol=1e-2, y_factor=100.0):
         self.system = system
         self.initial = np.atleast_2d(np.asarray(initial, dtype=float))
         self.batch = self.initial.shape[0]
@@ -141,7 +141,7 @@ class ConvergenceTracker:
             'switches': self.switch_count.tolist(),
             'final_state': self.last_state.tolist(),
         }
-        if self.system.n == 2:
+        if self.system.n_y == 1:
             per['z_final'] = y_final[:, 0].tolist()
         else:
             per['Y_final'] = y_final.tolist()

@@ -2,7 +2,7 @@
 
 Solves, for a whole batch of members at once,
 
-    dx/dt = u(t),   dY/dt = x u^T - u x^T,   u(t) = feedback(state(t - tau)),
+    dx/dt = u(t),   dY/dt = [u, x],   u(t) = feedback(state(t - tau)),
 
 (eq:delayed_feedback_dynamics for n = 2, Section VI for so(n)) with a history
 phi on [-tau, 0].  The interface mirrors ``scipy.integrate.solve_ivp``.
@@ -104,9 +104,9 @@ from functools import lru_cache
 import numpy as np
 from numpy.polynomial import chebyshev as _cheb
 
-from .feedback import check_order
+from . import feedback
+from .feedback import check_order, law_gain
 from .history import History, make_history
-from .systems import LieSystem
 
 DEFAULT_DEGREE = 5
 DEFAULT_MAX_STEP = 0.0125
@@ -253,14 +253,14 @@ def _history_step(system, history: History, t0, t1, q):
 # Zeros of the entries of Y (vectorised over members, pieces and entries)
 # --------------------------------------------------------------------------
 
-def _find_zeros(system: LieSystem, step: _Step):
+def _find_zeros(system, step: _Step):
     """Interior zeros (sign changes) of every entry of Y on every piece.
 
     Returns flat arrays ``member, entry, time``.  Decisions use signs of
     polynomial values only (no absolute tolerance; see the module docstring).
     """
     ops = _operators(step.coefs.shape[-1] - 1)
-    n = system.n
+    n = system.n_x
     cY = step.coefs[:, :, n:, :]                                  # (B, P, ny, q+1)
     vals = cY @ ops['sample_basis'].T                             # (B, P, ny, S)
     width = step.edges[:, 1:] - step.edges[:, :-1]                # (B, P)
@@ -393,7 +393,7 @@ def _past_x_at_nodes(system, past: _Step, a, b, tau, q):
     as their width multiplies everything they contribute.
     """
     ops = _operators(q)
-    n = system.n
+    n = system.n_x
     B, P = a.shape
     live = b > a
     pa = a - tau
@@ -425,26 +425,7 @@ def _past_x_at_nodes(system, past: _Step, a, b, tau, q):
     return out
 
 
-def _law(system: LieSystem, x, signs, gain):
-    """u = -x + gain S x in the (member, piece, component, node) layout.
-
-    The same law as :func:`feedback.feedback_from_signs` (checked in
-    test_dde.py), written for this layout because it is the inner loop:
-    ``x`` (B, P, n, K), ``signs`` (B, P, n_y), ``gain`` (B,) already carries the
-    sign flip of the 'printed' order.
-    """
-    u = -x
-    c = gain[:, None, None] * signs                                        # (B, P, n_y)
-    iu, ju = system.upper_indices
-    for k in range(len(iu)):
-        i, j = int(iu[k]), int(ju[k])
-        ck = c[:, :, k, None]
-        u[:, :, i] += ck * x[:, :, j]
-        u[:, :, j] -= ck * x[:, :, i]
-    return u
-
-
-def _advance(system: LieSystem, past: _Step, tau, t0, t1, state, gain, q, cap):
+def _advance(system, past: _Step, tau, t0, t1, state, gain, q, cap):
     """Compute step [t0, t1] from the past step [t0 - tau, t1 - tau].
 
     Arrays are laid out (member, piece, component, node) so that every
@@ -452,7 +433,7 @@ def _advance(system: LieSystem, past: _Step, tau, t0, t1, state, gain, q, cap):
     """
     ops = _operators(q)
     B = state.shape[0]
-    n = system.n
+    n = system.n_x
     inner = past.next_edges + tau
     inner, gens, dropped = _cap_edges(inner, past.next_gens, cap)
     inner = np.where(np.isfinite(inner), np.clip(inner, t0, t1), t1)
@@ -469,7 +450,8 @@ def _advance(system: LieSystem, past: _Step, tau, t0, t1, state, gain, q, cap):
     signs = np.sign(_eval_step(past, 0.5 * (a + b) - tau, slice(n, None)))  # (B, P, ny)
 
     # u at the storage nodes: the past polynomial mapped forward (exact).
-    u = _law(system, _past_x_at_nodes(system, past, a, b, tau, q), signs, gain)
+    u = feedback.switching_law(system, _past_x_at_nodes(system, past, a, b, tau, q), signs,
+                               gain[:, None], axis=-2)
     u2 = u.reshape(-1, nq)
     # The piece half-width w turns d/ds into d/dt; applied to u once (it is
     # cheaper on q+1 nodes than on the 2q+2 fine ones).
@@ -479,13 +461,8 @@ def _advance(system: LieSystem, past: _Step, tau, t0, t1, state, gain, q, cap):
     X_s = (wu2 @ ops['int_store'].T).reshape(B, P, n, nq)
     X_f = (wu2 @ ops['int_fine'].T).reshape(B, P, n, R)
     u_f = (u2 @ ops['interp_fine'].T).reshape(B, P, n, R)
-    iu, ju = system.upper_indices
-    ny = len(iu)
-    integrand = np.empty((B, P, ny, R))
-    for k in range(ny):
-        i, j = int(iu[k]), int(ju[k])
-        np.subtract(X_f[:, :, i] * u_f[:, :, j], u_f[:, :, i] * X_f[:, :, j],
-                    out=integrand[:, :, k])
+    ny = system.n_y
+    integrand = system.pair.bracket(u_f, X_f, axis=-2, out=np.empty((B, P, ny, R)))
     G = (integrand.reshape(-1, R) @ ops['int_fine_to_store'].T).reshape(B, P, ny, nq)
     G *= w[:, :, None, None]
 
@@ -494,9 +471,7 @@ def _advance(system: LieSystem, past: _Step, tau, t0, t1, state, gain, q, cap):
     # (few) pieces replaces a sequential loop.
     x_a = state[:, None, :n] + _exclusive_cumsum(X_s[:, :, :, -1])      # (B, P, n)
     dY = G
-    for k in range(ny):
-        i, j = int(iu[k]), int(ju[k])
-        dY[:, :, k] += x_a[:, :, i, None] * X_s[:, :, j] - X_s[:, :, i] * x_a[:, :, j, None]
+    dY += system.pair.bracket(X_s, x_a[:, :, :, None], axis=-2)
     Y_a = state[:, None, n:] + _exclusive_cumsum(dY[:, :, :, -1])
     vals = np.empty((B, P, system.dim, nq))
     np.add(x_a[:, :, :, None], X_s, out=vals[:, :, :n])
@@ -581,7 +556,7 @@ def _scalar_delay(delay, batch):
     return d
 
 
-def solve_dde(system: LieSystem, alpha, delay, initial_states, t_final, *, history='iota+',
+def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
               order='consistent', steps_per_delay=None, degree=DEFAULT_DEGREE, t_eval=None,
               record_every=1, breakpoint_generations=None,
               max_breakpoints=DEFAULT_MAX_BREAKPOINTS) -> DDEResult:
@@ -589,7 +564,7 @@ def solve_dde(system: LieSystem, alpha, delay, initial_states, t_final, *, histo
 
     Parameters
     ----------
-    system : LieSystem
+    system : CartanSystem
     alpha : float or array_like (batch,)
         Gain, per member allowed.
     delay : float
@@ -602,7 +577,7 @@ def solve_dde(system: LieSystem, alpha, delay, initial_states, t_final, *, histo
         ``f(s) -> (batch, dim)`` or a prebuilt History (see
         :func:`history.make_history`).
     order : {'consistent', 'printed'}
-        Order of the so(3) law (ERRATA 7).
+        Order of the so(3) law (docs/ERRATA.md, item 7).
     steps_per_delay : int, optional
         m; the step is h = tau / m.  Default: smallest m with h <= 0.0125.
     degree : int
@@ -640,7 +615,7 @@ def solve_dde(system: LieSystem, alpha, delay, initial_states, t_final, *, histo
             raise ValueError('t_eval must be sorted and lie in [0, t_final]')
 
     if tau == 0.0:
-        if system.n != 2:
+        if (system.n_x, system.n_y) != (2, 1):
             raise ValueError(
                 f'solve_dde has no tau = 0 solver for {system.name}: the undelayed so(n) law has '
                 'sliding modes on several planes and no closed form; use the sampled twin '
@@ -656,8 +631,7 @@ def solve_dde(system: LieSystem, alpha, delay, initial_states, t_final, *, histo
     generations = q if breakpoint_generations is None else int(breakpoint_generations)
     h = tau / m
     N = int(np.ceil(t_final / h - 1e-9)) if t_final > 0 else 0
-    # The 'printed' so(3) order is the law with -alpha (feedback.feedback_from_signs).
-    gain = alpha_b * (-1.0 if order == 'printed' else 1.0)
+    gain = law_gain(system, alpha_b, order)
 
     hist = history if isinstance(history, History) else make_history(
         system, p, history, alpha=alpha_b, delay=tau, order=order)
@@ -753,7 +727,7 @@ def _log_grid_zeros(system, prev, step, start_state, zm_all, ze_all, zt_all):
     t_k is compared with the sign just before it, both read a fraction 1e-7 of
     a step away from t_k.
     """
-    n = system.n
+    n = system.n_x
     at_zero = start_state[:, n:] == 0
     if not np.any(at_zero):
         return
@@ -791,7 +765,7 @@ def undelayed_planar_state(alpha, initial_states, t, order='consistent'):
     """
     check_order(order)
     p = np.atleast_2d(np.asarray(initial_states, dtype=float))
-    # As in feedback_from_signs, the 'printed' order is the law with -alpha.
+    # As in feedback.law_gain, the 'printed' order is the law with -alpha.
     a = np.broadcast_to(np.asarray(alpha, dtype=float), p.shape[:1]) * (
         -1.0 if order == 'printed' else 1.0)
     t = np.asarray(t, dtype=float)

@@ -9,11 +9,14 @@ paper compares basins through an embedding iota: R^dim -> C_tau with
 For a linear history phi(s) = p + s m, (I2) asks that the history slope equal
 the first control applied, which is the law evaluated on phi(-tau):
 
-    m_x = (a S - I)(p_x - tau m_x)  =>  m_x = (I + tau (a S - I))^{-1} (a S - I) p_x,
+    m_x = A (p_x - tau m_x)  =>  m_x = (I + tau A)^{-1} A p_x,
 
-with S the skew sign pattern assumed for Y(-tau) and a = alpha (or -alpha for
-the printed so(3) order).  The slope of Y follows from dY/dt = x u^T - u x^T
-at t = 0: m_Y = p_x m_x^T - m_x p_x^T.  For the planar system with pattern +
+with A the law for the sign pattern S assumed for Y(-tau)
+(:func:`feedback.law_matrix`: u = -x + a [S, x]).  The slope of Y follows from
+dY/dt = [u, x] at t = 0: m_Y = [m_x, p_x].  The construction uses nothing but
+the pair's two brackets, so it holds for every Cartan pair: for sl(n) as for
+so(n), (I1) holds by construction and (I2) exactly when sign(Y(-tau)) is the
+assumed pattern (test_history.py checks both for so(3) and sl(3)).  For the planar system with pattern +
 this is the paper's iota+ (mu+, nu+, xi+ = x0 nu+ - y0 mu+; ERRATA 5: the
 z-slope is xi, printed as "nu t").  The embedding is self-consistent only
 where sign(Y(-tau)) really is the assumed pattern: for y0 = 0 that is exactly
@@ -25,8 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from .feedback import check_order
-from .systems import LieSystem
+from .feedback import first_order_controls, law_gain
 
 KINDS = ('constant', 'iota+', 'iota-', 'iota')
 
@@ -44,7 +46,7 @@ class History:
     kind : str
     """
 
-    def __init__(self, system: LieSystem, initial_states, kind: str, slope=None,
+    def __init__(self, system, initial_states, kind: str, slope=None,
                  function: Callable | None = None):
         self.system = system
         self.initial_states = np.atleast_2d(np.asarray(initial_states, dtype=float))
@@ -72,18 +74,13 @@ class History:
         return value
 
 
-def sign_matrix(system: LieSystem, upper):
-    """Skew matrix with stored upper entries ``upper`` (shape (..., n_y))."""
-    upper = np.asarray(upper, dtype=float)
-    S = np.zeros(upper.shape[:-1] + (system.n, system.n))
-    i, j = system.upper_indices
-    S[..., i, j] = upper
-    S[..., j, i] = -upper
-    return S
-
-
-def iota_slope(system: LieSystem, initial_states, signs, alpha, delay, order='consistent'):
+def iota_slope(system, initial_states, signs, alpha, delay, order='consistent'):
     """Slope of the derivative-consistent linear history under a sign pattern.
+
+    (I2) asks the slope of x to be the first control applied, the law on
+    phi(-tau) = p - tau m: that is the first-order delayed law
+    (:func:`feedback.first_order_controls`).  The slope of Y is dY/dt at
+    t = 0, [m_x, p_x].
 
     Parameters
     ----------
@@ -92,22 +89,15 @@ def iota_slope(system: LieSystem, initial_states, signs, alpha, delay, order='co
     alpha : float or array_like (batch,)
     delay : float or array_like (batch,)
     """
-    check_order(order)
     p = np.atleast_2d(np.asarray(initial_states, dtype=float))
-    a = np.asarray(alpha, dtype=float) * (-1.0 if order == 'printed' else 1.0)
-    tau = np.asarray(delay, dtype=float)
-    n = system.n
     signs = np.broadcast_to(np.asarray(signs, dtype=float), p.shape[:-1] + (system.n_y,))
-    A = a[..., None, None] * sign_matrix(system, signs) - np.eye(n)
-    M = np.eye(n) + tau[..., None, None] * A
-    px = p[..., :n]
-    mx = np.linalg.solve(M, (A @ px[..., None]))[..., 0]
-    i, j = system.upper_indices
-    mY = px[..., i] * mx[..., j] - mx[..., i] * px[..., j]
-    return np.concatenate([mx, mY], axis=-1)
+    gain = np.broadcast_to(law_gain(system, alpha, order), p.shape[:-1])
+    px = p[..., :system.n_x]
+    mx = first_order_controls(system, px, signs, gain, np.broadcast_to(delay, p.shape[:-1]))
+    return np.concatenate([mx, system.pair.bracket(mx, px)], axis=-1)
 
 
-def make_history(system: LieSystem, initial_states, kind='iota+', *, alpha=None, delay=None,
+def make_history(system, initial_states, kind='iota+', *, alpha=None, delay=None,
                  order='consistent', signs=None) -> History:
     """Build a history embedding for a batch of initial states.
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from .feedback import check_order, feedback, sign_pattern
 from .history import History, make_history
-from .systems import LieSystem
+from .systems import CartanSystem
 
 # Relative slack when rounding a ratio of floats to an integer: 0.15 / 0.05 is
 # 2.9999999999999996 in binary, and a ratio meant to be an exact tie (0.15/0.1)
@@ -107,7 +107,7 @@ class SwitchLog:
         return np.split(times[order], splits)
 
 
-def _as_batch(system: LieSystem, initial_states):
+def _as_batch(system: CartanSystem, initial_states):
     p = np.atleast_2d(np.asarray(initial_states, dtype=float))
     system.check_state(p)
     return p
@@ -127,7 +127,7 @@ class SampledTwin:
 
     Parameters
     ----------
-    system : LieSystem
+    system : CartanSystem
     alpha : float or array_like (batch,)
         Gain of the switching term, per member allowed.
     delay : float or array_like (batch,)
@@ -155,7 +155,7 @@ class SampledTwin:
     switches : SwitchLog
     """
 
-    def __init__(self, system: LieSystem, alpha, delay, initial_states, step, *,
+    def __init__(self, system: CartanSystem, alpha, delay, initial_states, step, *,
                  history='iota+', order='consistent'):
         check_order(order)
         self.system = system
@@ -287,13 +287,13 @@ class SampledResult:
         return self.status == 0
 
 
-def simulate_sampled(system: LieSystem, alpha, delay, initial_states, t_final, step, *,
+def simulate_sampled(system: CartanSystem, alpha, delay, initial_states, t_final, step, *,
                      history='iota+', order='consistent', record_every=1) -> SampledResult:
     """Run the sampled-data twin for a batch of members.
 
     Parameters
     ----------
-    system : LieSystem
+    system : CartanSystem
     alpha : float or array_like (batch,)
     delay : float or array_like (batch,)
         Requested delays; each is rounded to ``delay_steps(delay, step)`` steps.

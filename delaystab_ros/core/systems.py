@@ -1,137 +1,119 @@
-"""The Lie-algebraic family of the paper (Section VI) and its planar and so(3) cases.
+"""The control systems of the paper: dx/dt = u, dY/dt = [u, x] on a Cartan pair.
 
-The family is
+A :class:`CartanSystem` is the system (eq:genLie) on one
+:class:`~delaystab_ros.core.algebra.CartanPair`.  A state is stored as one
+flat vector ``[x_1..x_m, Y_1..Y_h]``: the coordinates of x in m first, then
+those of Y in h (for so(n) and sl(n): the upper entries Y_12, Y_13, ..,
+Y_(n-1)n of the skew matrix, row by row).
 
-    dx/dt = u,    dY/dt = x u^T - u x^T,
-
-with x, u in R^n and Y in so(n) (skew-symmetric).  A state is stored as one
-flat vector ``[x_1..x_n, Y_12, Y_13, .., Y_1n, Y_23, .., Y_(n-1)n]``: x first,
-then the strictly upper-triangular entries of Y row by row (1-based names).
-
-* n = 2 is the nonholonomic (Brockett) integrator (eq:nh_integrator) in the
-  paper's coordinates (x, y, z) with z = Y_12: dz/dt = x v - y u.
-* n = 3 is the cross-product system dx/dt = u, dy/dt = x cross u with
-  y = (Y_23, Y_31, Y_12) = (Y_23, -Y_13, Y_12), i.e. Y = -hat(y), where
-  hat(y) w = y cross w.
+* ``planar`` (so(2)) is the nonholonomic (Brockett) integrator
+  (eq:nh_integrator) in the paper's coordinates (x, y, z), z = Y_12:
+  dz/dt = x v - y u.
+* ``so3`` is the cross-product system dx/dt = u, dy/dt = x cross u with
+  y = (Y_23, Y_31, Y_12) = (Y_23, -Y_13, Y_12), i.e. Y = -hat(y).
+* ``son`` is the so(n) family of Section VI, ``sln`` the sl(n) system
+  (eq:sl(n)); sl(2) is the planar integrator (test_systems.py).
 
 All functions broadcast over leading batch axes: a state array has shape
-``(..., dim)`` with ``dim = n + n (n - 1) / 2``.
+``(..., dim)`` with ``dim = dim_m + dim_h``.  :data:`SYSTEMS` is the one
+registry of system names (the CLI's and the nodes' choices come from it).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
+from .algebra import CartanPair, sl_pair, so_pair
 
-@dataclass(frozen=True)
-class LieSystem:
-    """The system dx/dt = u, dY/dt = x u^T - u x^T on R^n x so(n).
+class CartanSystem:
+    """The system dx/dt = u, dY/dt = [u, x] on a Cartan pair.
 
     Parameters
     ----------
-    n : int
-        Dimension of x (n >= 2).
+    pair : CartanPair
     """
 
-    n: int
-    _iu: tuple = field(init=False, repr=False, compare=False)
-    _names: tuple = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self):
-        if not isinstance(self.n, (int, np.integer)) or self.n < 2:
-            raise ValueError(f'n must be an integer >= 2, got {self.n!r}')
-        object.__setattr__(self, '_iu', tuple(np.triu_indices(int(self.n), k=1)))
+    def __init__(self, pair: CartanPair):
+        self.pair = pair
+        self.n = pair.n
+        self.n_x = pair.dim_m
+        self.n_y = pair.dim_h
+        self.dim = self.n_x + self.n_y
         # Built once: the nodes name every message they send and check every one
         # they take.
-        if self.n == 2:
-            names = (('x', 'y', 'z'), ('u', 'v'))
-        else:
-            xs = tuple(f'x{i + 1}' for i in range(self.n))
-            ys = tuple(f'Y{i + 1}{j + 1}' for i, j in zip(*self._iu))
-            names = (xs + ys, tuple(f'u{i + 1}' for i in range(self.n)))
-        object.__setattr__(self, '_names', names)
+        self._component_names = tuple(pair.m_names + pair.h_names)
+        self._control_names = tuple(pair.u_names)
+        self.name = 'planar' if pair.name == 'so2' else pair.name
+
+    def __eq__(self, other):
+        return isinstance(other, CartanSystem) and other.pair.name == self.pair.name
+
+    def __hash__(self):
+        return hash(self.pair.name)
+
+    def __repr__(self):
+        return f'CartanSystem({self.pair.name})'
 
     @property
-    def n_y(self) -> int:
-        """Number of independent entries of Y (n (n - 1) / 2)."""
-        return self.n * (self.n - 1) // 2
-
-    @property
-    def dim(self) -> int:
-        """Length of the flat state vector."""
-        return self.n + self.n_y
-
-    @property
-    def name(self) -> str:
-        return {2: 'planar', 3: 'so3'}.get(self.n, f'so{self.n}')
+    def family(self) -> str:
+        """The registry name of the system ('planar', 'so3', 'son', 'sln')."""
+        if self.name in ('planar', 'so3'):
+            return self.name
+        return self.pair.name[:2] + 'n'
 
     @property
     def component_names(self) -> list[str]:
-        """Names of the flat state components (the paper's for n = 2)."""
-        return list(self._names[0])
+        """Names of the flat state components (the paper's for the planar system)."""
+        return list(self._component_names)
 
     @property
     def control_names(self) -> list[str]:
-        return list(self._names[1])
-
-    @property
-    def upper_indices(self) -> tuple[np.ndarray, np.ndarray]:
-        """Row and column indices (0-based) of the stored entries of Y."""
-        return self._iu
+        return list(self._control_names)
 
     def split(self, state):
-        """Return ``(x, Y)`` with shapes ``(..., n)`` and ``(..., n, n)``."""
+        """``(x, Y)``: x's coordinates ``(..., n_x)`` and Y as a skew ``(..., n, n)`` matrix.
+
+        Both families store Y by its upper entries Y_ij (i < j) of an n x n
+        skew matrix; x is R^n for so(n) and the coordinates of X for sl(n)
+        (``pair.m_matrix`` gives X itself).
+        """
         state = np.asarray(state, dtype=float)
         self._check(state)
-        x = state[..., :self.n]
+        i, j = np.triu_indices(self.n, k=1)
         Y = np.zeros(state.shape[:-1] + (self.n, self.n))
-        i, j = self._iu
-        Y[..., i, j] = state[..., self.n:]
-        Y[..., j, i] = -state[..., self.n:]
-        return x, Y
-
-    def join(self, x, Y):
-        """Inverse of :meth:`split`."""
-        x = np.asarray(x, dtype=float)
-        Y = np.asarray(Y, dtype=float)
-        i, j = self._iu
-        return np.concatenate([x, Y[..., i, j]], axis=-1)
+        Y[..., i, j] = state[..., self.n_x:]
+        Y[..., j, i] = -state[..., self.n_x:]
+        return state[..., :self.n_x], Y
 
     def x_part(self, state):
-        return np.asarray(state)[..., :self.n]
+        return np.asarray(state)[..., :self.n_x]
 
     def y_part(self, state):
-        """The stored upper-triangular entries of Y, shape ``(..., n_y)``."""
-        return np.asarray(state)[..., self.n:]
+        """The coordinates of Y, shape ``(..., n_y)``."""
+        return np.asarray(state)[..., self.n_x:]
 
     def rhs(self, state, u):
-        """Time derivative of the state under control ``u`` (shape ``(..., n)``)."""
+        """Time derivative of the state under control ``u`` (shape ``(..., n_x)``)."""
         state = np.asarray(state, dtype=float)
         u = np.asarray(u, dtype=float)
-        x = state[..., :self.n]
-        i, j = self._iu
-        dY = x[..., i] * u[..., j] - u[..., i] * x[..., j]
-        return np.concatenate([u, dY], axis=-1)
+        return np.concatenate([u, self.pair.bracket(u, state[..., :self.n_x])], axis=-1)
 
     def step_held(self, state, u, h):
         """Exact flow over a time ``h`` under a control held constant.
 
-        Under a constant u, x is linear in time and
-        (x + s u) u^T - u (x + s u)^T = x u^T - u x^T, so dY/dt is constant
-        over the step: an explicit Euler step is the exact solution.
+        Under a constant u, x is linear in time and [u, x + s u] = [u, x]
+        (the bracket is bilinear and [u, u] = 0), so dY/dt is constant over the
+        step: an explicit Euler step is the exact solution.
         """
         state = np.asarray(state, dtype=float)
         u = np.asarray(u, dtype=float)
         # A per-member step (shape (...,)) broadcasts over the state components.
         hb = np.asarray(h, dtype=float)[..., None]
-        n, (i, j) = self.n, self._iu
+        n = self.n_x
         x = state[..., :n]
         out = np.empty(np.broadcast_shapes(state.shape, u.shape[:-1] + (self.dim,)))
         # Written into one buffer: this runs once per step in the plant node.
         np.add(x, hb * u, out=out[..., :n])
-        np.add(state[..., n:], hb * (x[..., i] * u[..., j] - u[..., i] * x[..., j]),
-               out=out[..., n:])
+        np.add(state[..., n:], hb * self.pair.bracket(u, x), out=out[..., n:])
         return out
 
     def norm(self, state):
@@ -153,30 +135,59 @@ class LieSystem:
                 f'({", ".join(self.component_names)}), got shape {state.shape}')
 
 
-def planar() -> LieSystem:
-    """The nonholonomic integrator (eq:nh_integrator), state (x, y, z)."""
-    return LieSystem(2)
+# name -> (pair builder, n fixed by the name or None, what it is)
+SYSTEMS = {
+    'planar': (so_pair, 2, 'the nonholonomic integrator (x, y, z)'),
+    'so3': (so_pair, 3, 'the so(3) cross-product system'),
+    'son': (so_pair, None, 'the so(n) family of Section VI, with n'),
+    'sln': (sl_pair, None, 'the sl(n) system (eq:sl(n)), with n'),
+}
+N_RANGE = (2, 16)
 
 
-def so3() -> LieSystem:
-    """The so(3) cross-product system of Section VI-A."""
-    return LieSystem(3)
+def make_system(name: str, n: int | None = None) -> CartanSystem:
+    """A system by its registry name (:data:`SYSTEMS`) and, for 'son'/'sln', n.
 
-
-def system_from_name(name: str, n: int | None = None) -> LieSystem:
-    """``'planar'``, ``'so3'`` or ``'son'``/``'so<n>'`` (with ``n``) to a LieSystem."""
+    Also accepted: the names systems report (``'so4'``, ``'sl3'``) and 'so2'.
+    """
     key = str(name).strip().lower()
-    if key in ('planar', 'nh', 'nonholonomic', 'so2'):
-        return LieSystem(2)
-    if key == 'so3':
-        return LieSystem(3)
-    if key == 'son':
-        if n is None:
-            raise ValueError("system 'son' needs the dimension n")
-        return LieSystem(int(n))
-    if key.startswith('so') and key[2:].isdigit():
-        return LieSystem(int(key[2:]))
-    raise ValueError(f"unknown system {name!r}: expected 'planar', 'so3' or 'son' (with n)")
+    if key == 'so2':
+        key = 'planar'
+    if key[:2] in ('so', 'sl') and key[2:].isdigit():
+        n, key = int(key[2:]), key[:2] + 'n'
+    if key not in SYSTEMS:
+        raise ValueError(f"unknown system {name!r}: expected one of {', '.join(SYSTEMS)}")
+    build, fixed, _ = SYSTEMS[key]
+    if fixed is not None:
+        return CartanSystem(build(fixed))
+    if n is None:
+        raise ValueError(f"system {key!r} needs the dimension n")
+    return CartanSystem(build(int(n)))
+
+
+def system_from_config(cfg) -> CartanSystem:
+    """The system a run's start event (or run.json) names: its 'system' and 'n'."""
+    return make_system(cfg['system'], int(cfg['n']))
+
+
+def planar() -> CartanSystem:
+    """The nonholonomic integrator (eq:nh_integrator), state (x, y, z)."""
+    return CartanSystem(so_pair(2))
+
+
+def so3() -> CartanSystem:
+    """The so(3) cross-product system of Section VI-A."""
+    return CartanSystem(so_pair(3))
+
+
+def son(n: int) -> CartanSystem:
+    """The so(n) family: x in R^n, Y in so(n)."""
+    return CartanSystem(so_pair(n))
+
+
+def sln(n: int) -> CartanSystem:
+    """The sl(n) system: X traceless symmetric, Y in so(n)."""
+    return CartanSystem(sl_pair(n))
 
 
 def hat(y):

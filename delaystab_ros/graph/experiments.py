@@ -78,11 +78,11 @@ def compare_with_reference(directory, summary, alpha, history='iota+', order='co
     """
     from ..core.dde import solve_dde
     from ..core.convergence import ConvergenceTracker
-    from ..core.systems import LieSystem
+    from ..core.systems import system_from_config
     from ..record.replay import read_run_config
     from .runner import read_trajectory
     cfg = read_run_config(directory)
-    system = LieSystem(int(cfg['n']))
+    system = system_from_config(cfg)
     t, y = read_trajectory(directory, 0)
     delay = float(summary['carried_delay']['mean'])
     p = np.reshape(cfg['initial_state'], (-1, system.dim))[:1]
@@ -94,7 +94,7 @@ def compare_with_reference(directory, summary, alpha, history='iota+', order='co
     for ti, yi in zip(t, y_ref):
         tracker.update(float(ti), yi[None, :])
     ref_summary = tracker.summary()
-    n = system.n
+    n = system.n_x
     z_dev = np.max(np.abs(y[:, n:] - y_ref[:, n:]))
     z_scale = np.max(np.abs(y_ref[:, n:]))
     return {

@@ -15,10 +15,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..core.feedback import ORDERS, feedback
-from ..core.systems import LieSystem
 from ..ros import topics
 from ..ros.common import Announcements, GraphMember, run_node
-from ..ros.conversions import (NS, MessageError, RunKey, infer_dimension, msg_to_vectors,
+from ..ros.conversions import (NS, MessageError, RunKey, system_of, msg_to_vectors,
                                outgoing, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
@@ -111,10 +110,12 @@ class Controller(GraphMember, Node):
         if not self.sole_source(self.sub):
             return
         try:
-            n = infer_dimension(msg.name)
-            system = self.systems.get(n)
-            if system is None:  # built once per dimension: it is not cheap
-                system = self.systems[n] = LieSystem(n)
+            names = tuple(msg.name)
+            system = self.systems.get(names)
+            if system is None:  # found once per set of names: it is not cheap
+                system = system_of(names)
+                if len(self.systems) < 64:
+                    self.systems[names] = system
             states, stamp_ns, tag = msg_to_vectors(msg, system.component_names)
             if tag.key is not None and tag.run_key != self.run:
                 self._begin(tag.run_key)

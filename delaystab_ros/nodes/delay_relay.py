@@ -28,7 +28,7 @@ from std_msgs.msg import String
 from ..core.feedback import ORDERS, feedback
 from ..core.history import KINDS, make_history
 from ..core.sampled import delay_steps
-from ..core.systems import LieSystem
+from ..core.systems import system_from_config
 from ..ros import topics
 from ..ros.common import (Announcements, EarlyBuffer, GraphMember, clock_name, run_node,
                           steady_ns)
@@ -166,7 +166,7 @@ class DelayRelay(GraphMember, Node):
     def _start(self, cfg):
         self.run = dict(cfg)
         self.run['key'] = RunKey(cfg['run'], cfg['key'])
-        system = LieSystem(int(cfg['n']))
+        system = system_from_config(cfg)
         p = np.asarray(cfg['initial_state'], dtype=float).reshape(-1, system.dim)
         self.run['system'] = system
         self.run['h'] = cfg['step_ns'] / NS

@@ -22,7 +22,7 @@ from std_msgs.msg import String
 
 from ..core.convergence import ConvergenceTracker, DelayStats
 from ..record.writer import RunRecord, take_effect
-from ..core.systems import LieSystem
+from ..core.systems import system_from_config
 from ..ros import topics
 from ..ros.common import (Announcements, EarlyBuffer, GraphMember, publisher_names, run_node,
                           steady_ns)
@@ -162,7 +162,7 @@ class Monitor(GraphMember, Node):
         self.key = RunKey(cfg['run'], cfg['key'])
         self.h = cfg['step']
         self.step_ns = cfg['step_ns']
-        system = LieSystem(int(cfg['n']))
+        system = system_from_config(cfg)
         window = self.params['fit_window']
         if len(window) and not 0 <= window[0] < window[1] <= cfg['duration']:
             reason = (f'parameter fit_window {list(window)} is not inside run {cfg["run"]} '

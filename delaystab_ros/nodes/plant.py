@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ..core.systems import system_from_name
+from ..core.systems import SYSTEMS, make_system
 from ..record.jsonfile import to_jsonable
 from ..ros import topics
 from ..ros.common import GraphMember, clock_name, run_node, steady_ns
@@ -45,8 +45,8 @@ class Plant(GraphMember, Node):
         super().__init__('plant', **kwargs)
         self._init_member()
         self.params = ParameterSet(self, [
-            Spec('system', 'string', 'planar', 'planar (x, y, z), so3, or son with n',
-                 choices=('planar', 'so3', 'son'), read_only=True),
+            Spec('system', 'string', 'planar', 'planar (x, y, z), so3, son or sln (with n)',
+                 choices=tuple(SYSTEMS), read_only=True),
             Spec('n', 'integer', 2, 'dimension n of x for system son', range=(2, 16),
                  read_only=True),
             Spec('initial_state', 'double_array', [1.0, 0.0, 0.3],
@@ -82,7 +82,7 @@ class Plant(GraphMember, Node):
                  range=(0.0, 3600.0)),
         ], on_change=self._on_param)
         self.mode = self.params['mode']
-        self.system = system_from_name(self.params['system'], self.params['n'])
+        self.system = make_system(self.params['system'], self.params['n'])
         self.h = float(self.params['step'])
         self.h_ns = int(round(self.h * NS))
         self.state_pub = self.data_publisher(JointState, topics.STATE)
@@ -143,7 +143,7 @@ class Plant(GraphMember, Node):
 
     # -- parameters ---------------------------------------------------------
     def _check_initial_state(self, value):
-        dim = system_from_name(self.get_parameter_or_default('system', 'planar'),
+        dim = make_system(self.get_parameter_or_default('system', 'planar'),
                                self.get_parameter_or_default('n', 2)).dim
         if len(value) == 0 or len(value) % dim:
             return (f'needs a whole number of states of length {dim} '
@@ -443,7 +443,7 @@ class Plant(GraphMember, Node):
         self.t0_ns = 0 if self.mode == 'sim' else self.get_clock().now().nanoseconds
         self.started = self.mode == 'sim'
         self.last_tick_ns = None
-        self.control = np.zeros((self.state.shape[0], self.system.n))
+        self.control = np.zeros((self.state.shape[0], self.system.n_x))
         self.control_source_ns = None     # source stamp of the control held
         self.control_arrival_ns = None    # steady time it arrived
         self.control_arrival_sys = None

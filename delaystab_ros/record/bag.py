@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.convergence import ConvergenceTracker
-from ..core.systems import LieSystem
+from ..core.systems import system_from_config
 from ..ros import topics
 from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_applied,
                               msg_to_vectors, parse_tag)
@@ -165,7 +165,7 @@ class _Run:
         self.key = RunKey(self.run, cfg['key'])
         self.next_step = 0
         self.gaps = []
-        self.system = LieSystem(int(cfg['n']))
+        self.system = system_from_config(cfg)
         self.h = float(cfg['step'])
         self.batch = int(cfg['batch'])
         duration = float(cfg['duration'])

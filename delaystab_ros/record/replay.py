@@ -16,7 +16,7 @@ import os
 import numpy as np
 
 from ..core.convergence import ConvergenceTracker
-from ..core.systems import LieSystem
+from ..core.systems import system_from_config
 
 
 def read_run_config(directory):
@@ -92,7 +92,7 @@ def recompute_summary(directory):
     (:func:`derive_gaps`).  ``summary_error``: why summary.json could not be read.
     """
     cfg = read_run_config(directory)
-    system = LieSystem(int(cfg['n']))
+    system = system_from_config(cfg)
     _, data = read_csv_rows(os.path.join(directory, 'trajectory.csv'))
     if data.size == 0:
         raise ValueError(f'{directory}: trajectory.csv holds no rows')

@@ -20,7 +20,7 @@ from collections import deque
 import numpy as np
 
 from . import jsonfile
-from ..core.systems import LieSystem
+from ..core.systems import system_from_config
 
 
 def take_effect(pending, t_source_abs, t_applied, h, record):
@@ -89,7 +89,7 @@ class RunRecord:
 
     def __init__(self, directory, cfg, record_members, max_pending_bytes=256 << 20):
         self.dir = directory
-        self.system = LieSystem(int(cfg['n']))
+        self.system = system_from_config(cfg)
         self.members = min(int(record_members), int(cfg['batch']))
         self.max_pending_bytes = int(max_pending_bytes)
         # The text of the first OSError while lines wait or were lost, e.g.

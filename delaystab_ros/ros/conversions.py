@@ -43,6 +43,8 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from ..core.systems import N_RANGE, make_system
+
 NS = 1_000_000_000
 
 
@@ -253,10 +255,25 @@ def msg_to_applied(msg: JointState, names, members: int):
     return pos.reshape(m, 3), u.reshape(m, members, len(names)), run
 
 
-def infer_dimension(names) -> int:
-    """n from the state's component names (dim = n (n + 1) / 2)."""
+def system_of(names):
+    """The system whose state components are ``names`` (a state message's names).
+
+    The names tell the systems apart (planar x, y, z; so(n) x1.., Y..; sl(n)
+    d1.., X.., Y..), so a state message says what it is a state of.
+    """
+    names = tuple(names)
     dim = len(names)
+    candidates = []
     n = int(round((math.sqrt(8 * dim + 1) - 1) / 2))
-    if n < 2 or n * (n + 1) // 2 != dim:
-        raise MessageError(f'{dim} state components do not form an (x, Y) state of any so(n)')
-    return n
+    if n >= 2 and n * (n + 1) // 2 == dim:
+        candidates.append(('son', n))
+    n = int(round(math.sqrt(dim + 1)))
+    if n >= 3 and n * n - 1 == dim:
+        candidates.append(('sln', n))
+    for name, n in candidates:
+        if n <= N_RANGE[1]:
+            system = make_system(name, n)
+            if tuple(system.component_names) == names:
+                return system
+    raise MessageError(f'{dim} state components named {", ".join(names[:12])} are not the state '
+                       'of any system this package knows (planar, so3, son, sln)')

@@ -34,6 +34,7 @@ import math
 
 from std_msgs.msg import String
 
+from ..core.systems import make_system
 from .conversions import KEY_DIGITS, RUN_ID_MAX, MessageError
 
 MAX_EVENT_BYTES = 64 << 20   # a start event of a 1,000,000-member ensemble is ~60 MB
@@ -203,9 +204,14 @@ def check_event(event: dict) -> dict:
                                    f'got {str(event[name])[:60]!r}')
     if kind == 'start':
         n, dim, batch = event['n'], event['dim'], event['batch']
-        if dim != n * (n + 1) // 2 or len(event['names']) != dim:
-            raise MessageError(f'start event: dim {dim} and {len(event["names"])} names do not '
-                               f'fit n = {n} (dim = n (n + 1) / 2)')
+        try:
+            system = make_system(event['system'], n)
+        except ValueError as exc:
+            raise MessageError(f'start event: {exc}') from None
+        if dim != system.dim or list(event['names']) != system.component_names:
+            raise MessageError(f'start event: dim {dim} and names {event["names"][:10]} are not '
+                               f'those of {system.name} (dim {system.dim}: '
+                               f'{", ".join(system.component_names)})')
         if len(event['initial_state']) != batch * dim:
             raise MessageError(f'start event: initial_state has {len(event["initial_state"])} '
                                f'values, expected batch {batch} x dim {dim}')

@@ -1,0 +1,61 @@
+"""The node graph as an entry of the engine table (``ENGINES['ros']``).
+
+One :class:`~delaystab_ros.core.engines.Problem` is one sim-mode run of the
+graph: the members are the plant's batch, per-member gains are the
+controller's ``alphas``, the relay holds the one delay.  The record is read
+back into the same :class:`~delaystab_ros.core.engines.Solution` the other
+engines return.  Inside :func:`.ensembles.graph_sessions` successive problems
+reuse one graph.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.engines import Engine, Solution, history_kind
+from .ensembles import run_ensemble
+
+
+class GraphEngine(Engine):
+    """The plant -> relay -> controller -> plant graph, in process, sim mode."""
+
+    name = 'ros'
+
+    def limits(self, problem):
+        why = []
+        d = np.asarray(problem.delay, dtype=float)
+        if d.ndim and d.size and np.any(d != d.flat[0]):
+            why.append('one delay per run: the relay is one link and a message has one stamp '
+                       '(the time its samples were taken)')
+        a = np.asarray(problem.alpha, dtype=float)
+        kind = history_kind(problem.history)
+        if a.ndim and a.size and np.any(a != a.flat[0]) and kind != 'constant':
+            why.append(f"per-member alphas with history {kind!r}: the relay builds the iota "
+                       "slopes with one alpha; use history 'constant'")
+        if not isinstance(problem.history, str):
+            why.append('a History object: the relay builds its history from a name')
+        if problem.options:
+            why.append(f'options {sorted(problem.options)} are not graph parameters')
+        return why
+
+    def simulate(self, problem):
+        self.check(problem)
+        a = np.asarray(problem.alpha, dtype=float)
+        alphas = None if a.ndim == 0 else [float(v) for v in a]
+        alpha = float(a) if a.ndim == 0 else float(a.flat[0])
+        delay = float(np.ravel(problem.delay)[0])
+        run = run_ensemble(problem.initial_states, delay=delay, alpha=alpha, alphas=alphas,
+                           step=problem.sampling_step, duration=float(problem.t_final),
+                           system=problem.system.family, n=problem.system.n,
+                           history=problem.history, order=problem.order,
+                           record_members=problem.batch)
+        s = run.summary
+        switches = [run.member_switch_times(m) for m in range(problem.batch)]
+        final = np.asarray(s['final_state'], dtype=float).reshape(problem.batch, -1)
+        y = np.moveaxis(run.trajectories, 1, 2) if run.trajectories is not None else None
+        complete = bool(s.get('complete', True))
+        return Solution(t=run.t, y=y, final_state=final,
+                        n_switches=np.asarray(s['switches'], dtype=int).reshape(-1),
+                        switch_times=switches, step=run.step, engine=self.name,
+                        status=0 if complete else -1,
+                        message='ok' if complete else f"record not complete: {s.get('status')}",
+                        raw=run)
