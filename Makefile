@@ -8,7 +8,7 @@ OUT ?= results/demo
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export MPLBACKEND ?= Agg
 
-.PHONY: demo test venv bench reproduce clean
+.PHONY: demo test test-fast venv bench reproduce clean
 
 venv: $(STAMP)
 
@@ -25,6 +25,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider test
+
+# The math-only tests: no ROS graph, no process, no wall clock, no linter (test/conftest.py
+# fails a test here that starts one unmarked).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not graph and not slow and not linter" test
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_engine.py

@@ -28,6 +28,8 @@
 
   <!-- bag_recorder also needs the `rosbags` library, which has no rosdep key:
        `pip install rosbags` (the venv install of requirements.txt has it). -->
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,4 +1,5 @@
-"""Cost and accuracy of the reference DDE engine and the sampled twin against batch size.
+"""
+Cost and accuracy of the reference DDE engine and the sampled twin against batch size.
 
 Run:  python benchmarks/bench_engine.py            (about 1-2 minutes)
       python benchmarks/bench_engine.py --quick    (batches up to 1000)
@@ -18,24 +19,22 @@ Prints two tables, all numbers measured in this run:
 BLAS threads are pinned to 1: the engine's matrix products are small
 (q + 1 by 2q + 2), where threading costs more than it gains.
 """
+import argparse
 import os
+from pathlib import Path
+import sys
+import time
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('OMP_NUM_THREADS', '1')
 os.environ.setdefault('MKL_NUM_THREADS', '1')
-
-import argparse  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from delaystab_ros.core.dde import solve_dde  # noqa: E402
 from delaystab_ros.core.sampled import simulate_sampled  # noqa: E402
 from delaystab_ros.core.systems import planar  # noqa: E402
+import numpy as np  # noqa: E402
 
 ALPHA, TAU, T_FINAL, TWIN_STEP = 1.0, 0.1, 5.0, 1e-3
 SP = planar()
@@ -63,11 +62,11 @@ def batch_table(batches):
         twin, t_twin = timed(lambda: simulate_sampled(SP, ALPHA, TAU, p, T_FINAL, TWIN_STEP,
                                                       record_every=every))
         assert np.allclose(twin.t, t_out)
-        rows.append(dict(B=B, ref=t_ref / B, twin=t_twin / B,
-                         ref_err=float(np.abs(ref.y[0] - tight.y[0]).max()),
-                         twin_err=float(np.abs(twin.y[0] - tight.y[0]).max()),
-                         step=ref.step, degree=ref.degree, pieces=ref.max_pieces,
-                         switching=float(np.mean([len(z) > 0 for z in ref.zero_times]))))
+        rows.append({'B': B, 'ref': t_ref / B, 'twin': t_twin / B,
+                     'ref_err': float(np.abs(ref.y[0] - tight.y[0]).max()),
+                     'twin_err': float(np.abs(twin.y[0] - tight.y[0]).max()),
+                     'step': ref.step, 'degree': ref.degree, 'pieces': ref.max_pieces,
+                     'switching': float(np.mean([len(z) > 0 for z in ref.zero_times]))})
     r0 = rows[0]
     print(f'alpha={ALPHA} tau={TAU} t_final={T_FINAL}; reference: h={r0["step"]:.4g}, '
           f'degree={r0["degree"]} (order {r0["degree"] + 1}); twin: h={TWIN_STEP:g}; '
@@ -99,7 +98,7 @@ def twin_convergence_table():
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='batches 1..1000 only')
     args = ap.parse_args(argv)
     batches = [1, 10, 100, 1000] if args.quick else [1, 10, 100, 1000, 10000]

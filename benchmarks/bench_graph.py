@@ -1,4 +1,5 @@
-"""Throughput of the node graph in sim mode against the cost of a bare ROS round trip.
+"""
+Throughput of the node graph in sim mode against the cost of a bare ROS round trip.
 
 Run:  python benchmarks/bench_graph.py            (about 4 minutes)
       python benchmarks/bench_graph.py --quick    (shorter runs, batches up to 100)
@@ -29,39 +30,36 @@ reported (the graph is deterministic; what varies is the machine); in table 2
 the three are interleaved, so a slow spell of the machine (a VM's host taking
 CPU time, printed as 'steal') hits them alike.
 """
+import argparse
+import contextlib
 import os
+from pathlib import Path
+import platform
+import shutil
+import sys
+import tempfile
+import time
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('OMP_NUM_THREADS', '1')
 os.environ.setdefault('MKL_NUM_THREADS', '1')
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
-import argparse  # noqa: E402
-import contextlib  # noqa: E402
-import platform  # noqa: E402
-import shutil  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import rclpy  # noqa: E402
-import rclpy.logging  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.task import Future  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
 
 from delaystab_ros.core.sampled import simulate_sampled  # noqa: E402
 from delaystab_ros.core.systems import planar  # noqa: E402
 from delaystab_ros.graph.experiments import graph_params  # noqa: E402
+from delaystab_ros.graph.runner import make_executor, reserve_domain_id, run_graph  # noqa: E402
 from delaystab_ros.ros import topics  # noqa: E402
 from delaystab_ros.ros.conversions import vectors_to_msg  # noqa: E402
-from delaystab_ros.graph.runner import make_executor, reserve_domain_id, run_graph  # noqa: E402
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+import rclpy.logging  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.task import Future  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
 
 ALPHA, TAU, STEP = 1.0, 0.1, 1e-3
 STATE = [1.0, 0.0, 0.3]
@@ -71,7 +69,7 @@ APPLIED_EVERY = 50   # the plant's default applied_every
 
 # -- the graph ------------------------------------------------------------------------
 def graph_rate(executor, batch, duration, out_root):
-    """(steps per second, steps, wall s) of one sim-mode run through run_graph."""
+    """Run one sim-mode run through run_graph: (steps per second, steps, wall s)."""
     out = tempfile.mkdtemp(prefix=f'{executor}_{batch}_', dir=out_root)
     params = graph_params(ALPHA, TAU, np.tile(STATE, batch), step=STEP, duration=duration,
                           out_dir=out, record_every=RECORD_EVERY)
@@ -136,9 +134,13 @@ class Ponger(Node):
 
 
 def spin_nodes(executor, make_nodes, matched, start, done, timeout, what):
-    """Build ``make_nodes(context)`` in a fresh context (own domain id) on one executor,
-    spin until ``matched()`` (at most 10 s), call ``start()``, spin until the future
-    ``done`` of the first node completes; (first node, seconds from start to done)."""
+    """
+    Time the nodes of ``make_nodes(context)`` from ``start()`` to the first one's ``done``.
+
+    Build them in a fresh context (own domain id) on one executor, spin until
+    ``matched()`` (at most 10 s), call ``start()``, spin until the future ``done`` of
+    the first node completes; (first node, seconds from start to done).
+    """
     with contextlib.ExitStack() as stack:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))
@@ -239,9 +241,12 @@ class _NullMonitor(Node):
 
 
 def messages_only_rate(batch, steps, applied_members=16, timeout=300.0):
-    """Steps per second of four nodes that pass the graph's messages of one step
-    (state to relay and monitor, delayed state, control, applied records; the same
-    sizes) and do nothing else."""
+    """
+    Measure the steps per second of four nodes that only pass the graph's messages.
+
+    Per step they pass the messages of one graph step (state to relay and monitor,
+    delayed state, control, applied records; the same sizes) and do nothing else.
+    """
     def matched(nodes):
         plant = nodes[0]
         return (plant.state_pub.get_subscription_count() == 2 and
@@ -278,7 +283,7 @@ def fmt_us(seconds):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='short runs, batches up to 100')
     ap.add_argument('--duration', type=float, default=None, help='graph run length [s] (5)')
     args = ap.parse_args(argv)
@@ -320,7 +325,7 @@ def main(argv=None):
 
         print()
         print("2. graph ('events') vs core sampled twin, against batch size; 'messages only' is")
-        print("   the same messages per step passed by four nodes doing nothing else")
+        print('   the same messages per step passed by four nodes doing nothing else')
         head = (f'{"batch":>6} {"graph [us]":>11} {"twin [us]":>10} {"graph/twin":>11} '
                 f'{"messages only [us]":>19} {"graph member-steps/s":>21}')
         print(head)

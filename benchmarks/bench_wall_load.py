@@ -1,4 +1,5 @@
-"""Wall mode under load: how fresh the controls are when the machine is busy.
+"""
+Wall mode under load: how fresh the controls are when the machine is busy.
 
 Run:  .venv/bin/python benchmarks/bench_wall_load.py [--quick] [--json] [--duration S]
 (about 2 minutes; --quick: h = 1, 5 ms x 0, 2 hogs; --json: JSON instead of Markdown)
@@ -33,21 +34,20 @@ DDS domain id (domain_coordinator); discovery stays on this host.  A failed
 run's folder (node logs, record) is kept under /tmp and named on stderr.
 """
 import argparse
-import functools
 import contextlib
+import functools
 import json
 import os
+from pathlib import Path
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
-
-import yaml
 
 from delaystab_ros.graph.runner import reserved_domain_id
+import yaml
 
 NODES = ('monitor', 'delay_relay', 'controller', 'plant')   # the plant waits for its peers
 STEPS_MS = (1, 2, 5)
@@ -62,7 +62,7 @@ log = functools.partial(print, file=sys.stderr, flush=True)
 
 
 def cpu_seconds(pid):
-    """utime + stime of a process (all its threads) in seconds; None once it is gone."""
+    """Return utime + stime of a process (all its threads) in s; None once it is gone."""
     try:
         with open(f'/proc/{pid}/stat') as f:
             fields = f.read().rsplit(')', 1)[1].split()   # from field 3 (state) on
@@ -121,8 +121,8 @@ def run_one(bin_dir, h_ms, hogs, duration, listen=False):
         cmds['listener'] = [sys.executable, str(Path(__file__).resolve()), '--listen']
     procs, hog_procs = {}, []
     with reserved_domain_id() as domain:
-        env = {k: v for k, v in os.environ.items() if k not in ('ROS_LOCALHOST_ONLY',
-                                                                 'ROS_STATIC_PEERS')}
+        env = {k: v for k, v in os.environ.items()
+               if k not in ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS')}
         env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                    ROS_LOG_DIR=str(tmp / 'ros_log'), PYTHONUNBUFFERED='1')
         (tmp / 'ros_log').mkdir()
@@ -174,15 +174,16 @@ def markdown(rows, extra, duration):
     head = ['h [ms]', 'hogs', 'fresh fraction', 'carried delay p50 [ms]',
             'carried delay p99 [ms]', 'missed ticks', 'late ticks', 'converged', 'verdict']
     lines = [f"| {' | '.join(map(str, r))} |" for r in [head, ['---'] * 9, *map(cells, rows)]]
-    lines += ['', f'Wall mode, alpha = 1, tau = {DELAY} s, iota+, from (1, 0, 0.3), {duration:g} s '
-              f'per run, {os.cpu_count()} cores.  CPU per process over the run, % of one core:']
+    lines += ['', f'Wall mode, alpha = 1, tau = {DELAY} s, iota+, from (1, 0, 0.3), '
+              f'{duration:g} s per run, {os.cpu_count()} cores.  CPU per process over the run, '
+              '% of one core:']
     lines += [f"* h = 1 ms, {r['hogs']} hog(s): {cpu_text(r['cpu_percent'])}"
               for r in rows if r['h_ms'] == 1 and 'cpu_percent' in r]
     base = next((r['cpu_percent'] for r in rows if (r['h_ms'], r['hogs']) == (1, 0)
                  and 'cpu_percent' in r), None)
     if extra is not None and 'cpu_percent' in extra and base is not None:
         cpu, loop = extra['cpu_percent'], sum(base[n] for n in NODES)
-        lines += [f"* h = 1 ms, 0 hogs, + a bare state subscriber: {cpu_text(cpu)} (it received "
+        lines += [f'* h = 1 ms, 0 hogs, + a bare state subscriber: {cpu_text(cpu)} (it received '
                   f"{extra.get('listener_states')})",
                   f"* monitor: {base['monitor']:.0f} % of a core, {base['monitor'] / loop:.0%}"
                   f" of the loop's {loop:.0f} %; the 1 kHz state topic alone costs a receiver "
@@ -196,11 +197,11 @@ def markdown(rows, extra, duration):
 
 
 def listen():
-    """A bare subscriber of the state topic, spun like the nodes (``run_node``)."""
-    from rclpy.node import Node
-    from sensor_msgs.msg import JointState
+    """Run a bare subscriber of the state topic, spun like the nodes (``run_node``)."""
     from delaystab_ros.ros import topics
     from delaystab_ros.ros.common import run_node
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
 
     class Listener(Node):
         count = 0
@@ -219,7 +220,7 @@ def listen():
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='h = 1, 5 ms x 0, 2 hogs, no listener')
     ap.add_argument('--json', action='store_true', help='JSON on stdout instead of Markdown')
     ap.add_argument('--duration', type=float, default=8.0, help='run length [s] (8)')
@@ -242,7 +243,7 @@ def main():
         row = run_one(args.bin, h, hogs, args.duration, listen=listener)
         c = cells(row)
         log(f"  FAILED (logs in {row['dir']}): {c[-1]}" if 'error' in row else
-            f"  fresh {c[2]}, delay p50/p99 {c[3]}/{c[4]} ms, missed/late {c[5]}/{c[6]}, "
+            f'  fresh {c[2]}, delay p50/p99 {c[3]}/{c[4]} ms, missed/late {c[5]}/{c[6]}, '
             f"converged {c[7]}, {c[8]}; cpu {cpu_text(row['cpu_percent'])}")
         extra = row if listener else extra
         rows += [] if listener else [row]

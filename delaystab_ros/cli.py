@@ -1,4 +1,5 @@
-"""``delaystab``: the command line of the package.
+"""
+``delaystab``: the command line of the package.
 
     delaystab theory --alpha A --delay T [--json]
     delaystab basin  --alpha A --delay T [--engine reference|ros] [--json]
@@ -20,7 +21,6 @@ import math
 import os
 import sys
 
-import numpy as np
 
 from .record import jsonfile
 
@@ -65,22 +65,22 @@ def _number(text, what, ok):
 
 
 def finite(text):
-    """A finite number."""
+    """Parse a finite number."""
     return _number(text, 'a finite number', lambda v: True)
 
 
 def nonnegative(text):
-    """A finite number >= 0."""
+    """Parse a finite number >= 0."""
     return _number(text, 'a finite number >= 0', lambda v: v >= 0)
 
 
 def positive(text):
-    """A finite number > 0."""
+    """Parse a finite number > 0."""
     return _number(text, 'a finite number > 0', lambda v: v > 0)
 
 
 def positive_int(text):
-    """A whole number >= 1."""
+    """Parse a whole number >= 1."""
     try:
         value = int(text)
     except ValueError:
@@ -91,7 +91,8 @@ def positive_int(text):
 
 
 def node_value(node, name, parse=float):
-    """An argparse type: a value the node ``node`` accepts for its parameter ``name``.
+    """
+    Make an argparse type: a value the node ``node`` accepts for its parameter ``name``.
 
     Checked by the node's own Spec (with the node's defaults for the other
     parameters), so the range quoted is the node's.
@@ -111,7 +112,7 @@ def node_value(node, name, parse=float):
 
 
 def out_dir(path):
-    """An argparse type: a folder that exists and is writable, or can be made."""
+    """Check (argparse type) a folder that exists and is writable, or can be made."""
     reason = folder_problem(path)
     if reason:
         raise argparse.ArgumentTypeError(reason)
@@ -119,7 +120,7 @@ def out_dir(path):
 
 
 def out_file(path):
-    """An argparse type: a file that can be written (its folder exists and is writable)."""
+    """Check (argparse type) a file that can be written (its folder exists, is writable)."""
     reason = file_problem(path)
     if reason:
         raise argparse.ArgumentTypeError(reason)
@@ -127,7 +128,8 @@ def out_file(path):
 
 
 def _cannot_write_in(folder):
-    """None if a file can be made in ``folder``, else why not.
+    """
+    None if a file can be made in ``folder``, else why not.
 
     A real try (removed at once): permission bits say nothing for root, and
     nothing of a read-only mount or a pseudo file system such as /proc.
@@ -204,24 +206,25 @@ def _remove_if_empty(top, path):
 # --------------------------------------------------------------------------
 
 def _node_problems(node, values):
-    from .ros.params_file import node_classes
     from .ros.parameters import check_values
+    from .ros.params_file import node_classes
     return check_values(node_classes()[node], values)
 
 
 def _default(node, name):
-    from .ros.params_file import node_classes
     from .ros.parameters import node_specs
+    from .ros.params_file import node_classes
     return next(s.default for s in node_specs(node_classes()[node])[1] if s.name == name)
 
 
 def _value(params, node, name):
-    """The value ``node`` starts with: the scenario's, else the node's default."""
+    """Return the value ``node`` starts with: the scenario's, else the node's default."""
     return params.get(node, {}).get(name, _default(node, name))
 
 
 def check_graph_params(params, source=None):
-    """Refuse (UsageError) a ``{node: {parameter: value}}`` a node would refuse.
+    """
+    Refuse (UsageError) a ``{node: {parameter: value}}`` a node would refuse.
 
     ``source(node, name)`` names where a value came from (a flag), or None
     for a node default.
@@ -254,7 +257,7 @@ def _graph_flags(**flags):
 def _check_ros_engine(alphas, delays, *, step, duration=None, history='iota+',
                       fit_window=(), initial=(1.0, 0.0, 0.3), delay_flag='--delay',
                       alpha_flag='--alpha', duration_flag=None):
-    """The graph parameters an ``--engine ros`` experiment would start, checked by the nodes."""
+    """Check, by the nodes, the graph parameters an ``--engine ros`` experiment would start."""
     from .graph.experiments import graph_params
     for alpha in alphas:
         for delay in delays:
@@ -309,8 +312,8 @@ def _flag(dest):
 
 def _scenario(args):
     """``(params, source)``: the run's ``{node: {parameter: value}}`` and where each came from."""
-    from .ros.params_file import NODES, ParamsFileError, load_params_file
     from .ros.parameters import show
+    from .ros.params_file import load_params_file, NODES, ParamsFileError
     origin = {}
     if args.params_file:
         try:
@@ -350,14 +353,15 @@ def _graph_nodes(placement):
 
 
 def load_schedule(path, params, placement):
-    """The schedule file as ``[(time, node, parameter, value)]``, every change checked.
+    """
+    Read the schedule file as ``[(time, node, parameter, value)]``, every change checked.
 
     Times are in [0, duration) of the plant (the duration in effect then);
     each change is checked by the node's spec against the scenario's values
     and the changes before it; read-only parameters cannot change.
     """
-    from .ros.params_file import closest, node_classes
     from .ros.parameters import node_specs, show
+    from .ros.params_file import closest, node_classes
     where = f'--schedule {path}'
     try:
         with open(path, encoding='utf-8') as f:
@@ -418,8 +422,8 @@ def check_run(args):
 
 
 def cmd_run(args):
-    from .plots import plot_run
     from .graph.runner import GraphSession, RunError
+    from .plots import plot_run
     params = args.params
     try:
         # Built before the folder is made: a node refusing the scenario for a
@@ -452,7 +456,8 @@ def cmd_run(args):
             result.directory, result.summary, alpha, history=history,
             order=_value(params, 'controller', 'order'))
     try:
-        jsonfile.write_atomic(os.path.join(args.out, 'summary.json'), jsonfile.to_jsonable(summary))
+        jsonfile.write_atomic(os.path.join(args.out, 'summary.json'),
+                              jsonfile.to_jsonable(summary))
     except OSError as exc:
         raise SystemExit(f'delaystab run: cannot write {args.out}/summary.json: '
                          f'{exc.strerror or exc} (the record is in {result.directory})')
@@ -546,7 +551,7 @@ def _add_scenario_flags(p):
 
 
 def build_parser():
-    parser = Parser(prog='delaystab', description=__doc__.split('\n')[0])
+    parser = Parser(prog='delaystab', description=__doc__.strip().split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
 
     p = sub.add_parser('theory', help='first-order theory numbers for (alpha, delay)')
@@ -568,7 +573,7 @@ def build_parser():
 
     p = sub.add_parser('run', help='run the node graph once (sim mode) and record it')
     _add_scenario_flags(p)
-    p.add_argument('--out', help="folder for the record and the PNG (default: the params "
+    p.add_argument('--out', help='folder for the record and the PNG (default: the params '
                                  "file's monitor out_dir, else results/run)")
     p.add_argument('--executor', choices=('events', 'single'), default='events')
     p.add_argument('--placement', choices=('sensor', 'actuator', 'split'), default='sensor')

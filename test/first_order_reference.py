@@ -1,4 +1,5 @@
-"""An independent reference for the first-order model: (eq:coupled_uv) solved numerically.
+"""
+An independent reference for the first-order model: (eq:coupled_uv) solved numerically.
 
 Shared by test_theory and test_errata; nothing here comes from the code under test.
 """
@@ -6,7 +7,7 @@ import numpy as np
 
 
 def coupled_uv_residual(u, v, x, y, z, alpha, tau, sign=None):
-    """u - RHS_u, v - RHS_v of (eq:coupled_uv); ``sign`` overrides the sign() term."""
+    """Return u - RHS_u, v - RHS_v of (eq:coupled_uv); ``sign`` overrides the sign() term."""
     if sign is None:
         sign = np.sign(z - tau * (x * v - y * u))
     ru = u - (-x + tau * u + alpha * (y - tau * v) * sign)
@@ -15,7 +16,8 @@ def coupled_uv_residual(u, v, x, y, z, alpha, tau, sign=None):
 
 
 def solve_coupled_uv(x, y, alpha, tau, sign):
-    """(u, v) solving (eq:coupled_uv) with the sign held at ``sign``.
+    """
+    (u, v) solving (eq:coupled_uv) with the sign held at ``sign``.
 
     The residual is affine in (u, v), so its matrix is read off by probing it,
     without any hand algebra.

@@ -1,4 +1,5 @@
-"""A bad argument is one line naming it, exit code 2, and nothing on disk.
+"""
+A bad argument is one line naming it, exit code 2, and nothing on disk.
 
 Every case starts the real executable (``.venv/bin/delaystab ...`` or a node's
 console script with ``--ros-args``) in a scratch folder on a reserved DDS
@@ -10,15 +11,16 @@ from __future__ import annotations
 
 import contextlib
 import os
+from pathlib import Path
 import re
 import signal
 import subprocess
 import sys
-from pathlib import Path
-
-import pytest
 
 from delaystab_ros.graph.runner import reserve_domain_id
+import pytest
+
+pytestmark = pytest.mark.graph
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = next(p for p in (REPO / '.venv' / 'bin', Path(sys.executable).parent)
@@ -28,7 +30,7 @@ ROS_LOG = re.compile(r'^\[(DEBUG|INFO|WARN|ERROR|FATAL)\] \[\d+\.\d+\] \[')
 
 
 def unwritable(tmp: Path) -> str:
-    """A folder path that cannot be made: permission bits for a user, /proc for root."""
+    """Return a folder path that cannot be made: permission bits for a user, /proc for root."""
     if os.geteuid() == 0:
         return '/proc/delaystab_out'
     ro = tmp / 'ro'
@@ -45,7 +47,7 @@ def domain():
 
 @pytest.fixture
 def scratch(tmp_path):
-    """A scratch folder holding the inputs the cases name."""
+    """Make a scratch folder holding the inputs the cases name."""
     (tmp_path / 'a_file').write_text('not a folder\n')
     (tmp_path / 'typo.yaml').write_text('/**:\n  ros__parameters:\n    alpah: 1.0\n')
     (tmp_path / 'typo_node.yaml').write_text(

@@ -1,10 +1,9 @@
 """ros.conversions: the message layouts of the README, both ways, and what they refuse."""
+from delaystab_ros.ros.conversions import (applied_to_msg, MessageError, msg_to_applied,
+                                           msg_to_vectors, NS, parse_tag, PRIME, retag, RunKey,
+                                           time_to_ns, vectors_to_msg)
 import numpy as np
 import pytest
-
-from delaystab_ros.ros.conversions import (NS, PRIME, MessageError, RunKey, applied_to_msg,
-                                           msg_to_applied, msg_to_vectors, parse_tag, retag,
-                                           time_to_ns, vectors_to_msg)
 
 NAMES = ['x', 'y', 'z']
 

@@ -1,4 +1,5 @@
-"""delaystab_ros.core must import without any ROS 2 Python package.
+"""
+delaystab_ros.core must import without any ROS 2 Python package.
 
 A subprocess installs a meta path finder that refuses rclpy, rosidl and the
 message packages before anything else is imported, then imports every module
@@ -8,13 +9,17 @@ finder also records attempts: a module that swallowed the ImportError
 """
 import json
 import os
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.graph
 
 REPO = Path(__file__).resolve().parents[1]
 
-CHILD = r'''
+CHILD = r"""
 import importlib, importlib.abc, json, pkgutil, sys
 
 BLOCKED_PREFIXES = ('rclpy', 'rosidl', 'rcl_interfaces', 'builtin_interfaces', 'rosbags',
@@ -56,7 +61,7 @@ for name in names:
     importlib.import_module(name)
 print(json.dumps({'modules': names, 'attempts': attempts,
                   'ros_loaded': sorted(m for m in sys.modules if blocked(m))}))
-'''
+"""
 
 
 def test_core_imports_without_rclpy():
@@ -70,7 +75,7 @@ def test_core_imports_without_rclpy():
     assert report['ros_loaded'] == [], report
     modules = set(report['modules'])
     # The discovery really walked the package.
-    expected = {'delaystab_ros.core.' + p.stem for p in (REPO / 'delaystab_ros' / 'core').glob('*.py')
-                if p.stem != '__init__'}
+    expected = {'delaystab_ros.core.' + p.stem
+                for p in (REPO / 'delaystab_ros' / 'core').glob('*.py') if p.stem != '__init__'}
     assert expected <= modules, (expected, modules)
     assert 'delaystab_ros.core.theory' in modules

@@ -1,13 +1,16 @@
-"""The continuous reference DDE engine: closed form at tau = 0, order, batching,
-and an independent check against jitcdde (a third-party adaptive DDE solver)."""
-import numpy as np
-import pytest
-from scipy.integrate import solve_ivp
+"""
+The continuous reference DDE engine.
 
+Closed form at tau = 0, order, batching, and an independent check against jitcdde
+(a third-party adaptive DDE solver).
+"""
 from delaystab_ros.core.dde import solve_dde, undelayed_planar_state
 from delaystab_ros.core.feedback import feedback, law_gain, switching_law
 from delaystab_ros.core.history import make_history
 from delaystab_ros.core.systems import planar, sln, so3, so3_to_state, son
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
 
 SP = planar()
 ALPHA, TAU = 1.0, 0.1
@@ -85,8 +88,11 @@ def test_zero_times_are_zeros_of_z_relative_to_r2():
 
 
 def test_late_switches_are_found_at_tiny_scale():
-    """By t = 20 r^2 is ~1e-18; the switching times stay regularly spaced
-    (hybrid-model intervals do not depend on the scale)."""
+    """
+    By t = 20 r^2 is ~1e-18; the switching times stay regularly spaced.
+
+    Hybrid-model intervals do not depend on the scale.
+    """
     res = solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 20.0)
     zt = res.zero_times[0]
     assert zt[-1] > 19.0
@@ -127,6 +133,7 @@ def test_default_accuracy_with_switches():
 # Batching, per-member alpha, the law, histories
 # --------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_batch_of_1000_equals_per_member_solves():
     rng = np.random.default_rng(7)
     p = rng.uniform(-1, 1, (1000, 3))
@@ -203,7 +210,8 @@ def test_grid_and_t_eval_outputs_agree():
 
 @pytest.fixture(scope='module')
 def jit_model(tmp_path_factory):
-    """Planar DDE in jitcdde; sign(z(t - tau)) written as z / |z|.
+    """
+    Planar DDE in jitcdde; sign(z(t - tau)) written as z / |z|.
 
     jitcdde has no event location; with a tiny min_step its step-size control
     crosses each sign jump by rejecting steps, which is slow but accurate.
@@ -238,6 +246,7 @@ def run_jitcdde(dde, p, times):
     return np.array([dde.integrate(tt) for tt in times])
 
 
+@pytest.mark.graph   # jitcdde compiles its C module: runs the host's compiler
 def test_jitcdde_boundary_coefficient(jit_model):
     """No switch: C = z0 - z(T) to 5 significant digits (measured agreement 1e-13)."""
     z0, T = 3.0, 16.0
@@ -248,6 +257,7 @@ def test_jitcdde_boundary_coefficient(jit_model):
     assert abs(c_jit - c_ours) < 1e-10
 
 
+@pytest.mark.graph   # as above
 def test_jitcdde_trajectory_with_switches(jit_model):
     times = np.linspace(0.25, 3.0, 12)
     yj = run_jitcdde(jit_model, SWITCH_CASE, times)

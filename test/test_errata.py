@@ -1,4 +1,5 @@
-"""One test group per item of docs/ERRATA.md, each pinned with numbers.
+"""
+One test group per item of docs/ERRATA.md, each pinned with numbers.
 
 Every expected value is derived here independently of the formula under test
 (numerical solution of eq:coupled_uv, solve_ivp, sample-and-hold integration,
@@ -6,17 +7,15 @@ Newton on the characteristic equation) or is the number stated in docs/ERRATA.md
 """
 import cmath
 
-import numpy as np
-import pytest
-from scipy.integrate import solve_ivp
-from scipy.optimize import newton
-
 from delaystab_ros.core import theory as T
 from delaystab_ros.core.feedback import feedback
 from delaystab_ros.core.history import is_consistent, make_history
 from delaystab_ros.core.systems import planar, so3, so3_to_state, state_to_so3
-from first_order_reference import (coupled_uv_residual, first_order_flow,
-                                   solve_coupled_uv)
+from first_order_reference import coupled_uv_residual, first_order_flow, solve_coupled_uv
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import newton
 
 RNG = np.random.default_rng(7)
 
@@ -174,7 +173,8 @@ def test_errata5_iota_plus_consistent_exactly_on_P_plus(alpha, tau):
         assert np.array_equal(cons, T.in_positive_zone(p, alpha, tau))
         assert np.all(cons == (rel > 0))
         hm = make_history(planar(), p * [1, 1, -1], 'iota-', alpha=alpha, delay=tau)
-        assert np.array_equal(is_consistent(hm, tau), T.in_negative_zone(p * [1, 1, -1], alpha, tau))
+        assert np.array_equal(is_consistent(hm, tau),
+                              T.in_negative_zone(p * [1, 1, -1], alpha, tau))
 
 
 # -- ERRATA 6: switching time -------------------------------------------------

@@ -1,21 +1,23 @@
-"""ros.events: the run-event schema refuses what does not fit, names the field; and the
-bounded holding of messages that came before their run (ros.common)."""
+"""
+ros.events: the run-event schema refuses what does not fit, and names the field.
+
+Also the bounded holding of messages that came before their run (ros.common).
+"""
 import json
 import time
 
+from delaystab_ros.ros.common import Announcements, EarlyBuffer
+from delaystab_ros.ros.conversions import MessageError, parse_tag, RUN_ID_MAX, RunKey
+from delaystab_ros.ros.events import (check_event, event_msg, parse_event, parse_progress,
+                                      progress_msg)
 import pytest
 from std_msgs.msg import String
 
-from delaystab_ros.ros.common import Announcements, EarlyBuffer
-from delaystab_ros.ros.conversions import RUN_ID_MAX, MessageError, RunKey, parse_tag
-from delaystab_ros.ros.events import (check_event, event_msg, parse_event, parse_progress,
-                                      progress_msg)
-
 KEY = '0123456789abcdef'
-START = dict(event='start', run=3, key=KEY, node='plant', system='planar', n=2, dim=3,
-             batch=2, step=1e-3, step_ns=1_000_000, duration=1.0, steps=1000, mode='sim',
-             clock='sim', applied_members=2, names=['x', 'y', 'z'],
-             initial_state=[1.0, 0.0, 0.3, 0.5, 0.5, 0.1], t0_ns=0)
+START = {'event': 'start', 'run': 3, 'key': KEY, 'node': 'plant', 'system': 'planar', 'n': 2,
+         'dim': 3, 'batch': 2, 'step': 1e-3, 'step_ns': 1_000_000, 'duration': 1.0,
+         'steps': 1000, 'mode': 'sim', 'clock': 'sim', 'applied_members': 2,
+         'names': ['x', 'y', 'z'], 'initial_state': [1.0, 0.0, 0.3, 0.5, 0.5, 0.1], 't0_ns': 0}
 
 
 def test_a_start_event_round_trips_with_its_run_key():
@@ -44,15 +46,15 @@ def test_malformed_events_are_refused_naming_the_field(text, why):
 
 
 @pytest.mark.parametrize('change, why', [
-    (dict(initial_state=[1.0, 0.0, 0.3]), 'expected batch 2 x dim 3'),
-    (dict(dim=6), 'are not those of planar'),
-    (dict(names=['x', 'z', 'y']), 'are not those of planar'),
-    (dict(system='sl3', n=3), 'are not those of sl3'),
-    (dict(system='rk4'), 'unknown system'),
-    (dict(step_ns=2_000_000), 'step and step_ns disagree'),
-    (dict(applied_members=3), 'applied_members'),
-    (dict(mode='fast'), "'mode' must be one of"),
-    (dict(names=['x', 'y', 7]), "'names' must be"),
+    ({'initial_state': [1.0, 0.0, 0.3]}, 'expected batch 2 x dim 3'),
+    ({'dim': 6}, 'are not those of planar'),
+    ({'names': ['x', 'z', 'y']}, 'are not those of planar'),
+    ({'system': 'sl3', 'n': 3}, 'are not those of sl3'),
+    ({'system': 'rk4'}, 'unknown system'),
+    ({'step_ns': 2_000_000}, 'step and step_ns disagree'),
+    ({'applied_members': 3}, 'applied_members'),
+    ({'mode': 'fast'}, "'mode' must be one of"),
+    ({'names': ['x', 'y', 7]}, "'names' must be"),
 ])
 def test_a_start_event_whose_fields_disagree_is_refused(change, why):
     with pytest.raises(MessageError, match=why):
@@ -74,6 +76,7 @@ def test_progress_messages_round_trip_and_refuse_garbage():
             parse_progress(String(data=bad))
 
 
+@pytest.mark.graph   # its entries age out in wall time
 def test_early_buffer_is_bounded_in_count_bytes_and_age_oldest_first():
     buf = EarlyBuffer(max_count=3, max_bytes=100, max_age_s=0.05)
     a, b = RunKey(1, KEY), RunKey(2, KEY)

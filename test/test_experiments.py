@@ -1,14 +1,13 @@
 """Experiments on the engines: basin boundary, convergence rate, so(3) heatmap entry."""
 import math
 
-import numpy as np
-import pytest
-from scipy.optimize import fsolve
-
 from delaystab_ros.core.experiments import (basin_boundary_coefficient, convergence_rate,
                                             first_order_coefficient, lambert_rate, run_engine,
                                             so3_final_log_norm)
 from delaystab_ros.core.systems import planar
+import numpy as np
+import pytest
+from scipy.optimize import fsolve
 
 
 @pytest.fixture(scope='module')
@@ -67,8 +66,12 @@ def test_first_order_coefficient():
 
 @pytest.mark.parametrize('alpha,tau', [(0.5, 0.1), (1.0, 0.1), (2.0, 0.3), (0.5, 0.8)])
 def test_lambert_rate_solves_the_characteristic_equation(alpha, tau):
-    """rho = -Re s of the rightmost root of s = lambda e^{-s tau}, found here by fsolve
-    from the undelayed root lambda (the principal branch continues it)."""
+    """
+    Rate rho = -Re s of the rightmost root of s = lambda e^{-s tau}.
+
+    Found here by fsolve from the undelayed root lambda (the principal branch
+    continues it).
+    """
     lam = -1 + 1j * alpha
 
     def f(v):
@@ -111,6 +114,7 @@ def test_convergence_fails_for_a_large_delay():
     assert abs(r['z_final']) > 0.1
 
 
+@pytest.mark.slow
 def test_so3_log_norm_consistent_vs_printed_order():
     """ERRATA 7: with the printed order y is pushed away from the origin."""
     cons = so3_final_log_norm(1.0, 0.1)

@@ -1,8 +1,7 @@
-"""The sign-switching laws: the paper's planar law and the two so(3) orders (docs/ERRATA.md, item 7)."""
-import numpy as np
-
+"""The sign-switching laws: the planar law and the two so(3) orders (docs/ERRATA.md, item 7)."""
 from delaystab_ros.core.feedback import feedback
 from delaystab_ros.core.systems import planar, sln, so3, so3_to_state, son
+import numpy as np
 
 RNG = np.random.default_rng(11)
 

@@ -3,10 +3,12 @@ import json
 import subprocess
 import sys
 
-import numpy as np
-
 from delaystab_ros.core.dde import solve_dde
 from delaystab_ros.core.systems import planar
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.graph
 
 
 def test_basin_through_the_graph_matches_the_reference_engine():

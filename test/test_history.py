@@ -1,10 +1,9 @@
 """History embeddings: (I1) phi(0) = p and (I2) the derivative-consistent slope."""
-import numpy as np
-import pytest
-
 from delaystab_ros.core.feedback import feedback
 from delaystab_ros.core.history import make_history
 from delaystab_ros.core.systems import planar, sln, son
+import numpy as np
+import pytest
 
 RNG = np.random.default_rng(5)
 

@@ -1,4 +1,5 @@
-"""Params files and -p rules read as rcl reads them; parameters described as they are.
+"""
+Params files and -p rules read as rcl reads them; parameters described as they are.
 
 The reader in ``delaystab_ros.ros.params_file`` is compared value for value, type
 for type, with what the installed rcl/rclpy give a node (an rclpy Context
@@ -10,21 +11,22 @@ from __future__ import annotations
 import contextlib
 import math
 
-import pytest
-import rclpy
-from rcl_interfaces.msg import ParameterType
-from rclpy.context import Context
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-
+from delaystab_ros.graph.runner import reserve_domain_id
 from delaystab_ros.nodes.controller import Controller
 from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
-from delaystab_ros.ros.params_file import (ParamsFileError, command_line_entries,
-                                       load_params_file, node_overrides, scalar_value)
-from delaystab_ros.ros.parameters import ParameterError, check_values, node_specs
-from delaystab_ros.graph.runner import reserve_domain_id
+from delaystab_ros.ros.parameters import check_values, node_specs, ParameterError
+from delaystab_ros.ros.params_file import (command_line_entries, load_params_file, node_overrides,
+                                           ParamsFileError, scalar_value)
+import pytest
+from rcl_interfaces.msg import ParameterType
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+pytestmark = pytest.mark.graph
 
 SCALARS = """\
 controller:

@@ -1,17 +1,17 @@
 """The sampled-data twin: rounding of the delay, exact loop semantics, first-order convergence."""
-import numpy as np
-import pytest
-
 from delaystab_ros.core.dde import solve_dde
 from delaystab_ros.core.history import make_history
-from delaystab_ros.core.sampled import SampledTwin, delay_steps, simulate_sampled
+from delaystab_ros.core.sampled import delay_steps, SampledTwin, simulate_sampled
 from delaystab_ros.core.systems import planar, so3, so3_to_state
+import numpy as np
+import pytest
 
 SP = planar()
 
 
 def naive_loop(alpha, tau, p, t_final, h):
-    """The documented semantics written out for ONE member, with scalars only.
+    """
+    Write the documented semantics out for ONE member, with scalars only.
 
     Independent of the module: its own rounding, its own history formula
     (the iota+ slope written from the paper's mu+, nu+, xi+) and its own

@@ -1,4 +1,5 @@
-"""Ensemble sweeps (delaystab rate / heatmap / basin-sweep) against independent computations.
+"""
+Ensemble sweeps (delaystab rate / heatmap / basin-sweep) against independent computations.
 
 Graph runs here are short (h = 10 ms, a few hundred steps); the graph in sim
 mode is the sampled-data twin, so graph numbers are checked against
@@ -8,18 +9,18 @@ against ``core.experiments``.
 import argparse
 import json
 
-import numpy as np
-import pytest
-
 from delaystab_ros import reproduce
-from delaystab_ros.experiments import sweeps
 from delaystab_ros.core import experiments, theory
 from delaystab_ros.core.sampled import simulate_sampled
 from delaystab_ros.core.systems import planar, so3
+from delaystab_ros.experiments import sweeps
+import numpy as np
+import pytest
 
 H = 1e-2
 
 
+@pytest.mark.graph
 def test_graph_rate_equals_the_sampled_twin_rate_on_the_same_window():
     window = (1.0, 4.0)
     g = sweeps.rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), window=window,
@@ -44,6 +45,7 @@ def test_reference_rate_equals_experiments_convergence_rate():
     assert r['rho_delay'] == pytest.approx(e['rho_delay'], rel=1e-12)
 
 
+@pytest.mark.graph
 def test_rate_grid_through_the_graph_equals_the_twin_per_member():
     alphas, window = [0.6, 1.2], (1.0, 3.0)
     g = sweeps.rate_grid(alphas, [0.1], (1.0, 0.0, 0.25), window, history='constant',
@@ -58,6 +60,7 @@ def test_rate_grid_through_the_graph_equals_the_twin_per_member():
     assert np.allclose(g['rate'][0], ref['rate'][0], atol=0.05)
 
 
+@pytest.mark.graph
 def test_a_tau_sweep_is_successive_runs_of_one_graph_equal_to_fresh_graphs(monkeypatch):
     from delaystab_ros.graph import runner
     built = []
@@ -92,6 +95,7 @@ def test_heatmap_cell_equals_so3_final_log_norm():
     assert single['log_norm_y']['printed'] == h['log_norm_y']['printed']
 
 
+@pytest.mark.graph
 def test_heatmap_through_the_graph_equals_the_twin_and_orders_as_one_ensemble():
     both = sweeps.heatmap([1.0, 2.0], [0.0, 0.1], T=2.0, order='both', engine='ros', step=H)
     printed = sweeps.heatmap([1.0, 2.0], [0.1], T=2.0, order='printed', engine='ros', step=H)
@@ -102,12 +106,12 @@ def test_heatmap_through_the_graph_equals_the_twin_and_orders_as_one_ensemble():
             for j, a in enumerate((1.0, 2.0)):
                 e = experiments.so3_final_log_norm(a, tau, T=2.0, history='constant',
                                                    order=order, engine='sampled', step=H)
-                assert both['log_norm_y'][order][i][j] == pytest.approx(e['log_norm_y'],
-                                                                       abs=1e-9)
+                assert both['log_norm_y'][order][i][j] == pytest.approx(e['log_norm_y'], abs=1e-9)
     assert both['history'] == 'constant' and both['orders'] == ['consistent', 'printed']
     json.dumps(both, allow_nan=False)
 
 
+@pytest.mark.graph
 def test_alpha_ensemble_through_the_graph_refuses_an_iota_history():
     with pytest.raises(ValueError, match='constant'):
         sweeps.heatmap([1.0, 2.0], [0.1], T=1.0, engine='ros', history='iota', step=H)
@@ -116,6 +120,7 @@ def test_alpha_ensemble_through_the_graph_refuses_an_iota_history():
                             step=H, duration=0.1, history='iota+')
 
 
+@pytest.mark.graph
 def test_basin_bracket_through_the_graph_brackets_the_twin_boundary():
     g = sweeps.basin_bracket_ros(1.0, 0.1, step=H, members=11)
     twin = experiments.basin_boundary_coefficient(1.0, 0.1, engine='sampled', step=H,
@@ -123,7 +128,7 @@ def test_basin_bracket_through_the_graph_brackets_the_twin_boundary():
     lo, hi = g['bracket']
     assert lo <= twin <= hi
     # z0 - z(T) misses only the fall of z after T, of order r(T)^2 ~ 1e-7
-    assert g["boundary_direct"] == pytest.approx(twin, abs=1e-6)
+    assert g['boundary_direct'] == pytest.approx(twin, abs=1e-6)
     assert g['runs'] == 2 and g['monotone'] and g['exceeds_undelayed']
     assert hi - lo <= (g['coarse_bracket'][1] - g['coarse_bracket'][0]) / 9
 

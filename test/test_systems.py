@@ -1,10 +1,9 @@
 """The so(n) family and its planar and so(3) identifications."""
+from delaystab_ros.core.feedback import feedback
+from delaystab_ros.core.systems import (hat, make_system, planar, sln, so3, so3_to_state, son,
+                                        state_to_so3, SYSTEMS)
 import numpy as np
 import pytest
-
-from delaystab_ros.core.feedback import feedback
-from delaystab_ros.core.systems import (SYSTEMS, hat, make_system, planar, sln, so3, so3_to_state,
-                                        son, state_to_so3)
 
 RNG = np.random.default_rng(3)
 

@@ -1,4 +1,5 @@
-"""The first-order theory (delaystab_ros.core.theory) against independent computations.
+"""
+The first-order theory (delaystab_ros.core.theory) against independent computations.
 
 Expected values come from somewhere else than the formulas under test: the
 implicit system (eq:coupled_uv) solved numerically, scipy's solve_ivp on the
@@ -9,13 +10,12 @@ import cmath
 import json
 import math
 
+from delaystab_ros.core import theory as T
+from first_order_reference import first_order_flow, solve_coupled_uv
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import newton
-
-from delaystab_ros.core import theory as T
-from first_order_reference import first_order_flow, solve_coupled_uv
 
 RNG = np.random.default_rng(20240611)
 
@@ -47,8 +47,10 @@ def test_positive_and_negative_controls_solve_coupled_uv(alpha, tau):
     up, vp = T.positive_controls(pts[:, 0], pts[:, 1], alpha, tau)
     um, vm = T.negative_controls(pts[:, 0], pts[:, 1], alpha, tau)
     for k, (x, y) in enumerate(pts):
-        assert np.allclose(solve_coupled_uv(x, y, alpha, tau, 1.0), [up[k], vp[k]], rtol=1e-12, atol=1e-14)
-        assert np.allclose(solve_coupled_uv(x, y, alpha, tau, -1.0), [um[k], vm[k]], rtol=1e-12, atol=1e-14)
+        assert np.allclose(solve_coupled_uv(x, y, alpha, tau, 1.0), [up[k], vp[k]],
+                           rtol=1e-12, atol=1e-14)
+        assert np.allclose(solve_coupled_uv(x, y, alpha, tau, -1.0), [um[k], vm[k]],
+                           rtol=1e-12, atol=1e-14)
 
 
 def test_controls_at_zero_delay_are_the_undelayed_law():
@@ -250,8 +252,12 @@ def test_switching_time_infinite_when_guard_unreachable():
 # -- Section V ---------------------------------------------------------------
 
 def rightmost_root(lam, tau):
-    f = lambda s: s - lam * cmath.exp(-s * tau)
-    fp = lambda s: 1 + lam * tau * cmath.exp(-s * tau)
+    def f(s):
+        return s - lam * cmath.exp(-s * tau)
+
+    def fp(s):
+        return 1 + lam * tau * cmath.exp(-s * tau)
+
     return newton(f, lam, fprime=fp, tol=1e-14, maxiter=100)
 
 
@@ -289,10 +295,10 @@ def test_rho_limits_and_vectorisation():
 @pytest.mark.parametrize('alpha', [0.0, 0.5, 0.99, 1.0, 1.5, -0.5])
 def test_tau_bar_and_argument_condition(alpha):
     lams = [complex(-1, alpha), complex(-1, -alpha)]
-    expected_bar = min(abs(math.atan(l.real / l.imag)) / abs(l) if l.imag else
-                       (math.pi / 2) / abs(l) for l in lams)
+    expected_bar = min(abs(math.atan(lam.real / lam.imag)) / abs(lam) if lam.imag else
+                       (math.pi / 2) / abs(lam) for lam in lams)
     assert T.tau_bar(alpha) == pytest.approx(expected_bar, rel=1e-12)
-    args = [cmath.phase(l) % (2 * math.pi) for l in lams]
+    args = [cmath.phase(lam) % (2 * math.pi) for lam in lams]
     expected = all(3 * math.pi / 4 < a < 5 * math.pi / 4 for a in args)
     assert bool(T.argument_condition(alpha)) == expected == (abs(alpha) < 1)
 

@@ -181,3 +181,16 @@ class DelayStats:
         return {'count': int(self.n), 'mean': self.total / self.n,
                 'p50': float(np.percentile(v, 50)), 'p99': float(np.percentile(v, 99)),
                 'max': float(self.maximum), 'min': float(self.minimum)}
+
+
+def converged(system, initial, final, max_norm=None, x_tol=1e-2, y_factor=100.0):
+    """Temporary: replaced by the record owner's version at merge."""
+    initial = np.atleast_2d(np.asarray(initial, dtype=float))
+    final = np.atleast_2d(np.asarray(final, dtype=float))
+    x = np.linalg.norm(system.x_part(final), axis=-1)
+    Y = np.linalg.norm(system.y_part(final), axis=-1)
+    x0 = np.linalg.norm(system.x_part(initial), axis=-1)
+    scale = system.norm(initial) if max_norm is None else np.asarray(max_norm, dtype=float)
+    scale = np.maximum(np.maximum(scale, system.norm(final)), 1e-300)
+    with np.errstate(invalid='ignore'):
+        return (x <= x_tol * x0) & (Y <= y_factor * x * x + 1e-14 * scale)

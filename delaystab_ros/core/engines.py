@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .convergence import converged
 from .dde import solve_dde
 from .history import History
 from .sampled import simulate_sampled
@@ -101,6 +102,13 @@ class Solution:
     step : float or None
         The engine's step (sampling step, or the reference grid's).
     engine : str
+    converged : ndarray of bool (batch,)
+        The monitor's convergence rule (:func:`.convergence.converged`), with
+        the largest ||state|| the engine recorded as its scale; the graph's
+        own monitor decides for 'ros'.
+    fitted_rate : ndarray (batch,) or None
+        The decay rate an engine measured in flight (the monitor's fit over
+        every step of its ``fit_window``); None where the caller fits ``y``.
     status : int
         0 when every member stayed finite.
     message : str
@@ -115,6 +123,8 @@ class Solution:
     switch_times: list
     step: float | None
     engine: str
+    converged: np.ndarray = None
+    fitted_rate: np.ndarray = None
     status: int = 0
     message: str = 'ok'
     raw: object = None
@@ -141,6 +151,11 @@ class Engine:
 
     def simulate(self, problem: Problem) -> Solution:
         raise NotImplementedError
+
+
+def _converged(problem, y, final_state):
+    scale = np.linalg.norm(y, axis=1).max(axis=-1) if y.size else None
+    return converged(problem.system, problem.initial_states, final_state, scale)
 
 
 def _one_delay(problem):
@@ -173,8 +188,9 @@ class ReferenceEngine(Engine):
         switches = [s[s <= t_final] for s in res.switch_times]
         return Solution(t=res.t, y=res.y, final_state=res.final_state,
                         n_switches=np.array([s.size for s in switches]), switch_times=switches,
-                        step=res.step, engine=self.name, status=res.status,
-                        message=res.message, raw=res)
+                        step=res.step, engine=self.name,
+                        converged=_converged(problem, res.y, res.final_state),
+                        status=res.status, message=res.message, raw=res)
 
 
 class SampledEngine(Engine):
@@ -190,7 +206,9 @@ class SampledEngine(Engine):
                                history=problem.history, order=problem.order, **problem.options)
         return Solution(t=res.t, y=res.y, final_state=res.final_state,
                         n_switches=res.switch_counts, switch_times=res.switch_times, step=h,
-                        engine=self.name, status=res.status, message=res.message, raw=res)
+                        engine=self.name,
+                        converged=_converged(problem, res.y, res.final_state),
+                        status=res.status, message=res.message, raw=res)
 
 
 class _Deferred(Engine):

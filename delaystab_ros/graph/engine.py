@@ -15,6 +15,10 @@ from ..core.engines import Engine, Solution, history_kind
 from .ensembles import run_ensemble
 
 
+# What the monitor records (the rest of a run is set by the problem itself).
+OPTIONS = ('record_members', 'record_every', 'fit_window', 'read')
+
+
 class GraphEngine(Engine):
     """The plant -> relay -> controller -> plant graph, in process, sim mode."""
 
@@ -33,8 +37,10 @@ class GraphEngine(Engine):
                        "slopes with one alpha; use history 'constant'")
         if not isinstance(problem.history, str):
             why.append('a History object: the relay builds its history from a name')
-        if problem.options:
-            why.append(f'options {sorted(problem.options)} are not graph parameters')
+        unknown = set(problem.options) - set(OPTIONS)
+        if unknown:
+            why.append(f'options {sorted(unknown)} are not options of the graph '
+                       f'(it takes {", ".join(OPTIONS)})')
         return why
 
     def simulate(self, problem):
@@ -43,19 +49,28 @@ class GraphEngine(Engine):
         alphas = None if a.ndim == 0 else [float(v) for v in a]
         alpha = float(a) if a.ndim == 0 else float(a.flat[0])
         delay = float(np.ravel(problem.delay)[0])
+        opts = problem.options
+        read = bool(opts.get('read', True))
         run = run_ensemble(problem.initial_states, delay=delay, alpha=alpha, alphas=alphas,
                            step=problem.sampling_step, duration=float(problem.t_final),
                            system=problem.system.family, n=problem.system.n,
                            history=problem.history, order=problem.order,
-                           record_members=problem.batch)
+                           record_members=int(opts.get('record_members', problem.batch)),
+                           record_every=int(opts.get('record_every', 1)),
+                           fit_window=tuple(opts.get('fit_window', ())), read=read)
         s = run.summary
-        switches = [run.member_switch_times(m) for m in range(problem.batch)]
         final = np.asarray(s['final_state'], dtype=float).reshape(problem.batch, -1)
-        y = np.moveaxis(run.trajectories, 1, 2) if run.trajectories is not None else None
+        y = np.moveaxis(run.trajectories, 1, 2) if read else np.zeros((0, 0, 0))
+        rates = None
+        if opts.get('fit_window'):
+            rates = np.array([np.nan if r is None else float(r) for r in s['rate']])
         complete = bool(s.get('complete', True))
-        return Solution(t=run.t, y=y, final_state=final,
+        return Solution(t=run.t if read else None, y=y, final_state=final,
                         n_switches=np.asarray(s['switches'], dtype=int).reshape(-1),
-                        switch_times=switches, step=run.step, engine=self.name,
-                        status=0 if complete else -1,
+                        switch_times=[run.member_switch_times(m) for m in range(problem.batch)]
+                        if read else None,
+                        step=run.step, engine=self.name,
+                        converged=np.asarray(s['converged'], dtype=bool).reshape(-1),
+                        fitted_rate=rates, status=0 if complete else -1,
                         message='ok' if complete else f"record not complete: {s.get('status')}",
                         raw=run)

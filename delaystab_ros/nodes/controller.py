@@ -1,4 +1,5 @@
-"""controller: the sign-switching feedback law on every state it receives.
+"""
+controller: the sign-switching feedback law on every state it receives.
 
 It knows nothing of the delay: the delay lives in the relay (sensor side,
 actuator side, or both).  The law is the core's
@@ -14,11 +15,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..core.feedback import ORDERS, feedback
+from ..core.feedback import feedback, ORDERS
 from ..ros import topics
 from ..ros.common import Announcements, GraphMember, run_node
-from ..ros.conversions import (NS, MessageError, RunKey, system_of, msg_to_vectors,
-                               outgoing, vectors_to_msg)
+from ..ros.conversions import (MessageError, msg_to_vectors, NS, outgoing, RunKey, system_of,
+                               vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 
@@ -73,7 +74,7 @@ class Controller(GraphMember, Node):
             self.computed = 0
 
     def _begin(self, key):
-        """The first state of run ``key``: its start event, if it came, says the batch."""
+        """Begin run ``key`` at its first state: its start event, if it came, says the batch."""
         self.run, self.batch = key, None
         event = self.announced.pop(key, None)
         if event is not None:
@@ -102,8 +103,8 @@ class Controller(GraphMember, Node):
         if len(alphas) == 0:
             return self.params['alpha']
         if len(alphas) != batch:
-            raise MessageError(f"parameter alphas has {len(alphas)} values but the state "
-                               f"carries {batch} members")
+            raise MessageError(f'parameter alphas has {len(alphas)} values but the state '
+                               f'carries {batch} members')
         return np.asarray(alphas, dtype=float)
 
     def _on_state(self, msg):

@@ -1,4 +1,5 @@
-"""delay_relay: holds each message for ``delay`` (tau) and passes it on.
+"""
+delay_relay: holds each message for ``delay`` (tau) and passes it on.
 
 Sensor side (default) it delays states (``/delaystab/state`` ->
 ``/delaystab/delayed_state``); actuator side it delays controls
@@ -17,23 +18,22 @@ is published with every change.  It keeps ``max_delay`` worth of samples, so
 """
 from __future__ import annotations
 
-import heapq
 from collections import deque
+import heapq
 
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..core.feedback import ORDERS, feedback
+from ..core.feedback import feedback, ORDERS
 from ..core.history import KINDS, make_history
 from ..core.sampled import delay_steps
 from ..core.systems import system_from_config
 from ..ros import topics
-from ..ros.common import (Announcements, EarlyBuffer, GraphMember, clock_name, run_node,
-                          steady_ns)
-from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_vectors, outgoing,
-                               parse_tag, retag, vectors_to_msg)
+from ..ros.common import Announcements, clock_name, EarlyBuffer, GraphMember, run_node, steady_ns
+from ..ros.conversions import (MessageError, msg_to_vectors, NS, outgoing, parse_tag, PRIME, retag,
+                               RunKey, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_PENDING = 64
@@ -217,7 +217,7 @@ class DelayRelay(GraphMember, Node):
         need = keep * self.run['message_bytes']
         if need > self.params['max_buffer_bytes']:
             return (f"max_delay history of {keep} samples x {self.run['message_bytes']} bytes "
-                    f"= {need} bytes is more than max_buffer_bytes = "
+                    f'= {need} bytes is more than max_buffer_bytes = '
                     f"{self.params['max_buffer_bytes']}")
         return None
 
@@ -320,8 +320,11 @@ class DelayRelay(GraphMember, Node):
         self._release_due()
 
     def _answer_primer(self, stamp_ns):
-        """The pre-history sample for t = 0, at once (no hold, jitter or loss): it only
-        proves the loop is up before the plant starts its clock."""
+        """
+        Answer with the pre-history sample for t = 0, at once (no hold, jitter or loss).
+
+        It only proves the loop is up before the plant starts its clock.
+        """
         cfg = self.run
         names, field = self._names()
         if self.side == 'sensor':

@@ -1,24 +1,24 @@
 """What every delaystab node shares: run events, diagnostics, wall clock, main()."""
 from __future__ import annotations
 
+from collections import deque
 import gc
 import os
 import re
 import signal
 import sys
 import time
-from collections import deque
 from typing import Optional
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from std_msgs.msg import Empty, String
 
 from . import topics
-from .conversions import NS, MessageError
+from .conversions import MessageError, NS
 from .events import event_msg, parse_event
 
 LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
@@ -43,7 +43,8 @@ LARGE_BUFFER_BYTES = 32 << 20   # glibc's largest mmap threshold on 64-bit
 
 
 def keep_large_buffers() -> bool:
-    """Raise glibc's mmap and trim thresholds for this (whole) process.
+    """
+    Raise glibc's mmap and trim thresholds for this (whole) process.
 
     Returns False where that is not glibc or a value was refused.  Freed
     buffers are reused by later allocations; the kernel only gets free heap
@@ -63,7 +64,8 @@ def keep_large_buffers() -> bool:
 
 
 class GraphMember:
-    """Mixin for the graph's nodes: events, diagnostics, progress, guarded callbacks.
+    """
+    Mixin for the graph's nodes: events, diagnostics, progress, guarded callbacks.
 
     Everything a node takes from the wire is untrusted: callbacks are wrapped
     by :meth:`subscribe` and :meth:`wall_timer` so that no exception escapes
@@ -98,7 +100,7 @@ class GraphMember:
         self.diag_pub.publish(arr)
 
     def read_event(self, msg):
-        """The run event in ``msg``, or None (rejected with its reason) if malformed."""
+        """Return the run event in ``msg``, or None (rejected with its reason) if malformed."""
         try:
             return parse_event(msg)
         except MessageError as exc:
@@ -106,8 +108,12 @@ class GraphMember:
             return None
 
     def reject(self, kind: str, reason: str):
-        """Bad input: count it; log it and say it on /diagnostics (once a second per kind,
-        so a flood of bad messages cannot flood the log); never use it."""
+        """
+        Count bad input; log it and say it on /diagnostics; never use it.
+
+        Logged and said once a second per kind, so a flood of bad messages cannot
+        flood the log.
+        """
         self.rejected[kind] = self.rejected.get(kind, 0) + 1
         now = steady_ns()
         # Each kind of reason once a second: the same reason with other numbers is one.
@@ -122,8 +128,12 @@ class GraphMember:
         self.diagnose('WARN', text, count=self.rejected[kind])
 
     def serve(self, srv_type, name, callback):
-        """``create_service`` whose callback never raises: a failure is a refused
-        request (success false, the reason), not an exception in the executor."""
+        """
+        Create a service (``create_service``) whose callback never raises.
+
+        A failure is a refused request (success false, the reason), not an
+        exception in the executor.
+        """
         def refused(args, text):
             response = args[1]
             response.success, response.message = False, text
@@ -131,7 +141,8 @@ class GraphMember:
         return self.create_service(srv_type, name, self.guarded(callback, refused))
 
     def subscribe(self, msg_type, topic, callback, qos, sole_source=False, **kwargs):
-        """``create_subscription`` with :meth:`guarded` around the callback.
+        """
+        ``create_subscription`` with :meth:`guarded` around the callback.
 
         ``sole_source``: the node takes this topic of the loop from one publisher
         only (:meth:`sole_source`), so it also follows how many of the topic's
@@ -149,16 +160,20 @@ class GraphMember:
         return sub
 
     def data_publisher(self, msg_type, topic):
-        """A publisher on a topic of the loop (DATA_QOS) with its liveliness sentinel."""
+        """Create a publisher on a topic of the loop (DATA_QOS) with its liveliness sentinel."""
         pub = self.create_publisher(msg_type, topic, topics.DATA_QOS)
         self._sentinels.append(self.create_publisher(Empty, topics.sentinel(pub.topic_name),
                                                      topics.SENTINEL_QOS))
         return pub
 
     def guarded(self, callback, on_error=None):
-        """``callback`` that never raises: an exception is a bug or an input nobody
-        checked, and must not stop the node (the record would stop with it).
-        ``on_error(args, text)`` gives what to return instead (a service's response)."""
+        """
+        Wrap ``callback`` so that it never raises.
+
+        An exception is a bug or an input nobody checked, and must not stop the
+        node (the record would stop with it).  ``on_error(args, text)`` gives what
+        to return instead (a service's response).
+        """
         def run(*args):
             try:
                 return callback(*args)
@@ -177,7 +192,8 @@ class GraphMember:
         return run
 
     def sole_source(self, sub) -> bool:
-        """True while ``sub``'s topic has at most one matched publisher.
+        """
+        Tell whether ``sub``'s topic has at most one matched publisher (True while so).
 
         The loop feeds every data topic from one node (the plant, the relay,
         the controller).  A second publisher of the same type is a second
@@ -208,7 +224,8 @@ class GraphMember:
         return False
 
     def watch_types(self, period_s: float = 1.0):
-        """Report publishers of another message type on the topics this node reads.
+        """
+        Report publishers of another message type on the topics this node reads.
 
         DDS never delivers such messages (the types do not match), so without
         this check a foreign publisher would be a silent no-op.
@@ -252,7 +269,8 @@ def _type_name(msg_type) -> str:
 
 
 def run_node(node_class, args=None):
-    """main() body for ``ros2 run``: spin one node, shut down cleanly on Ctrl-C/SIGTERM.
+    """
+    Spin one node as the main() body for ``ros2 run``; shut down cleanly on Ctrl-C/SIGTERM.
 
     rclpy's own SIGINT handler would shut the context down before the node
     could finish its record, and a KeyboardInterrupt raised from a handler
@@ -270,8 +288,8 @@ def run_node(node_class, args=None):
     from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
-    from .params_file import ParamsFileError, command_line_entries
     from .parameters import use_command_line
+    from .params_file import command_line_entries, ParamsFileError
 
     argv = list(args if args is not None else sys.argv)
     prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else node_class.__name__
@@ -333,7 +351,7 @@ EXECUTORS = ('events', 'single')
 
 
 def make_executor(kind, context):
-    """rclpy's EventsExecutor (``'events'``) or SingleThreadedExecutor (``'single'``)."""
+    """Make rclpy's EventsExecutor (``'events'``) or SingleThreadedExecutor (``'single'``)."""
     if kind == 'events':
         from rclpy.experimental import EventsExecutor
         return EventsExecutor(context=context)
@@ -344,7 +362,8 @@ def make_executor(kind, context):
 
 
 class EarlyBuffer:
-    """Messages that came before their run began, held until it does.
+    """
+    Messages that came before their run began, held until it does.
 
     Topics are not ordered with each other, so a run's first messages can
     overtake its start event.  Anyone can also send messages tagged for a run
@@ -368,8 +387,11 @@ class EarlyBuffer:
         return len(self.entries)
 
     def hold(self, key, item, size) -> Optional[str]:
-        """Keep ``item``; a reason if that let something go (``item`` itself if it
-        alone is larger than the whole budget), else None."""
+        """
+        Keep ``item``; return a reason if that let something go, else None.
+
+        What goes may be ``item`` itself, if it alone is larger than the whole budget.
+        """
         now = steady_ns()
         before = self.dropped
         self.expire(now)
@@ -410,7 +432,7 @@ class EarlyBuffer:
             del self.counts[key]
 
     def take(self, key) -> list:
-        """The items held for ``key`` (not too old), in arrival order; no longer held."""
+        """Take the items held for ``key`` (not too old), in arrival order; no longer held."""
         self.expire()
         if key not in self.counts:
             return []
@@ -423,15 +445,18 @@ class EarlyBuffer:
         return [e[2] for e in mine]
 
     def has(self, key, test=lambda item: True) -> bool:
-        """Is anything (not too old) held for ``key`` that passes ``test``?"""
+        """Tell whether anything (not too old) held for ``key`` passes ``test``."""
         self.expire()
         return key in self.counts and any(e[1] == key and test(e[2]) for e in self.entries)
 
 
 class Announcements(dict):
-    """Start events not yet confirmed by a state of their run (RunKey -> event), the
-    newest ``limit`` of them (a real start is confirmed by its first state within
-    milliseconds; only a flood of made-up ones within those could push it out)."""
+    """
+    Start events not yet confirmed by a state of their run (RunKey -> event).
+
+    The newest ``limit`` of them (a real start is confirmed by its first state within
+    milliseconds; only a flood of made-up ones within those could push it out).
+    """
 
     def __init__(self, limit=8):
         super().__init__()
@@ -445,5 +470,5 @@ class Announcements(dict):
 
 
 def clock_name(node) -> str:
-    """The clock a node's ROS time follows: 'sim' (/clock) or 'system'."""
+    """Name the clock a node's ROS time follows: 'sim' (/clock) or 'system'."""
     return 'sim' if node.get_parameter('use_sim_time').value else 'system'

@@ -1,4 +1,5 @@
-"""The one place ROS messages become numpy arrays and back.
+"""
+The one place ROS messages become numpy arrays and back.
 
 Layout (documented in the README, "Topics and messages"):
 
@@ -38,8 +39,8 @@ import re
 import secrets
 from typing import NamedTuple, Optional
 
-import numpy as np
 from builtin_interfaces.msg import Time
+import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -76,7 +77,8 @@ MAX_TAG = 64
 
 
 class RunKey(NamedTuple):
-    """Who a message belongs to: the run id and the run's key.
+    """
+    Who a message belongs to: the run id and the run's key.
 
     The plant draws the key (64 random bits) at every run start and sends it
     in the start event and in every tag of the run, so a message of another
@@ -109,9 +111,13 @@ def new_key() -> str:
 
 
 def run_tag(run, step: int | None = None) -> str:
-    """``run<id>.<key>`` (``run`` a :class:`RunKey`; an int gives the keyless ``run<id>``);
-    ``...@<k>`` for a message of step k; ``...@prime`` for the wall-mode message that
-    primes the loop before t = 0."""
+    """
+    Make the run tag ``run<id>.<key>``, ``...@<k>`` or ``...@prime``.
+
+    ``run`` is a :class:`RunKey` (an int gives the keyless ``run<id>``); ``...@<k>``
+    for a message of step k; ``...@prime`` for the wall-mode message that primes the
+    loop before t = 0.
+    """
     base = str(run) if isinstance(run, RunKey) else f'run{int(run)}'
     if step is None:
         return base
@@ -123,10 +129,10 @@ _TAG = re.compile(r'run([1-9][0-9]{0,14})(?:\.([0-9a-f]{16}))?(?:@([0-9]{1,18}|p
 
 
 def parse_tag(frame_id: str) -> Tag:
-    """The :class:`Tag` of a ``frame_id``; MessageError if it is not a run tag."""
+    """Parse the :class:`Tag` of a ``frame_id``; MessageError if it is not a run tag."""
     m = _TAG.fullmatch(frame_id) if len(frame_id) <= MAX_TAG else None
     if m is None:
-        raise MessageError(f"frame_id {frame_id[:MAX_TAG]!r} is not a run tag "
+        raise MessageError(f'frame_id {frame_id[:MAX_TAG]!r} is not a run tag '
                            "'run<id>.<key>[@<step>|@prime]'")
     run, key, step = m.groups()
     return Tag(int(run), key, None if step is None else PRIME if step == 'prime' else int(step))
@@ -134,7 +140,8 @@ def parse_tag(frame_id: str) -> Tag:
 
 def vectors_to_msg(values, names, stamp_ns: int, run_id: int, field: str = 'position',
                    extra_position=None, step: int | None = None, out=None) -> JointState:
-    """A (batch, k) array to a JointState with the values in ``field``.
+    """
+    Turn a (batch, k) array into a JointState with the values in ``field``.
 
     ``out``: a message from :func:`outgoing` to fill in place instead of a new
     one (a node that publishes at every step keeps one per publisher).
@@ -152,7 +159,8 @@ def vectors_to_msg(values, names, stamp_ns: int, run_id: int, field: str = 'posi
 
 
 def outgoing() -> JointState:
-    """A message for ``out=`` of :func:`vectors_to_msg` and :func:`retag`.
+    """
+    Make a message for ``out=`` of :func:`vectors_to_msg` and :func:`retag`.
 
     Publishing copies the message, so one object serves every step.  It is
     built with ``check_fields``: the generated setters then take an
@@ -164,7 +172,8 @@ def outgoing() -> JointState:
 
 def retag(msg: JointState, run_id: int, field: str = 'position',
           step: int | None = None, out=None) -> JointState:
-    """A message checked by :func:`msg_to_vectors`, passed on under a new run tag.
+    """
+    Pass on a message checked by :func:`msg_to_vectors` under a new run tag.
 
     Same stamp, names and ``field`` values (no other field): the value array is
     shared, not copied (a relay holding a 10,000-member batch would otherwise
@@ -192,13 +201,15 @@ def _as_array(values) -> array.array:
 
 
 def msg_to_vectors(msg: JointState, names, field: str = 'position', batch: int | None = None):
-    """Inverse of :func:`vectors_to_msg`; validates and returns ``(values, stamp_ns, tag)``.
+    """
+    Inverse of :func:`vectors_to_msg`; validates and returns ``(values, stamp_ns, tag)``.
 
     Raises
     ------
     MessageError
         Wrong names, a length that is not a whole number of members (or not
         the expected batch), or a non-finite value.
+
     """
     k = len(names)
     if msg.name != names and list(msg.name) != list(names):
@@ -217,7 +228,8 @@ def msg_to_vectors(msg: JointState, names, field: str = 'position', batch: int |
 
 
 def applied_to_msg(times, controls, names, run_id: int, step: int | None = None) -> JointState:
-    """Applied-control records to one message (layout in the module docstring).
+    """
+    Applied-control records to one message (layout in the module docstring).
 
     ``times`` is (m, 3) ``[t_applied, t_source, t_arrival]`` in seconds,
     ``controls`` (m, members, n); the stamp is the last record's application time.
@@ -230,13 +242,15 @@ def applied_to_msg(times, controls, names, run_id: int, step: int | None = None)
 
 
 def msg_to_applied(msg: JointState, names, members: int):
-    """Inverse of :func:`applied_to_msg`: ``(times (m, 3), controls (m, members, n), run_id)``.
+    """
+    Inverse of :func:`applied_to_msg`: ``(times (m, 3), controls (m, members, n), run_id)``.
 
     Raises
     ------
     MessageError
         A ``position`` that is not whole records, controls that do not match
         them, or a non-finite value.
+
     """
     pos = np.frombuffer(msg.position, dtype=np.float64) if isinstance(msg.position, array.array) \
         else np.asarray(msg.position, dtype=np.float64)

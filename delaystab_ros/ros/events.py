@@ -1,4 +1,5 @@
-"""Run events on ``/delaystab/run_event``: JSON objects checked against one typed schema.
+"""
+Run events on ``/delaystab/run_event``: JSON objects checked against one typed schema.
 
 Any node on the domain can publish on the topic (it is transient-local, so a
 malformed event also reaches every node that starts later), so an event is
@@ -34,8 +35,8 @@ import math
 
 from std_msgs.msg import String
 
+from .conversions import KEY_DIGITS, MessageError, RUN_ID_MAX
 from ..core.systems import make_system
-from .conversions import KEY_DIGITS, RUN_ID_MAX, MessageError
 
 MAX_EVENT_BYTES = 64 << 20   # a start event of a 1,000,000-member ensemble is ~60 MB
 MAX_TEXT = 2000
@@ -156,7 +157,7 @@ def _no_constant(name):
 
 
 def event_msg(**fields) -> String:
-    """A run event as JSON on /delaystab/run_event (``run`` may be a RunKey)."""
+    """Make a run event as JSON on /delaystab/run_event (``run`` may be a RunKey)."""
     run = fields.get('run')
     if hasattr(run, 'key'):
         fields['run'], fields['key'] = int(run.run), run.key
@@ -164,13 +165,15 @@ def event_msg(**fields) -> String:
 
 
 def parse_event(msg: String) -> dict:
-    """The checked event in ``msg``.
+    """
+    Return the checked event in ``msg``.
 
     Raises
     ------
     MessageError
         Not JSON, not an object, an unknown kind, a missing field or one of
         the wrong type or size; the text names the field and what it must be.
+
     """
     data = msg.data
     if len(data) > MAX_EVENT_BYTES:
@@ -223,8 +226,12 @@ def check_event(event: dict) -> dict:
 
 
 def progress_msg(node: str, run, step: int) -> String:
-    """``/delaystab/progress``: ``node`` has taken (recorded) every state of ``run`` up to
-    ``step``; the sim-mode plant runs at most ``FLOW_WINDOW`` steps ahead of it."""
+    """
+    Make the ``/delaystab/progress`` message: ``node`` has taken ``run`` up to ``step``.
+
+    ``node`` has taken (recorded) every state of ``run`` up to ``step``; the sim-mode
+    plant runs at most ``FLOW_WINDOW`` steps ahead of it.
+    """
     return String(data=json.dumps({'node': node, 'run': int(run.run), 'key': run.key,
                                    'step': int(step)}))
 

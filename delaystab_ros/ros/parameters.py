@@ -1,4 +1,5 @@
-"""Declared, described and validated node parameters.
+"""
+Declared, described and validated node parameters.
 
 Every parameter is declared from a :class:`Spec` with a ParameterDescriptor
 (description, range, read_only).  rclpy's own type check rejects a wrong type
@@ -22,8 +23,8 @@ it starts anything.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -54,7 +55,8 @@ class ParameterError(ValueError):
 
 
 def use_command_line(entries) -> None:
-    """Tell :class:`ParameterSet` which entries of the command line gave the overrides.
+    """
+    Tell :class:`ParameterSet` which entries of the command line gave the overrides.
 
     ``entries`` is :func:`delaystab_ros.ros.params_file.command_line_entries` of
     the arguments rclpy was initialised with (``run_node`` does this); it
@@ -83,7 +85,8 @@ def _fmt(x) -> str:
 
 @dataclass
 class Spec:
-    """One parameter: its type, default, meaning and the values it accepts.
+    """
+    One parameter: its type, default, meaning and the values it accepts.
 
     ``range`` is ``(lo, hi)``, inclusive; a bound may name another parameter
     of the same set declared before this one (``(0.0, 'max_delay')``), and
@@ -93,11 +96,13 @@ class Spec:
     rejects the value).
     """
 
+    # ``type`` and ``range`` shadow builtins (flake8 A003) but are the public keywords every
+    # node's Spec is built with.
     name: str
-    type: str
+    type: str  # noqa: A003
     default: Any
     description: str
-    range: Optional[tuple] = None
+    range: Optional[tuple] = None  # noqa: A003
     choices: Optional[Sequence[str]] = None
     read_only: bool = False
     check: Optional[Callable[[Any], Optional[str]]] = field(default=None, repr=False)
@@ -130,7 +135,7 @@ class Spec:
         return f'in [{parts[0]}, {parts[1]}]'
 
     def allowed(self, values: Optional[Mapping[str, Any]] = None) -> str:
-        """What the parameter accepts, in words (bounds resolved against ``values``)."""
+        """Say what the parameter accepts, in words (bounds resolved against ``values``)."""
         if self.choices:
             return f'one of {list(self.choices)}'
         if self.type.endswith('_array'):
@@ -160,12 +165,13 @@ class Spec:
             d.integer_range = [IntegerRange(from_value=int(bounds[0]),
                                             to_value=int(bounds[1]), step=1)]
         if self.type.endswith('_array') or (self.range and not d.floating_point_range
-                                             and not d.integer_range):
+                                            and not d.integer_range):
             d.additional_constraints = self.allowed(values)
         return d
 
     def normalize(self, param: Parameter) -> Parameter:
-        """An empty list of any element type (or none: YAML ``[]``) as this array type.
+        """
+        Take an empty list of any element type (or none: YAML ``[]``) as this array type.
 
         An empty YAML/CLI list has no element type (rclpy makes it NOT_SET or
         a byte array); it is the empty value of every array parameter.
@@ -178,7 +184,8 @@ class Spec:
 
     def validate(self, param: Parameter, values: Optional[Mapping[str, Any]] = None,
                  run_check: bool = True) -> Optional[str]:
-        """None if ``param`` is acceptable, else the reason it is not.
+        """
+        None if ``param`` is acceptable, else the reason it is not.
 
         ``values`` holds the other parameters of the set, for bounds that
         name one; a bound whose parameter is not in it is not checked.
@@ -236,9 +243,11 @@ class _Captured(Exception):
 
 
 class _SpecProbe(Node):
-    """Stands in for rclpy's Node while a node class's ``__init__`` runs up to its
-    ParameterSet, which raises :class:`_Captured` with the specs (rclpy's own
-    ``Node.__init__`` never runs: nothing joins the ROS graph).
+    """
+    Stand-in for rclpy's Node while a node class's ``__init__`` runs.
+
+    It runs up to its ParameterSet, which raises :class:`_Captured` with the specs
+    (rclpy's own ``Node.__init__`` never runs: nothing joins the ROS graph).
 
     Checks bound to the node (``self._check_...``) read the other parameters
     through :meth:`get_parameter`, answered from :attr:`_probe_values`.
@@ -274,7 +283,8 @@ _SPECS: Dict[type, tuple] = {}
 
 
 def node_specs(node_class):
-    """``(probe, specs)``: the specs ``node_class`` declares, read without starting it.
+    """
+    ``(probe, specs)``: the specs ``node_class`` declares, read without starting it.
 
     ``probe`` is the stand-in node the specs' checks are bound to; set
     ``probe._probe_values`` before calling a check.
@@ -296,7 +306,8 @@ def node_specs(node_class):
 
 
 def _start_values(specs, given: Mapping[str, Parameter]):
-    """``(params, values, problems)`` of the start-up values (defaults where not given).
+    """
+    ``(params, values, problems)`` of the start-up values (defaults where not given).
 
     ``values`` holds the ones that passed (bounds of later specs resolve
     against them); the specs' ``check`` rules are not run here.
@@ -319,7 +330,8 @@ def _start_values(specs, given: Mapping[str, Parameter]):
 
 
 def check_values(node_class, values: Mapping[str, Any]) -> List[tuple]:
-    """Validate ``{parameter: value}`` as ``node_class`` would at start-up, without a node.
+    """
+    Validate ``{parameter: value}`` as ``node_class`` would at start-up, without a node.
 
     Returns
     -------
@@ -327,6 +339,7 @@ def check_values(node_class, values: Mapping[str, Any]) -> List[tuple]:
         Empty if every value is accepted.  Unknown names are refused with
         the closest declared one; rclpy's own parameters (``use_sim_time``)
         are checked for their type only.
+
     """
     from .params_file import closest
     probe, specs = node_specs(node_class)
@@ -373,7 +386,8 @@ def _declared_anywhere() -> set:
 
 
 class ParameterSet:
-    """Declares ``specs`` on ``node`` and validates every later change.
+    """
+    Declares ``specs`` on ``node`` and validates every later change.
 
     ``on_change(name, value)`` is called for each change once the whole set
     has passed validation (rules across parameters belong in the specs: a
@@ -384,6 +398,7 @@ class ParameterSet:
     ParameterError
         At start-up, for a value outside what a spec accepts or a name the
         node does not declare: one line naming every such parameter.
+
     """
 
     def __init__(self, node, specs: Sequence[Spec],

@@ -1,4 +1,5 @@
-"""Scenario files and ``-p`` rules, read exactly as rcl reads them.
+"""
+Scenario files and ``-p`` rules, read exactly as rcl reads them.
 
 The same file works as ``--ros-args --params-file`` for nodes started by hand
 and as ``delaystab run --params-file`` for the in-process graph, and gives the
@@ -59,10 +60,10 @@ several YAML documents).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import difflib
 import math
 import re
-from dataclasses import dataclass, field
 from typing import Any, Dict, List
 
 import yaml
@@ -131,7 +132,7 @@ def _strtod(text):
 
 
 def scalar_value(text: str, quoted: bool = False, str_tag: bool = False):
-    """The value rcl gives a YAML scalar (see the module docstring, rules 1-6)."""
+    """Return the value rcl gives a YAML scalar (see the module docstring, rules 1-6)."""
     if str_tag or quoted:
         return text
     if text in _TRUE:
@@ -176,7 +177,7 @@ class Entry:
 
     @property
     def names_a_node(self) -> bool:
-        """False for a key whose node name is a wildcard (``/**``, ``/ns/*``)."""
+        """Tell whether the key names a node: False for a wildcard (``/**``, ``/ns/*``)."""
         return self.pattern.rsplit('/', 1)[-1] not in ('*', '**')
 
     def matches(self, fqn: str) -> bool:
@@ -199,7 +200,7 @@ class _Events:
                                   + ' '.join(str(exc).split())) from None
         self.i = 0
 
-    def next(self):
+    def take(self):
         ev = self.events[self.i]
         self.i += 1
         return ev
@@ -216,17 +217,17 @@ def _scalar_of(ev):
 
 
 def _read_value(src, name):
-    ev = src.next()
+    ev = src.take()
     if isinstance(ev, yaml.AliasEvent):
         src.fail(ev, f'{name}: aliases (*{ev.anchor}) are not supported by rcl')
     if isinstance(ev, yaml.ScalarEvent):
         if ev.value == '' and ev.style not in ("'", '"'):
-            src.fail(ev, f'{name}: no value (write \'\' for an empty string)')
+            src.fail(ev, f"{name}: no value (write '' for an empty string)")
         return _scalar_of(ev)
     if isinstance(ev, yaml.SequenceStartEvent):
         values, first = [], None
         while not isinstance(src.peek(), yaml.SequenceEndEvent):
-            item = src.next()
+            item = src.take()
             if not isinstance(item, yaml.ScalarEvent):
                 src.fail(item, f'{name}: a parameter list holds scalars only')
             if item.value == '' and item.style not in ("'", '"'):
@@ -239,21 +240,21 @@ def _read_value(src, name):
                                f'got {first} and {_type_name(value)} {item.value!r}; write '
                                f'doubles with a point (1.0, not 1)')
             values.append(value)
-        src.next()
+        src.take()
         return values
     src.fail(ev, f'{name}: expected a value')
 
 
 def _read_params(src, entry, prefix):
     while True:
-        ev = src.next()
+        ev = src.take()
         if isinstance(ev, yaml.MappingEndEvent):
             return
         if not isinstance(ev, yaml.ScalarEvent) or ev.value == '':
             src.fail(ev, 'a parameter name must be a non-empty scalar')
         name = prefix + ev.value
         if isinstance(src.peek(), yaml.MappingStartEvent):
-            src.next()
+            src.take()
             _read_params(src, entry, name + '.')
         else:
             entry.lines[name] = f'{src.path}, line {ev.start_mark.line + 1}'
@@ -264,7 +265,7 @@ def _check_node_key(src, ev, key):
     if key in ('/**', '/*', '**', '*'):
         return
     ns, _, node = key.rpartition('/')
-    parts = [p for p in ns.split('/')[1 if ns.startswith('/') else 0:]] if ns else []
+    parts = list(ns.split('/')[1 if ns.startswith('/') else 0:]) if ns else []
     bad = [p for p in parts if p not in ('*', '**') and not _TOKEN.fullmatch(p)]
     if bad or (node not in ('*', '**') and not _TOKEN.fullmatch(node)):
         src.fail(ev, f'{key!r} is not a node name (names are letters, digits and _ and do '
@@ -273,7 +274,7 @@ def _check_node_key(src, ev, key):
 
 def _read_nodes(src, ns, entries):
     while True:
-        ev = src.next()
+        ev = src.take()
         if isinstance(ev, yaml.MappingEndEvent):
             return
         if not isinstance(ev, yaml.ScalarEvent) or ev.value == '':
@@ -283,7 +284,7 @@ def _read_nodes(src, ns, entries):
                 src.fail(ev, f'{PARAMS_KEY} needs a node name above it')
             key = '/'.join(ns)
             _check_node_key(src, ev, key)
-            body = src.next()
+            body = src.take()
             if not isinstance(body, yaml.MappingStartEvent):
                 src.fail(body, f'{key}: {PARAMS_KEY} must be a mapping of parameters')
             entry = entries.get(key)
@@ -301,12 +302,12 @@ def _read_nodes(src, ns, entries):
         if not isinstance(body, yaml.MappingStartEvent):
             src.fail(body, f'{"/".join(ns + [ev.value])}: a node entry needs a '
                            f"'{PARAMS_KEY}' mapping")
-        src.next()
+        src.take()
         _read_nodes(src, ns + [ev.value], entries)
 
 
 def read_params_file(path) -> List[Entry]:
-    """The entries of one params file, in the order their keys first appear."""
+    """Read the entries of one params file, in the order their keys first appear."""
     try:
         with open(path, encoding='utf-8') as f:
             text = f.read()
@@ -318,7 +319,7 @@ def read_params_file(path) -> List[Entry]:
     entries: Dict[str, Entry] = {}
     documents = 0
     while True:
-        ev = src.next()
+        ev = src.take()
         if isinstance(ev, yaml.StreamEndEvent):
             break
         if isinstance(ev, (yaml.StreamStartEvent, yaml.DocumentEndEvent)):
@@ -327,7 +328,7 @@ def read_params_file(path) -> List[Entry]:
             documents += 1
             if documents > 1:
                 src.fail(ev, 'one YAML document per params file')
-            body = src.next()
+            body = src.take()
             if isinstance(body, yaml.MappingStartEvent):
                 _read_nodes(src, [], entries)
             elif not (isinstance(body, yaml.ScalarEvent) and body.value == ''
@@ -338,23 +339,23 @@ def read_params_file(path) -> List[Entry]:
 
 
 def parse_param_rule(rule: str, source='-p') -> Entry:
-    """The entry of one ``-p [node:]name:=value`` rule."""
+    """Parse the entry of one ``-p [node:]name:=value`` rule."""
     name, sep, text = rule.partition(':=')
     node = '/**'
     m = re.fullmatch(r'([A-Za-z0-9_]+):(.+)', name)
     if m:
         node, name = m.groups()
     if not sep or not re.fullmatch(r'[A-Za-z0-9_/]+(\.[A-Za-z0-9_/]+)*', name):
-        raise ParamsFileError(f"{source} {rule!r}: expected [node:]name:=value")
+        raise ParamsFileError(f'{source} {rule!r}: expected [node:]name:=value')
     if not text.strip():
-        raise ParamsFileError(f"{source} {rule!r}: no value after :=")
+        raise ParamsFileError(f'{source} {rule!r}: no value after :=')
     src = _Events(f'{source} {rule}', text)
-    src.next(), src.next()   # stream, document
+    src.take(), src.take()   # stream, document
     if isinstance(src.peek(), yaml.MappingStartEvent):
-        raise ParamsFileError(f"{source} {rule!r}: a value is a scalar or a [list]")
+        raise ParamsFileError(f'{source} {rule!r}: a value is a scalar or a [list]')
     if isinstance(src.peek(), yaml.ScalarEvent) and src.peek().value == '' \
             and src.peek().style not in ("'", '"'):
-        raise ParamsFileError(f"{source} {rule!r}: no value after :=")
+        raise ParamsFileError(f'{source} {rule!r}: no value after :=')
     return Entry(node, {name: _read_value(src, name)}, source=f'{source} {rule}')
 
 
@@ -363,7 +364,7 @@ _VALUE_FLAGS = ('-r', '--remap', '-e', '--enclave', '--log-level', '--log-config
 
 
 def command_line_entries(argv) -> List[Entry]:
-    """The parameter entries of every ``--ros-args`` section of ``argv``, in rcl's order."""
+    """Collect the parameter entries of every ``--ros-args`` section of ``argv`` (rcl's order)."""
     entries: Dict[str, Entry] = {}
 
     def add(new):
@@ -413,6 +414,7 @@ def node_classes() -> dict:
     from ..nodes.delay_relay import DelayRelay
     from ..nodes.monitor import Monitor
     from ..nodes.plant import Plant
+
     # The split placement's two relays are delay_relays under other names.
     return {'plant': Plant, 'controller': Controller, 'delay_relay': DelayRelay,
             'delay_relay_sensor': DelayRelay, 'delay_relay_actuator': DelayRelay,
@@ -426,7 +428,8 @@ def closest(name, candidates) -> str:
 
 
 def load_params_file(path, nodes=NODES) -> dict:
-    """``{node: {parameter: value}}`` the nodes ``nodes`` (root namespace) get from ``path``.
+    """
+    ``{node: {parameter: value}}`` the nodes ``nodes`` (root namespace) get from ``path``.
 
     What rclpy would give each node, with two refusals rclpy does not make:
     an entry that reaches no delaystab node (the bag_recorder's and the split
@@ -438,8 +441,9 @@ def load_params_file(path, nodes=NODES) -> dict:
     ------
     ParamsFileError
         With one line naming the file, the node and the parameter.
+
     """
-    from .parameters import RCLPY_PARAMETERS, node_specs
+    from .parameters import node_specs, RCLPY_PARAMETERS
     classes = node_classes()
     known = list(dict.fromkeys([*nodes, *classes]))
     declared = {n: [s.name for s in node_specs(classes[n])[1]] for n in known}

@@ -31,7 +31,7 @@ SENTINEL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 
 
 def sentinel(topic: str) -> str:
-    """The liveliness sentinel's topic of the (resolved) data topic ``topic``."""
+    """Name the liveliness sentinel's topic of the (resolved) data topic ``topic``."""
     return topic.rstrip('/') + '/alive'
 
 

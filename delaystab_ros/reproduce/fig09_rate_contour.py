@@ -1,0 +1,152 @@
+"""Figure 9: contour of the measured convergence rate over (tau, alpha) from (1, 0, 0.25).
+
+Reference engine over the grid (iota+ history), and the graph at a few tau beside the
+reference engine under the same (constant) history.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .common import fmt, graph_cost, pyplot, RATE_P, RATE_WINDOW, save, section, table, Task
+from ..core import theory
+from ..experiments import sweeps
+
+KEY = 9
+PNG = 'fig09_rate_contour.png'
+TITLE = 'Convergence-rate contour over (tau, alpha) from (1, 0, 0.25)'
+CAPTION = ('A contour plot of the convergence rate as a function of tau and alpha. As the initial '
+           'condition is (x0, z0) = (1.0, 0.25), alpha > 0.5 by (eq:region_no_delay). Notice that '
+           'there is still an increase in convergence rate for small delays for some alpha > 1.')
+
+
+def task_graph_f9(cfg, tau):
+    return sweeps.rate_grid(cfg['f9_alphas'], [tau], RATE_P, RATE_WINDOW, history='constant',
+                            engine='ros', step=cfg['h'])
+
+
+def task_ref_f9(cfg, taus, history):
+    return sweeps.rate_grid(cfg['f9_alphas'], taus, RATE_P, RATE_WINDOW, history=history,
+                            engine='reference', max_step=cfg['ref_max_step'])
+
+
+def tasks(cfg):
+    out = [Task(f'graph_f9_{tau:g}', task_graph_f9, (cfg, tau), 20 * graph_cost(cfg) * 1.1)
+           for tau in cfg['f9_graph_taus']]
+    ft = cfg['f9_taus']
+    for k in range(0, len(ft), 4):
+        out.append(Task(f'ref_f9_{k // 4}', task_ref_f9, (cfg, ft[k:k + 4], 'iota+'),
+                        2.0 * len(ft[k:k + 4])))
+    out.append(Task('ref_f9_constant', task_ref_f9, (cfg, cfg['f9_graph_taus'], 'constant'),
+                    2.0 * len(cfg['f9_graph_taus'])))
+    return out
+
+
+def make(R, cfg, out):
+    parts = [R[n] for n in sorted(R) if n.startswith('ref_f9_') and n != 'ref_f9_constant']
+    alphas = np.asarray(parts[0]['alphas'], dtype=float)
+    delays = np.concatenate([np.asarray(p['delays'], dtype=float) for p in parts])
+    order = np.argsort(delays)
+    rate = np.vstack([np.asarray(p['rate'], dtype=float) for p in parts])[order]
+    conv = np.vstack([np.asarray(p['converged'], dtype=bool) for p in parts])[order]
+    delays = delays[order]
+    rho = theory.rho_delay(alphas[None, :], delays[:, None])
+    const = R['ref_f9_constant']
+    graph = [R[n] for n in sorted(R) if n.startswith('graph_f9')]
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
+    ax = axes[0]
+    A, Tm = np.meshgrid(alphas, delays)
+    Rm = np.where(conv, rate, np.nan)
+    lo_ = np.floor(np.nanmin(Rm) * 20) / 20 if np.isfinite(Rm).any() else 0.0
+    hi_ = np.ceil(np.nanmax(Rm) * 20) / 20 if np.isfinite(Rm).any() else 1.0
+    levels = np.arange(lo_, hi_ + 1e-9, 0.05)
+    cs = ax.contourf(Tm, A, Rm, levels=levels, cmap='viridis')
+    fig.colorbar(cs, ax=ax, label='measured rate on [5, 20]')
+    if np.isfinite(Rm).any() and np.nanmax(Rm) > 1.0 > np.nanmin(Rm):
+        c1 = ax.contour(Tm, A, Rm, levels=[1.0], colors='w', linewidths=1.5)
+        ax.clabel(c1, fmt='rate = 1', fontsize=7)
+    ax.contourf(Tm, A, (~conv).astype(float), levels=[0.5, 1.5], colors='none', hatches=['xx'])
+    ax.plot(Tm[~conv], A[~conv], 'r.', ms=3)
+    ax.axhline(0.5, color='w', ls=':', lw=1)
+    ax.set_xlabel('tau')
+    ax.set_ylabel('alpha')
+    ax.set_title('reference, iota+, from (1, 0, 0.25); hatched/red: not converged', fontsize=9)
+    ax = axes[1]
+    cs2 = ax.contourf(Tm, A, rho, levels=15, cmap='viridis')
+    fig.colorbar(cs2, ax=ax, label='rho_tau (Lambert W)')
+    c2 = ax.contour(Tm, A, rho, levels=[1.0], colors='w', linewidths=1.5)
+    ax.clabel(c2, fmt='rho = 1', fontsize=7)
+    ax.set_xlabel('tau')
+    ax.set_ylabel('alpha')
+    ax.set_title('spectral rate rho_tau (ERRATA 8: not the measured one)', fontsize=9)
+    ax = axes[2]
+    cd = np.asarray(const['delays'], dtype=float)
+    diffs = []
+    for k, g in enumerate(graph):
+        t = float(g['delays'][0])
+        j = int(np.argmin(np.abs(cd - t)))
+        rr = np.asarray(const['rate'], dtype=float)[j]
+        cc = np.asarray(const['converged'], dtype=bool)[j]
+        gr = np.asarray(g['rate'], dtype=float)[0]
+        gc = np.asarray(g['converged'], dtype=bool)[0]
+        ax.plot(alphas, np.where(cc, rr, np.nan), '-', color=f'C{k}',
+                label=f'tau = {t:g} reference, constant history')
+        ax.plot(alphas, np.where(gc, gr, np.nan), 's', mfc='none', color=f'C{k}',
+                label=f'tau = {t:g} graph (alphas as one ensemble)')
+        ii = np.flatnonzero(np.asarray(np.isin(delays, [t])))
+        if ii.size:
+            ax.plot(alphas, np.where(conv[ii[0]], rate[ii[0]], np.nan), ':', color=f'C{k}',
+                    label=f'tau = {t:g} reference, iota+')
+        both = cc & gc
+        diffs.append(dict(delay=t, max_abs_diff=float(np.max(np.abs(gr[both] - rr[both])))
+                          if both.any() else None, agree_converged=float(np.mean(cc == gc))))
+    ax.axhline(1.0, color='k', lw=0.6, ls=':')
+    ax.set_xlabel('alpha')
+    ax.set_ylabel('measured rate')
+    ax.set_title('graph vs reference at fixed tau (constant history)', fontsize=9)
+    ax.legend(fontsize=6)
+    png = PNG
+    save(fig, os.path.join(out, png))
+    i0 = int(np.argmin(np.abs(delays)))
+    tau0_conv = conv[i0]
+    no_conv_small_alpha = bool(not np.any(tau0_conv[alphas < 0.5]))
+    conv_large_alpha = bool(np.all(tau0_conv[alphas > 0.5 + 1e-9]))
+    big = alphas > 1.0
+    small_tau = (delays > 0) & (delays <= 0.1)
+    rate0 = rate[i0]
+    gain = conv[small_tau][:, big] & (rate[small_tau][:, big] > rate0[big][None, :] + 1e-6)
+    some_big_gain = bool(gain.any())
+    alphas_gain = sorted(set(float(a) for a in alphas[big][np.any(gain, axis=0)]))
+    holds = bool(no_conv_small_alpha and conv_large_alpha and some_big_gain)
+    computed = ('Measured rate over the (tau, alpha) grid, one reference-engine call per tau with '
+                'all alphas as one batch (iota+ history, per-member alpha), non-converged cells '
+                "(the monitor's rule at T = 20) hatched; beside it rho_tau. Through the graph the "
+                'alphas are one ensemble per tau (controller parameter alphas); the relay builds '
+                'the iota slopes with a single alpha, so those runs use the constant history and '
+                'are compared with the reference engine under the same history (right panel).')
+    rows = [[f'{t:g}'] + [fmt(r) if c else 'x' for r, c in zip(rate[i], conv[i])]
+            for i, t in enumerate(delays)]
+    numbers = ('Measured rate (x: not converged), rows tau, columns alpha = '
+               + ', '.join(f'{a:g}' for a in alphas) + ':\n\n'
+               + table(['tau'] + [f'{a:g}' for a in alphas], rows))
+    numbers += '\n\nGraph vs reference (constant history):\n\n' + table(
+        ['tau', 'max |rate graph - rate reference| (both converged)',
+         'fraction of alphas with the same converged verdict'],
+        [[f'{d["delay"]:g}', d['max_abs_diff'], d['agree_converged']] for d in diffs])
+    verdict = ('**Holds.** At tau = 0 the cells with alpha < 0.5 do not converge and those with '
+               'alpha > 0.5 do (eq:region_no_delay corrected, ERRATA 1: z0 = 0.25 needs '
+               'alpha/2 > 0.25); alpha = 0.5 is the marginal case. For alpha > 1 the measured rate '
+               f'still rises above its tau = 0 value (1) at small delays (alpha = '
+               f'{", ".join(f"{a:g}" for a in alphas_gain)}), although Theorem IV.1 does not apply '
+               'there (|alpha| >= 1 violates eq:argument_bound) and rho_tau < 1 for alpha >= 1: '
+               'the speed-up for alpha > 1 is a nonlinear (switching) effect, not the spectral '
+               'one (ERRATA 8). Large tau makes convergence fail (hatched).'
+               if holds else
+               '**Partly holds.** '
+               f'Non-convergence for alpha < 0.5 at tau = 0: {no_conv_small_alpha}; convergence '
+               f'for alpha > 0.5 at tau = 0: {conv_large_alpha}; some alpha > 1 whose rate rises '
+               f'above its tau = 0 value at 0 < tau <= 0.1 on this grid: {some_big_gain}.')
+    return section(9, png, computed, numbers, verdict, holds,
+                   dict(graph_vs_reference=diffs, alphas_with_speedup_above_1=alphas_gain))
