@@ -49,7 +49,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from delaystab_ros.core.sampled import simulate_sampled  # noqa: E402
 from delaystab_ros.core.systems import planar  # noqa: E402
-from delaystab_ros.graph.experiments import graph_params  # noqa: E402
+from delaystab_ros.graph.params import graph_params  # noqa: E402
 from delaystab_ros.graph.runner import make_executor, reserve_domain_id, run_graph  # noqa: E402
 from delaystab_ros.ros import topics  # noqa: E402
 from delaystab_ros.ros.conversions import vectors_to_msg  # noqa: E402

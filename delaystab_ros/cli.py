@@ -22,7 +22,15 @@ import os
 import sys
 
 
+from .core.engines import ENGINES
+from .core.feedback import ORDERS
+from .core.history import KINDS
+from .core.systems import SYSTEMS
+from .experiments.basin import METHODS as BASIN_METHODS
 from .record import jsonfile
+
+# The histories the planar experiments take (the generic 'iota' is its sign-pattern form).
+PLANAR_KINDS = tuple(k for k in KINDS if k != 'iota')
 
 
 class UsageError(Exception):
@@ -258,7 +266,7 @@ def _check_ros_engine(alphas, delays, *, step, duration=None, history='iota+',
                       fit_window=(), initial=(1.0, 0.0, 0.3), delay_flag='--delay',
                       alpha_flag='--alpha', duration_flag=None):
     """Check, by the nodes, the graph parameters an ``--engine ros`` experiment would start."""
-    from .graph.experiments import graph_params
+    from .graph.params import graph_params
     for alpha in alphas:
         for delay in delays:
             params = graph_params(alpha, delay, list(initial), step=step,
@@ -278,14 +286,9 @@ def check_basin(args):
 
 
 def cmd_basin(args):
-    if args.engine == 'ros':
-        from .graph.experiments import basin_boundary_ros
-        result = basin_boundary_ros(args.alpha, args.delay, step=args.step,
-                                    history=args.history, progress=not args.json)
-    else:
-        from .core.experiments import basin_boundary_coefficient
-        result = basin_boundary_coefficient(args.alpha, args.delay, history=args.history,
-                                            engine=args.engine)
+    from .experiments.basin import basin_boundary
+    result = basin_boundary(args.alpha, args.delay, history=args.history, engine=args.engine,
+                            step=args.step)
     _emit(result, args.json, f'Basin boundary z* = c (x0^2 + y0^2), engine {args.engine}')
 
 
@@ -451,7 +454,7 @@ def cmd_run(args):
     summary = dict(result.summary, record=result.directory, figure=png,
                    wall_time=result.wall_time, steps_per_second=result.steps / result.wall_time)
     if _value(params, 'plant', 'mode') == 'wall':
-        from .graph.experiments import compare_with_reference
+        from .graph.params import compare_with_reference
         summary['reference_at_measured_delay'] = compare_with_reference(
             result.directory, result.summary, alpha, history=history,
             order=_value(params, 'controller', 'order'))
@@ -498,7 +501,7 @@ def cmd_replay(args):
 
 
 # --------------------------------------------------------------------------
-# rate, heatmap, basin-sweep (sweeps.add_subcommands), reproduce
+# rate, heatmap, basin-sweep, reproduce
 # --------------------------------------------------------------------------
 
 def check_rate(args):
@@ -531,19 +534,70 @@ def check_reproduce(args):
             raise UsageError(f'--cache: {reason}')
 
 
+def cmd_rate(args):
+    from .experiments.rate import rate
+    result = rate(alpha=args.alpha, delay=args.delay, initial=tuple(args.initial),
+                  history=args.history, window=tuple(args.window), engine=args.engine,
+                  step=args.step, png=args.png)
+    _emit(result, args.json, f'Convergence rate, engine {args.engine}')
+
+
+def cmd_heatmap(args):
+    from .experiments.heatmap import heatmap
+    result = heatmap(args.alphas, args.delays, T=args.T, order=args.order, engine=args.engine,
+                     history=args.history, step=args.step, png=args.png)
+    if not args.json:
+        print(f"so(3) log||y({args.T:g})||, engine {args.engine}, history {args.history}")
+        for o in result['orders']:
+            print(f'  order {o}:  rows tau = {result["delays"]}, columns alpha = '
+                  f'{result["alphas"]}')
+            for tau, row in zip(result['delays'], result['log_norm_y'][o]):
+                print(f'    tau {tau:<6g} ' + ' '.join(f'{v:7.2f}' for v in row))
+            print('    ' + json.dumps(result['stats'][o]))
+        return
+    _emit(result, True, '')
+
+
+def cmd_basin_sweep(args):
+    from .experiments.basin import basin_sweep
+    result = basin_sweep(args.alpha, args.delays, engine=args.engine, method=args.method,
+                         history=args.history, members=args.members, step=args.step,
+                         verify=args.verify, png=args.png)
+    if not args.json:
+        result = {k: v for k, v in result.items() if k != 'details'}
+    _emit(result, args.json, f'Basin boundary coefficient vs tau, engine {args.engine}')
+
+
+def report_file(path):
+    """Check (argparse type) a report.json to compare with: a readable JSON object."""
+    from .reproduce.driver import read_report
+    try:
+        read_report(path)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return path
+
+
+def cmd_reproduce(args):
+    from .reproduce import reproduce
+    reproduce(args.out, quick=args.quick, jobs=args.jobs, progress=True,
+              keep_logs=args.keep_logs, cache=args.cache,
+              compare_with=getattr(args, 'compare_with', None))
+
+
 def _add_scenario_flags(p):
     p.add_argument('--params-file', help="scenario YAML (ROS 'node: ros__parameters:' format, "
                                          'read as rcl reads it)')
-    p.add_argument('--system', choices=('planar', 'so3', 'son'))
-    p.add_argument('--n', type=int, help='dimension for --system son')
+    p.add_argument('--system', choices=tuple(SYSTEMS))
+    p.add_argument('--n', type=int, help='dimension n for --system son or sln')
     p.add_argument('--initial-state', type=float, nargs='+', metavar='V',
                    help='initial state(s), batch x dim values')
     p.add_argument('--alpha', type=float)
     p.add_argument('--delay', type=float)
     p.add_argument('--step', type=float, help='sampling step h')
     p.add_argument('--duration', type=float)
-    p.add_argument('--history', choices=('constant', 'iota+', 'iota-', 'iota'))
-    p.add_argument('--order', choices=('consistent', 'printed'))
+    p.add_argument('--history', choices=KINDS)
+    p.add_argument('--order', choices=ORDERS)
     p.add_argument('--record-every', type=int)
     p.add_argument('--mode', choices=('sim', 'wall'),
                    help='sim: deterministic lockstep (default); wall: real latency on the '
@@ -564,10 +618,10 @@ def build_parser():
     p.add_argument('--alpha', type=positive, required=True,
                    help='alpha > 0 (the basin z* = c r^2 exists for a positive gain)')
     p.add_argument('--delay', type=nonnegative, required=True)
-    p.add_argument('--engine', choices=('reference', 'ros', 'sampled'), default='reference')
+    p.add_argument('--engine', choices=tuple(ENGINES), default='reference')
     p.add_argument('--step', type=node_value('plant', 'step'), default=1e-3,
-                   help='h for --engine ros')
-    p.add_argument('--history', default='iota+', choices=('constant', 'iota+', 'iota-'))
+                   help='h of the sampled loop (--engine sampled or ros)')
+    p.add_argument('--history', default='iota+', choices=PLANAR_KINDS)
     p.add_argument('--json', action='store_true')
     p.set_defaults(func=cmd_basin, check=check_basin)
 
@@ -591,10 +645,70 @@ def build_parser():
     p.add_argument('--json', action='store_true')
     p.set_defaults(func=cmd_replay, check=check_replay)
 
-    from . import reproduce
-    from .experiments import sweeps
-    sweeps.add_subcommands(sub)      # rate, heatmap, basin-sweep
-    reproduce.add_subcommands(sub)   # reproduce
+    step = node_value('plant', 'step')
+    p = sub.add_parser('rate', help='measured convergence rate beside rho_tau (Thm IV.1)')
+    p.add_argument('--alpha', type=finite, default=0.5)
+    p.add_argument('--delay', type=nonnegative, default=0.1)
+    p.add_argument('--initial', type=finite, nargs=3, default=[1.0, 0.0, 0.25],
+                   metavar=('X', 'Y', 'Z'))
+    p.add_argument('--history', default='iota+', choices=PLANAR_KINDS)
+    p.add_argument('--window', type=nonnegative, nargs=2, default=[5.0, 20.0],
+                   metavar=('T0', 'T1'), help='fit window of log||state||, 0 <= T0 < T1; the '
+                                              'run lasts T1')
+    p.add_argument('--engine', choices=tuple(ENGINES), default='ros')
+    p.add_argument('--step', type=step, default=1e-3, help='h of the sampled loop')
+    p.add_argument('--png', type=out_file, help='write a figure of log||state|| with the fit')
+    p.add_argument('--json', action='store_true')
+    p.set_defaults(func=cmd_rate, check=check_rate)
+
+    p = sub.add_parser('heatmap', help='so(3) heatmap of log||y(T)|| over (alpha, tau)')
+    p.add_argument('--alphas', type=finite, nargs='+', default=[0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
+    p.add_argument('--delays', type=nonnegative, nargs='+', default=[0.0, 0.1, 0.2, 0.3])
+    p.add_argument('--T', type=positive, default=20.0)
+    p.add_argument('--order', choices=ORDERS + ('both',), default='consistent',
+                   help='so(3) law order (docs/ERRATA.md, item 7); both: one ensemble with '
+                        '+-alpha')
+    p.add_argument('--engine', choices=tuple(ENGINES), default='reference')
+    p.add_argument('--history', choices=('constant', 'iota'), default='constant',
+                   help="'constant' (default; the only one for alpha ensembles through the "
+                        "graph)")
+    p.add_argument('--step', type=step, default=1e-3,
+                   help='h of the sampled loop (and the tau = 0 row of the reference heatmap)')
+    p.add_argument('--png', type=out_file)
+    p.add_argument('--json', action='store_true')
+    p.set_defaults(func=cmd_heatmap, check=check_heatmap)
+
+    p = sub.add_parser('basin-sweep', help='basin boundary coefficient against tau (Figs 6, 7)')
+    p.add_argument('--alpha', type=positive, default=1.0,
+                   help='alpha > 0 (the basin z* = c r^2 exists for a positive gain)')
+    p.add_argument('--delays', type=nonnegative, nargs='+', default=[0.05, 0.1, 0.2])
+    p.add_argument('--engine', choices=tuple(ENGINES), default='reference')
+    p.add_argument('--method', choices=BASIN_METHODS + ('auto',), default='auto',
+                   help='drift: C = z0 - z(T) from far above; bracket: ensemble bisection; '
+                        'auto: bracket through the graph, drift otherwise')
+    p.add_argument('--history', default='iota+', choices=PLANAR_KINDS)
+    p.add_argument('--members', type=positive_int, default=41,
+                   help='ensemble size per run (bracket)')
+    p.add_argument('--step', type=step, default=1e-3)
+    p.add_argument('--verify', action='store_true', help='drift: bracket check per tau')
+    p.add_argument('--png', type=out_file)
+    p.add_argument('--json', action='store_true')
+    p.set_defaults(func=cmd_basin_sweep, check=check_basin_sweep)
+
+    p = sub.add_parser('reproduce', help="regenerate every figure of the paper with REPORT.md")
+    p.add_argument('--out', required=True, type=out_dir,
+                   help='output folder (PNGs, REPORT.md, report.json)')
+    p.add_argument('--quick', action='store_true',
+                   help='coarse version for CI (graph h = 10 ms, coarse grids)')
+    p.add_argument('--jobs', type=positive_int, default=None,
+                   help='worker processes (default: min(2, CPUs))')
+    p.add_argument('--keep-logs', action='store_true', help="keep the workers' node logs")
+    p.add_argument('--compare-with', type=report_file, metavar='FILE',
+                   help='a report.json to compare every new number with (default: the '
+                        'report.json already in --out, if any); prints the largest absolute '
+                        'and relative change and where, timings excluded')
+    p.add_argument('--cache', help=argparse.SUPPRESS)   # development: reuse task results
+    p.set_defaults(func=cmd_reproduce, check=check_reproduce)
     return parser
 
 

@@ -1,29 +1,30 @@
 """PNG figures of recorded runs (matplotlib, Agg backend: no display needed)."""
 from __future__ import annotations
 
-import os
-
 import matplotlib
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .record import folder  # noqa: E402
+
 
 def load_run(directory, member=0):
-    """(names, t, states, switch times of member) from a monitor record (whole lines only:
-    a record cut by a kill or a full disk is read up to its last complete row)."""
-    from .record.replay import read_csv_rows
-    header, data = read_csv_rows(os.path.join(directory, 'trajectory.csv'))
-    names = header[2:]
-    rows = data[data[:, 1] == member] if data.size else np.zeros((0, 2 + len(names)))
-    _, sw = read_csv_rows(os.path.join(directory, 'switches.csv'))
-    switches = sw[sw[:, 1] == member][:, 0] if sw.size else np.zeros(0)
-    return names, rows[:, 0], rows[:, 2:], switches
+    """
+    Read (names, t, states, switch times) of one member from a run folder.
+
+    Whole lines only: a record cut by a kill or a full disk is read up to its
+    last complete row.
+    """
+    names, t, states = folder.read_member(directory, member)
+    sw = folder.read_switches(directory)
+    return names, t, states, sw[sw[:, 1] == member][:, 0]
 
 
 def plot_run(directory, png, title=None, member=0, reference=None):
-    """State components, ||state|| (log) and the Y entries with their switching times.
+    """
+    Plot the state components, ||state|| (log) and the Y entries with their switches.
 
     ``reference``: optional ``(t, states)`` of the continuous engine, drawn dashed.
     """

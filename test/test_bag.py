@@ -1,4 +1,5 @@
-"""The bag_recorder writes each run as a real rosbag2 bag (MCAP), read back independently.
+"""
+The bag_recorder writes each run as a real rosbag2 bag (MCAP), read back independently.
 
 One in-process run of the graph with a BagRecorder beside it; the bag is then
 opened with the ``mcap`` library (not rosbags, which wrote it) and the
@@ -8,29 +9,30 @@ it closes on the run's end event once the last state is in, and run_graph's
 teardown (destroy_node) closes whatever is still open after taking what was
 already delivered, so no waiting is involved.
 """
+from collections import Counter
 import json
 import os
 import shutil
 import subprocess
 import sys
-from collections import Counter
 
+from delaystab_ros.graph.params import graph_params
+from delaystab_ros.graph.runner import read_trajectory, run_graph
+from delaystab_ros.nodes.bag_recorder import BagRecorder, DEFAULT_TOPICS, header_of
+from delaystab_ros.record import bag as bagmod
+from delaystab_ros.ros import topics
+from delaystab_ros.ros.conversions import NS, time_to_ns
+from mcap.reader import make_reader
 import numpy as np
 import pytest
-import yaml
-from mcap.reader import make_reader
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+import yaml
 
-from delaystab_ros.record import bag as bagmod
-from delaystab_ros.graph.experiments import graph_params
-from delaystab_ros.nodes.bag_recorder import DEFAULT_TOPICS, BagRecorder, header_of
-from delaystab_ros.ros import topics
-from delaystab_ros.ros.conversions import NS, time_to_ns
-from delaystab_ros.graph.runner import read_trajectory, run_graph
+pytestmark = pytest.mark.graph
 
 STEPS = 1000
 
@@ -188,8 +190,8 @@ def test_package_reader_and_replay_reproduce_the_monitor_summary(recorded, tmp_p
     np.testing.assert_allclose(replayed['final_state'], monitor['final_state'], rtol=0,
                                atol=1e-12)
     # The bag left untouched by the replay (the figure goes next to it).
-    assert sorted(os.listdir(bag_dir)) == sorted(['metadata.yaml', f'{os.path.basename(bag_dir)}'
-                                                                     '.mcap'])
+    assert sorted(os.listdir(bag_dir)) == \
+        sorted(['metadata.yaml', f'{os.path.basename(bag_dir)}.mcap'])
     # Exported as a monitor record, the existing record replay agrees too.
     record = tmp_path / 'record'
     bagmod.bag_to_record(bag_dir, str(record))
@@ -237,7 +239,7 @@ def test_truncated_or_garbage_bag_gives_a_clear_error(recorded, tmp_path):
 
 @pytest.fixture
 def lone_recorder(tmp_path):
-    """A BagRecorder in its own context, fed serialized messages by hand (no graph)."""
+    """Make a BagRecorder in its own context, fed serialized messages by hand (no graph)."""
     import contextlib
 
     import rclpy
@@ -258,7 +260,8 @@ def lone_recorder(tmp_path):
 
 
 def _raw(msg):
-    """The bytes a raw subscription receives for ``msg``.
+    """
+    Serialize ``msg`` to the bytes a raw subscription receives for it.
 
     rclpy's serialize_message returns the CDR stream followed by trailing
     alignment padding that DDS does not send (a 92-byte state comes out as
@@ -400,3 +403,29 @@ def test_a_parameter_change_in_a_bag_takes_effect_where_the_monitor_put_it(tmp_p
     rebuilt = [e for e in rebuilt if e['event'] == 'parameter']
     assert [(e['name'], e['value'], e['step'], e['t']) for e in rebuilt] == \
         [(e['name'], e['value'], e['step'], e['t']) for e in monitor]
+
+
+def test_bag_summary_follows_the_monitor_rules_for_gaps_repeats_and_conflicts(lone_recorder):
+    # The bag replay drives the monitor's ingestion: a state offered again is a
+    # repeat, a second different state of a step is a conflict (incomplete), a
+    # missing step is a gap with the monitor's times.
+    from delaystab_ros.ros.conversions import vectors_to_msg
+    rec, _, out = lone_recorder
+    rec._on_event(_start(5, steps=4), 10)
+    for i, k in enumerate((0, 1, 1)):
+        rec._on_tagged(topics.STATE, _state(5, k), 11 + i)
+    other = _raw(vectors_to_msg(np.array([[0.25, 0.0, 0.1]]), ['x', 'y', 'z'], 1_000_000,
+                                _key(5), step=1))
+    rec._on_tagged(topics.STATE, other, 14)              # step 1 again, different
+    for i, k in enumerate((3, 4)):                        # step 2 never comes
+        rec._on_tagged(topics.STATE, _state(5, k), 15 + i)
+    rec._on_event(_event(event='end', run=5, t=4e-3, steps=4, applied=0), 20)
+    rec.close()
+    summary = bagmod.recompute_bag_summary(str(out / 'run5_bag'))
+    assert summary['complete'] is False and summary['conflicts'] == 1
+    assert summary['gaps'] == [{'from_step': 2, 'to_step': 2, 't_from': 2e-3, 't_to': 2e-3}]
+    assert (summary['states_in_bag'], summary['states_repeated'], summary['samples']) == \
+        (6, 2, 4)
+    assert summary['final_state'] == pytest.approx([1 / 5, 0.0, 0.1], abs=0)
+    t, _, _ = bagmod.read_bag_states(str(out / 'run5_bag'))
+    assert t.tolist() == [0.0, 1e-3, 3e-3, 4e-3]

@@ -13,7 +13,7 @@ from sensor_msgs.msg import JointState
 
 from delaystab_ros.core.sampled import simulate_sampled
 from delaystab_ros.core.systems import planar, so3, so3_to_state
-from delaystab_ros.graph.experiments import graph_params
+from delaystab_ros.graph.params import graph_params
 from delaystab_ros.ros.params_file import ParamsFileError, load_params_file
 from delaystab_ros.ros import topics
 from delaystab_ros.graph.runner import GraphSession, RunError, run_graph

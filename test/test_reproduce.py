@@ -261,13 +261,12 @@ def test_reproduce_compares_with_the_report_already_in_out(tmp_path, monkeypatch
 
 
 def test_compare_with_flag_must_name_a_readable_report(tmp_path, capsys):
-    import argparse
-    parser = argparse.ArgumentParser()
-    rp.add_subcommands(parser.add_subparsers(dest='command'))
+    from delaystab_ros import cli
+    parser = cli.build_parser()
     good = tmp_path / 'old.json'
     good.write_text('{"mode": "quick"}')
     args = parser.parse_args(['reproduce', '--out', str(tmp_path), '--compare-with', str(good)])
-    assert args.compare_with == str(good) and args.func is rp.cmd_reproduce
+    assert args.compare_with == str(good) and args.func is cli.cmd_reproduce
     (tmp_path / 'bad.json').write_text('not json')
     for bad in ('missing.json', 'bad.json'):
         with pytest.raises(SystemExit):

@@ -1,4 +1,5 @@
-"""RunRecord on a full disk: no OSError escapes, whole lines only, nothing silently lost.
+"""
+RunRecord on a full disk: no OSError escapes, whole lines only, nothing silently lost.
 
 No ROS: plain RunRecord and replay.recompute_summary.  The full disk is a real
 tiny tmpfs mounted by the test (root needed; the tests that need one skip with
@@ -12,12 +13,13 @@ import json
 import os
 import subprocess
 
+from delaystab_ros.record import folder as rr
+from delaystab_ros.record.folder import RunRecord
+from delaystab_ros.record.replay import recompute_summary
 import numpy as np
 import pytest
 
-from delaystab_ros.record import writer as rr
-from delaystab_ros.record.replay import recompute_summary
-from delaystab_ros.record.writer import RunRecord
+pytestmark = pytest.mark.graph
 
 STEP = 1e-3
 CFG = {'n': 2, 'batch': 3, 'run': 1, 'system': 'planar', 'step': STEP, 'duration': 10.0,
@@ -41,7 +43,7 @@ def _umount(path):
 
 @pytest.fixture
 def tiny_disk(tmp_path):
-    """A 64 KiB tmpfs, with a 24 KiB filler file written first (delete it to free space)."""
+    """Mount a 64 KiB tmpfs, with a 24 KiB filler file written first (delete it to free)."""
     disk = tmp_path / 'disk'
     _mount(disk, 'size=64k')
     try:
@@ -60,7 +62,7 @@ def _state(k):
 
 
 def _call(record, k):
-    """The k-th of a fixed sequence of calls touching every file."""
+    """Make the k-th of a fixed sequence of calls touching every file."""
     t = k * STEP
     record.state(t, _state(k))
     if k % 3 == 0:
@@ -72,12 +74,12 @@ def _call(record, k):
 
 
 def _lines(k):
-    """The lines the k-th call writes (all files)."""
+    """Count the lines the k-th call writes (all files)."""
     return 3 + 3 * (k % 3 == 0) + 2 * (k % 17 == 0) + (k % 50 == 0)
 
 
 def _fill(record, extra=40, limit=100_000):
-    """Calls until the disk is full, then ``extra`` more; the number of calls made."""
+    """Call until the disk is full, then ``extra`` more; return the number of calls made."""
     k = 0
     while record.failed is None:
         assert k < limit, 'the disk never filled'
@@ -123,7 +125,7 @@ def _check_whole_lines(directory):
 
 @pytest.fixture
 def short_writes(monkeypatch):
-    """Counts the writes that reached the disk only in part (ENOSPC came mid-write)."""
+    """Count the writes that reached the disk only in part (ENOSPC came mid-write)."""
     seen = {'short': 0}
     real = os.pwrite
 

@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
-from delaystab_ros.graph.experiments import compare_with_reference
+from delaystab_ros.graph.params import compare_with_reference
 from delaystab_ros.ros import topics
 from delaystab_ros.ros.conversions import time_to_ns
 from delaystab_ros.graph.runner import read_trajectory

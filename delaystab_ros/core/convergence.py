@@ -1,34 +1,87 @@
-"""Convergence bookkeeping for a run, bounded in memory whatever its length or batch.
+"""
+Convergence of a run: the rule (:func:`converged`) and its online bookkeeping.
 
-Used by the monitor node and by ``delaystab replay``; plain numpy.
+The rule is written here once; the monitor (through
+:class:`ConvergenceTracker`), ``delaystab replay`` and the sweeps of
+``experiments.sweeps`` (on the reference engine's final states) all call it.
+The tracker is bounded in memory whatever the run's length or batch.  Plain
+numpy.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .systems import CartanSystem
 
 RESERVOIR = 100_000
+X_TOL = 1e-2        # ||x(T)|| <= X_TOL * ||x(0)||
+Y_FACTOR = 100.0    # ||Y(T)|| <= Y_FACTOR * ||x(T)||^2 (+ the floor)
 # log||state|| is floored where ||state||^2 would underflow (||state|| < 1.5e-154).
 _SQ_FLOOR = np.finfo(float).tiny
 
 
-class ConvergenceTracker:
-    """Online summary of a batch trajectory: norms, fitted rate, switches, final state.
+def converged(system, initial, final, max_norm=None, x_tol=X_TOL,
+              y_factor=Y_FACTOR, includes_final=False):
+    """
+    Tell which members of a batch converged: the package's one convergence rule.
 
-    Convergence of a member is decided at the end as
-    ``||x(T)|| <= x_tol * ||x(0)||`` and ``||Y(T)|| <= y_factor * ||x(T)||^2``
-    (plus a floor far below any physical scale): Y settles at a non-zero
-    value exactly when the switching stops before x is gone, and while the
-    state converges Y stays within a band proportional to ||x||^2 (z ~ r^2,
-    ERRATA's numerical note), so an absolute threshold on Y would misjudge
-    small initial conditions.
+    A member converged when ``||x(T)|| <= x_tol * ||x(0)||`` and
+    ``||Y(T)|| <= y_factor * ||x(T)||^2 + 1e-14 * max ||state||``.  Y settles
+    at a non-zero value exactly when the switching stops before x is gone,
+    and while the state converges Y stays within a band proportional to
+    ||x||^2 (z ~ r^2, ERRATA's numerical note), so an absolute threshold on Y
+    would misjudge small initial conditions; the floor, far below any
+    physical scale, keeps a state that is numerically zero converged.
+
+    Parameters
+    ----------
+    system : CartanSystem
+        The system the states belong to.
+    initial, final : array_like, shape (batch, dim) or (dim,)
+        Each member's initial and final state.
+    max_norm : array_like, shape (batch,) or scalar, optional
+        The largest ||state|| of each member over the run, for the floor.
+        ``None``: ``||initial||``.  The final state's norm is taken when it is
+        larger, unless ``includes_final``.
+    x_tol, y_factor : float
+        The rule's two tolerances.
+    includes_final : bool
+        ``max_norm`` already covers the final state (a running maximum, as
+        :attr:`ConvergenceTracker.max_norm`): it is used as it is.  Taking the
+        maximum with ``||final||`` again would not be a no-op for dim > 8,
+        where the tracker sums the squares in another order than
+        ``np.linalg.norm`` and the two can differ in the last bit.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (batch,)
+        True for each member that converged.
+
+    """
+    initial = np.atleast_2d(np.asarray(initial, dtype=float))
+    final = np.atleast_2d(np.asarray(final, dtype=float))
+    x = np.linalg.norm(system.x_part(final), axis=-1)
+    Y = np.linalg.norm(system.y_part(final), axis=-1)
+    x0 = np.linalg.norm(system.x_part(initial), axis=-1)
+    scale = system.norm(initial) if max_norm is None else np.asarray(max_norm, dtype=float)
+    if max_norm is None or not includes_final:
+        scale = np.maximum(scale, system.norm(final))
+    scale = np.maximum(scale, 1e-300)
+    with np.errstate(invalid='ignore'):   # a NaN state is simply not converged
+        return (x <= x_tol * x0) & (Y <= y_factor * x * x + 1e-14 * scale)
+
+
+class ConvergenceTracker:
+    """
+    Online summary of a batch trajectory: norms, fitted rate, switches, final state.
+
+    Convergence of a member is decided at the end by :func:`converged` on the
+    last state, with the largest norm seen as the floor's scale.
 
     The rate is the least-squares slope of log ||state|| over ``fit_window``
     (sums kept online, so memory does not grow with the run).
     """
 
-    def __init__(self, system: CartanSystem, initial, fit_window, x_tol=1e-2, y_factor=100.0):
+    def __init__(self, system, initial, fit_window, x_tol=X_TOL, y_factor=Y_FACTOR):
         self.system = system
         self.initial = np.atleast_2d(np.asarray(initial, dtype=float))
         self.batch = self.initial.shape[0]
@@ -53,7 +106,8 @@ class ConvergenceTracker:
         self.samples = 0
 
     def _squared_norms(self, states):
-        """||state||^2 per member, into scratch.
+        """
+        Compute ||state||^2 per member, into scratch.
 
         Squares summed column by column: ~10x faster than np.linalg.norm over
         (batch, dim) for the small dims of the paper's systems.  Not a mat-vec
@@ -116,11 +170,9 @@ class ConvergenceTracker:
         return -(n * self._sty - st * self._sy) / denom
 
     def converged(self):
-        x = np.linalg.norm(self.system.x_part(self.last_state), axis=-1)
-        Y = np.linalg.norm(self.system.y_part(self.last_state), axis=-1)
-        x0 = np.linalg.norm(self.system.x_part(self.initial), axis=-1)
-        scale = np.maximum(self.max_norm, 1e-300)
-        return (x <= self.x_tol * x0) & (Y <= self.y_factor * x * x + 1e-14 * scale)
+        """:func:`converged` of each member's last state (bool, shape (batch,))."""
+        return converged(self.system, self.initial, self.last_state, self.max_norm,
+                         self.x_tol, self.y_factor, includes_final=True)
 
     def summary(self):
         """Plain-JSON summary: batch-1 runs report scalars, ensembles lists and counts."""
@@ -181,16 +233,3 @@ class DelayStats:
         return {'count': int(self.n), 'mean': self.total / self.n,
                 'p50': float(np.percentile(v, 50)), 'p99': float(np.percentile(v, 99)),
                 'max': float(self.maximum), 'min': float(self.minimum)}
-
-
-def converged(system, initial, final, max_norm=None, x_tol=1e-2, y_factor=100.0):
-    """Temporary: replaced by the record owner's version at merge."""
-    initial = np.atleast_2d(np.asarray(initial, dtype=float))
-    final = np.atleast_2d(np.asarray(final, dtype=float))
-    x = np.linalg.norm(system.x_part(final), axis=-1)
-    Y = np.linalg.norm(system.y_part(final), axis=-1)
-    x0 = np.linalg.norm(system.x_part(initial), axis=-1)
-    scale = system.norm(initial) if max_norm is None else np.asarray(max_norm, dtype=float)
-    scale = np.maximum(np.maximum(scale, system.norm(final)), 1e-300)
-    with np.errstate(invalid='ignore'):
-        return (x <= x_tol * x0) & (Y <= y_factor * x * x + 1e-14 * scale)

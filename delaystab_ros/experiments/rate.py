@@ -20,7 +20,7 @@ from ..core.engines import Problem, simulate
 from ..core.systems import planar
 from ..graph.ensembles import DEFAULT_STEP, graph_sessions
 from ..record.jsonfile import to_jsonable
-from .fitting import fit_rate, fit_rates
+from .fitting import fit_rates
 
 
 def reference_options(delay, max_step=None):

@@ -113,7 +113,7 @@ def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, du
     out_dir : str, optional
         Keep the record there; default: a temporary folder removed afterwards.
     """
-    from ..graph.experiments import graph_params
+    from ..graph.params import graph_params
     from ..graph.runner import run_graph
     sysobj = make_system(system, n)
     P = np.atleast_2d(np.asarray(states, dtype=float))

@@ -13,12 +13,10 @@ same run bit for bit.
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
@@ -30,6 +28,7 @@ from ..nodes.controller import Controller
 from ..nodes.delay_relay import DelayRelay
 from ..nodes.monitor import Monitor
 from ..nodes.plant import Plant
+from ..record import folder
 from ..ros import topics
 from ..ros.common import EXECUTORS, keep_large_buffers, make_executor  # noqa: F401
 
@@ -58,17 +57,14 @@ class RunResult:
 
 
 def read_trajectory(directory, member=0):
-    data = np.loadtxt(os.path.join(directory, 'trajectory.csv'), delimiter=',', skiprows=1,
-                      ndmin=2)
-    rows = data[data[:, 1] == member]
-    return rows[:, 0], rows[:, 2:]
+    """Read (t, states) of one member of the run folder ``directory`` (``record.folder``)."""
+    _, t, states = folder.read_member(directory, member)
+    return t, states
 
 
 def read_events(directory):
-    import json
-    path = os.path.join(directory, 'events.jsonl')
-    with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+    """Read the run events of the run folder ``directory`` (``record.folder``)."""
+    return folder.read_events(directory)
 
 
 def _same(current, value):

@@ -1,41 +1,43 @@
-"""monitor: records every run and says on /diagnostics how it is going.
+"""
+monitor: records every run and says on /diagnostics how it is going.
 
-Per run it writes, under ``out_dir/run<id>/``: ``run.json`` (the run's start
-event: system, step, initial states), ``trajectory.csv`` (every
-``record_every``-th state of the first ``record_members`` members),
-``controls.csv`` (the applied controls with the delay each carried, of as
-many of those members as the plant's ``applied_members`` lets it see),
-``switches.csv`` (every sign change of z, or of each Y_ij, of every member),
-``events.jsonl`` (parameter changes with the sim time they took effect, peer
-losses) and, when the run ends, ``summary.json``.  Rows are flushed as they
-are written, so a monitor killed mid-run leaves everything up to the kill on
-disk (``delaystab replay`` recomputes the summary from it).
+Per run it writes a run folder, ``out_dir/run<id>/`` (layout in
+``record.folder``): ``run.json`` (the run's start event: system, step,
+initial states), ``trajectory.csv`` (every ``record_every``-th state of the
+first ``record_members`` members), ``controls.csv`` (the applied controls
+with the delay each carried, of as many of those members as the plant's
+``applied_members`` lets it see), ``switches.csv`` (every sign change of z,
+or of each Y_ij, of every member), ``events.jsonl`` (parameter changes with
+the sim time they took effect, peer losses) and, when the run ends,
+``summary.json``.  Rows are flushed as they are written, so a monitor killed
+mid-run leaves everything up to the kill on disk (``delaystab replay``
+recomputes the summary from it).
+
+What is kept of each message, and the summary drawn from it, is
+``record.ingest.RunIngest``'s (the bag replay drives the same class); this
+node routes messages by run key, logs and diagnoses what the ingestion
+refuses, watches the plant's liveness and decides when the record closes.
 """
 from __future__ import annotations
-
-import os
 
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..core.convergence import ConvergenceTracker, DelayStats
-from ..record.writer import RunRecord, take_effect
-from ..core.systems import system_from_config
+from ..record.folder import new_run_dir, RunRecord
+from ..record.ingest import CONFLICT, REFUSED, RunIngest
 from ..ros import topics
 from ..ros.common import (Announcements, EarlyBuffer, GraphMember, publisher_names, run_node,
                           steady_ns)
-from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_applied, msg_to_vectors,
-                               parse_tag)
+from ..ros.conversions import (MessageError, msg_to_applied, msg_to_vectors, NS, parse_tag, PRIME,
+                               RunKey)
 from ..ros.events import progress_msg
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_EARLY = 10_000
 MAX_ANNOUNCED = 8        # start events kept until their first state
 STARVED_FRACTION = 0.75  # wall mode: fewer fresh controls than this and not converged
-MAX_RUN_S = 1e7          # run time no plant reaches (duration is at most 1e6 s)
-FUTURE_SLACK_NS = 1_000_000_000  # wall mode: a stamp this far past our clock is made up
 # Diagnostics during a run, 4 Hz: the plant takes their silence for a lost monitor.
 HEARTBEAT_S = 0.25
 
@@ -75,11 +77,11 @@ class Monitor(GraphMember, Node):
         self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
         self.run = None          # start event of the run being recorded
         self.key = None          # its RunKey
-        self.record = None
+        self.record = None       # its RunRecord (the run folder)
+        self.ingest = None       # its RunIngest
         self.announced = Announcements(MAX_ANNOUNCED)  # starts no state has confirmed yet
         self.summaries = {}      # run id -> summary, for the in-process runner
         self.ended = {}          # RunKey -> end event waiting for its last state
-        self.pending_changes = []
         self.early = EarlyBuffer(MAX_EARLY, self.params['max_early_bytes'])  # (handler, msg)
         self.taken = None        # (RunKey, step) of the latest state taken off the wire
         self.finished = set()    # RunKeys recorded and closed
@@ -110,33 +112,13 @@ class Monitor(GraphMember, Node):
             if key not in self.finished:
                 self._hold(key, self._on_event, msg, len(msg.data))
             return
-        if kind in ('relay', 'parameter') and event.get('name', 'delay') == 'delay' and \
-                ('delay' in event or 'value' in event) and event['node'] != 'controller':
-            value = event.get('effective_delay', event.get('value', event.get('delay')))
-            # From the step it took effect on (sim mode says which); the applied
-            # records that come 50 to a message may predate the event.
-            since = float(event['t']) if 't' in event else -np.inf
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
-                self.relay_delays.setdefault(event['node'], []).append((since, float(value)))
-        if kind == 'relay_stats':
-            self.relay_stats[event['node']] = event
-        if kind == 'wall_start' and self.t0_ns is None:
-            self.t0_ns = int(event['t0_ns'])
-        if kind == 'refuse':
-            self.refusals.append(f"{event['node']}: {event['reason']}")
-        if kind == 'flow':
-            # The plant waits for an observer (maybe another one): its silence is no loss.
-            self.paused = event['paused']
-            self.last_seen_ns = steady_ns()
-        if kind == 'parameter' and event['name'] == 'duration':
-            self.planned_steps = None   # the plant moved the end: any later step may be it
         if kind == 'end':
             early_end = 'error' in event or 'superseded_by' in event
-            if not self.wall and self.planned_steps is not None and (
+            if not self.ingest.wall and self.planned_steps is not None and (
                     event['steps'] > self.planned_steps if early_end
                     else event['steps'] != self.planned_steps):
-                self.reject('run event', f"end at step {event['steps']} does not fit run "
-                                         f"{key.run}, planned for {self.planned_steps} steps")
+                self.reject('run event', f'end at step {event["steps"]} does not fit run '
+                                         f'{key.run}, planned for {self.planned_steps} steps')
                 return
             self.ended[key] = event
             self.end_seen_ns = steady_ns()
@@ -144,11 +126,15 @@ class Monitor(GraphMember, Node):
                 self._finish(f"superseded by run {event['superseded_by']}")
             else:
                 self._finish_if_complete()
-        elif kind == 'parameter' and 'source_t' in event:
-            self.pending_changes.append(event)   # resolved at application, see _on_applied
-        else:
-            self.record.event(event)
-            self._check_record()
+            return
+        self.ingest.event(event)   # written, or (a controller change) held for its first use
+        if kind == 'flow':
+            # The plant waits for an observer (maybe another one): its silence is no loss.
+            self.paused = event['paused']
+            self.last_seen_ns = steady_ns()
+        if kind == 'parameter' and event['name'] == 'duration':
+            self.planned_steps = None   # the plant moved the end: any later step may be it
+        self._check_record()
 
     def _hold(self, key, handler, msg, size):
         refused = self.early.hold(key, (handler, msg), size)
@@ -160,9 +146,6 @@ class Monitor(GraphMember, Node):
             self._finish(f"superseded by run {cfg['run']}", begin_next=False)
         self.run = cfg
         self.key = RunKey(cfg['run'], cfg['key'])
-        self.h = cfg['step']
-        self.step_ns = cfg['step_ns']
-        system = system_from_config(cfg)
         window = self.params['fit_window']
         if len(window) and not 0 <= window[0] < window[1] <= cfg['duration']:
             reason = (f'parameter fit_window {list(window)} is not inside run {cfg["run"]} '
@@ -173,47 +156,25 @@ class Monitor(GraphMember, Node):
                                reason=reason)
         if len(window) == 0:
             window = [0.5 * cfg['duration'], cfg['duration']]
-        self.tracker = ConvergenceTracker(system, np.reshape(cfg['initial_state'],
-                                                             (-1, system.dim)), window)
-        self.delays = DelayStats()
-        self.transport = DelayStats()
-        self.count_states = 0
-        self.count_applied = 0
-        self.repeats = 0
-        self.next_step = 0
-        self.gaps = []
-        self.conflicts = 0        # steps that came twice with different values
         self.paused = False       # the plant said it waits for an observer
-        self.last_applied_t = -np.inf
-        self.rows_written = 0
-        self.refusals = []
         self.end_seen_ns = None
-        self.relay_delays = {}    # relay node -> [(since t, delay it holds)] (transport = rest)
-        self.relay_stats = {}     # relay node -> its latest counts (drops, releases)
-        self.wall = cfg['mode'] == 'wall'
-        self.t0_ns = None if self.wall else 0
         self.planned_steps = cfg['steps']   # sim mode; a wall run ends after the ticks it got
-        self.applied_members = int(cfg['applied_members'])
         self.last_seen_ns = steady_ns()
         self.lost = False
-        directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}")
-        part = 1
-        while os.path.exists(directory):
-            # A monitor restarted mid-run keeps what its predecessor wrote.
-            part += 1
-            directory = os.path.join(self.params['out_dir'], f"run{cfg['run']}_part{part}")
+        directory = new_run_dir(self.params['out_dir'], cfg['run'])
         self.record = RunRecord(directory, dict(cfg, fit_window=list(window)),
                                 self.params['record_members'])
+        self.ingest = RunIngest(cfg, window, self.record, self.params['record_every'])
         self.record_failed = None
         self.get_logger().info(f"recording run {cfg['run']} ({cfg['system']}, batch "
                                f"{cfg['batch']}, mode {cfg['mode']}) to {directory}")
         self._check_record()
-        if self.record.members > self.applied_members:
+        applied_members = self.ingest.applied_members
+        if self.record.members > applied_members:
             self.get_logger().warning(
-                f'controls.csv holds the controls of {self.applied_members} member(s): the '
-                f"plant's applied_members = {self.applied_members} is below record_members = "
+                f'controls.csv holds the controls of {applied_members} member(s): the '
+                f"plant's applied_members = {applied_members} is below record_members = "
                 f'{self.record.members} (trajectory.csv has all {self.record.members})')
-        self.pending_changes = []
         for handler, msg in self.early.take(self.key):
             handler(msg)
 
@@ -224,7 +185,7 @@ class Monitor(GraphMember, Node):
             self.record_failed = failed
             text = (f"cannot write the record of run {self.run['run']}: {failed}; "
                     f'{self.record.pending_bytes} bytes wait in memory'
-                    + ('' if self.wall else ' and the sim loop waits for them'))
+                    + ('' if self.ingest.wall else ' and the sim loop waits for them'))
             self.get_logger().error(text)
             self.diagnose('ERROR', text, run=self.run['run'], record=self.record.dir)
 
@@ -259,36 +220,20 @@ class Monitor(GraphMember, Node):
             self._begin_held()
 
     def summary(self, how='running'):
+        """
+        Return the run's summary so far.
+
+        ``how`` is its status: 'completed' once it ended as planned.
+        """
+        end = self.ended.get(self.key, {})
         s = {'run': self.run['run'], 'status': how, 'system': self.run['system'],
-             'step': self.h, 'mode': self.run['mode'], 'record': self.record.dir}
-        s.update(self.tracker.summary())
-        s['carried_delay'] = self.delays.summary()
-        s['relay_delay'] = sum(v[-1][1] for v in self.relay_delays.values())
-        s['fresh_control_fraction'] = self.count_applied / max(self.count_states, 1)
-        if self.relay_stats:
-            s['dropped'] = sum(int(e.get('dropped', 0)) for e in self.relay_stats.values())
-            s['relay_stats'] = {k: {f: e[f] for f in ('released', 'dropped', 'prehistory',
-                                                        'queued') if f in e}
-                                for k, e in self.relay_stats.items()}
-        s['transport_latency'] = self.transport.summary()
+             'step': self.ingest.h, 'mode': self.run['mode'], 'record': self.record.dir}
+        s.update(self.ingest.summary(end))
         s['rejected'] = dict(self.rejected)
-        s['states_received'] = self.count_states
-        s['controls_applied'] = self.count_applied
-        s['repeated_states'] = self.repeats
-        s['rows_written'] = self.rows_written
         s['early_dropped'] = self.early.dropped   # held for a run that did not start
         s['record_every'] = int(self.params['record_every'])
-        end = self.ended.get(self.key, {})
-        s['gaps'] = list(self.gaps)
-        if end and self.next_step <= end['steps']:
-            # The states after the last one taken never came.
-            s['gaps'].append(self._gap_entry(self.next_step, end['steps']))
-        s['conflicts'] = self.conflicts
-        s['complete'] = bool(end) and how == 'completed' and not s['gaps'] and \
-            not self.conflicts and \
-            self.count_applied >= self._applied_expected(end) and not self.record.failed
-        if self.refusals:
-            s['refused'] = list(self.refusals)
+        s['complete'] = self.ingest.complete(end, how == 'completed') and \
+            not self.record.failed
         for key in ('late_controls', 'reoffers', 'missed_ticks', 'late_ticks', 'stale_ticks',
                     'out_of_order_controls', 'error'):
             if key in end:
@@ -297,31 +242,28 @@ class Monitor(GraphMember, Node):
             s['rejected_by'] = {end['node']: end['rejected']}
         return s
 
-    def _applied_expected(self, end):
-        """Applied-control records the plant says it sent (sim mode: one per step)."""
-        return int(end.get('applied', 0 if self.wall else end['steps']))
-
     def _verdict(self, summary):
         if self.lost:
             return 'ERROR', 'plant lost: no state for peer_timeout'
         if 'error' in summary:
             return 'ERROR', f"run ended with an error: {summary['error']}"
         norm = np.atleast_1d(summary['final_norm'])
-        initial = self.tracker.system.norm(self.tracker.initial)
+        tracker = self.ingest.tracker
+        initial = tracker.system.norm(tracker.initial)
         if np.any(norm > self.params['diverge_factor'] * initial):
             return 'ERROR', 'diverging: ||state|| grew beyond diverge_factor x initial'
         if summary['conflicts']:
-            return 'ERROR', (f"record not to be trusted: {summary['conflicts']} step(s) came "
-                             'twice with different states under the run\'s own key')
+            return 'ERROR', (f'record not to be trusted: {summary["conflicts"]} step(s) came '
+                             "twice with different states under the run's own key")
         if summary['gaps']:
             missing = sum(g['to_step'] - g['from_step'] + 1 for g in summary['gaps'])
-            return 'WARN', (f"record incomplete: {missing} state(s) missing in "
-                            f"{len(summary['gaps'])} gap(s)")
+            return 'WARN', (f'record incomplete: {missing} state(s) missing in '
+                            f'{len(summary["gaps"])} gap(s)')
         not_converged = summary['batch'] - summary['converged_count']
         if not not_converged:
             return 'OK', 'converging'
         fresh = summary['fresh_control_fraction']
-        if self.wall and fresh < STARVED_FRACTION:
+        if self.ingest.wall and fresh < STARVED_FRACTION:
             return 'WARN', (f'the loop starved: only {fresh:.0%} of the states had a fresh '
                             f'control (drops, a stalled relay, or a loaded machine) and '
                             f"{not_converged} of {summary['batch']} member(s) did not converge")
@@ -329,8 +271,12 @@ class Monitor(GraphMember, Node):
 
     # -- data -------------------------------------------------------------------
     def _check_run(self, msg, handler, sub):
-        """The message's Tag if it belongs to the run being recorded (a state of an
-        announced run begins its record), else None (held, late or refused)."""
+        """
+        Return the message's Tag if it belongs to the run being recorded, else None.
+
+        A state of an announced run begins its record; None: the message was
+        held, late or refused.
+        """
         try:
             tag = parse_tag(msg.header.frame_id)
         except MessageError as exc:
@@ -361,9 +307,13 @@ class Monitor(GraphMember, Node):
         return None
 
     def _may_begin(self):
-        """May a new run's record begin now?  Only once the one being recorded has
-        ended (the plant ends a run before it starts the next) or its plant is
-        lost: states of another run while this one goes on are a second plant's."""
+        """
+        Tell whether a new run's record may begin now.
+
+        Only once the one being recorded has ended (the plant ends a run before
+        it starts the next) or its plant is lost: states of another run while
+        this one goes on are a second plant's.
+        """
         return self.run is None or self.key in self.ended or self.lost
 
     def _begin_held(self):
@@ -373,91 +323,54 @@ class Monitor(GraphMember, Node):
                 self._begin(self.announced.pop(key))
                 return
 
-    def _gap_entry(self, first, last, t_next=None):
-        """Steps ``first..last`` missing; in wall mode the times are those of the samples
-        on either side (the missing ones have no known stamps)."""
-        if self.wall:
-            t_from = self.tracker.last_t if self.count_states else None
-            return {'from_step': int(first), 'to_step': int(last), 't_from': t_from,
-                    't_to': t_next}
-        return {'from_step': int(first), 'to_step': int(last), 't_from': first * self.h,
-                't_to': last * self.h}
-
     def _on_state(self, msg):
         tag = self._check_run(msg, self._on_state, self.state_sub)
         if tag is None:
             return
+        ingest = self.ingest
         try:
-            states, stamp_ns, _ = msg_to_vectors(msg, self.tracker.system.component_names,
-                                                 batch=self.tracker.batch)
+            states, stamp_ns, _ = msg_to_vectors(msg, ingest.system.component_names,
+                                                 batch=ingest.batch)
         except MessageError as exc:
             self.reject('state', str(exc))
             return
-        k = tag.step
-        if k is None:
-            self.reject('state', f'tag {msg.header.frame_id!r} names no step')
+        intake = ingest.state(tag, states, stamp_ns, self._now_ns if ingest.wall else None,
+                              self.params['record_every'])
+        if not intake.taken:
+            if intake.verdict in (CONFLICT, REFUSED):
+                self.reject('state', intake.reason)
+            if intake.verdict == CONFLICT:
+                self._conflict(tag.step)
             return
-        if not self.wall and stamp_ns != k * self.step_ns:
-            self.reject('state', f'stamp {stamp_ns / NS:.9f} s is not the time of step {k}')
-            return
-        if k < self.next_step:
-            if k == self.next_step - 1 and np.array_equal(states, self.tracker.last_state):
-                self.repeats += 1  # offered again after a lost answer
-            elif k == self.next_step - 1:
-                # Two different states of one step: someone else writes on the topic
-                # with this run's tags. The record cannot tell which was the plant's.
-                self.conflicts += 1
-                self.reject('state', f'a second, different state for step {k}: the '
-                                     'record is not to be trusted')
-                self._conflict(k)
-            else:
-                self.reject('state', f'stamp went backwards: step {k} after step '
-                                     f'{self.next_step - 1}')
-            return
-        if self.t0_ns is None:
-            self.t0_ns = stamp_ns  # wall mode: the run's first state is t = 0
-        t = (stamp_ns - self.t0_ns) / NS
-        if self.count_states and t <= self.tracker.last_t:
-            self.reject('state', f'stamp {t:.9f} s is not after the last one '
-                                 f'{self.tracker.last_t:.9f} s')
-            return
-        if self.wall and (t > MAX_RUN_S or
-                          stamp_ns > self.get_clock().now().nanoseconds + FUTURE_SLACK_NS):
-            self.reject('state', f'stamp {t:.6f} s of run time is in the future')
-            return
-        if k > self.next_step:
-            self.gaps.append(self._gap_entry(self.next_step, k - 1, t))
-            self.get_logger().warning(f"run {self.run['run']}: states {self.next_step}..{k - 1} "
-                                      'never arrived: the record has a gap')
-        self.next_step = k + 1
+        if intake.gap is not None:
+            self.get_logger().warning(
+                f"run {self.run['run']}: states {intake.gap['from_step']}.."
+                f"{intake.gap['to_step']} never arrived: the record has a gap")
         self.last_seen_ns = steady_ns()
         if self.lost:
             self.lost = False
             self.diagnose('OK', 'plant is back')
-        switches = self.tracker.update(t, states)
-        if len(switches):
-            self.record.switches(t, *switches)
-        if self.count_states % self.params['record_every'] == 0:
-            self.record.state(t, states)
-            self.rows_written += self.record.members
-        self.count_states += 1
         if self.record.failed:
             self._check_record()
-        if k % topics.PROGRESS_EVERY == 0:
+        if tag.step % topics.PROGRESS_EVERY == 0:
             self._progress()
         self._finish_if_complete()
 
+    def _now_ns(self):
+        return self.get_clock().now().nanoseconds
+
     def _conflict(self, k):
-        if self.conflicts == 1:
+        if self.ingest.conflicts == 1:
             text = (f"run {self.run['run']}: two different states for step {k} under the "
-                    f'run\'s own key; publishers on {topics.STATE}: '
+                    f"run's own key; publishers on {topics.STATE}: "
                     f'{", ".join(publisher_names(self, topics.STATE))}; the record is marked '
                     'incomplete')
             self.get_logger().error(text)
             self.diagnose('ERROR', text, run=self.run['run'])
 
     def _progress(self):
-        """Tell the plant which states are off the wire (sim mode: it waits for this).
+        """
+        Tell the plant which states are off the wire (sim mode: it waits for this).
 
         Every state taken counts, recorded or not (held for a run not started,
         refused): what matters to the plant is that DDS holds no more of them.
@@ -474,61 +387,38 @@ class Monitor(GraphMember, Node):
     def _on_applied(self, msg):
         if self._check_run(msg, self._on_applied, self.applied_sub) is None:
             return
+        ingest = self.ingest
         try:
-            times, controls, _ = msg_to_applied(msg, self.tracker.system.control_names,
-                                                self.applied_members)
+            times, controls, _ = msg_to_applied(msg, ingest.system.control_names,
+                                                ingest.applied_members)
         except MessageError as exc:
             self.reject('applied control', str(exc))
             return
-        t0 = (self.t0_ns or 0) / NS
-        every = self.params['record_every']
-        if times[0, 0] <= self.last_applied_t or np.any(np.diff(times[:, 0]) <= 0):
-            self.reject('applied control', f'records applied at {times[0, 0]:.9f} s are not '
-                                           f'after the last one ({self.last_applied_t:.9f} s)')
+        refused = ingest.applied(times, controls, self.params['record_every'])
+        if refused is not None:
+            self.reject('applied control', refused)
             return
-        self.last_applied_t = times[-1, 0]
-        for (t_applied_abs, t_source_abs, t_arrival_abs), u in zip(times.tolist(), controls):
-            t_applied = t_applied_abs - t0
-            self.delays.add(t_applied_abs - t_source_abs)
-            self.transport.add(t_arrival_abs - t_source_abs - self._relay_delay_at(t_applied))
-            if self.count_applied % every == 0:
-                self.record.control(t_applied, t_source_abs - t0, t_arrival_abs - t0, u)
-            self.count_applied += 1
-            if self.pending_changes:
-                self.pending_changes = take_effect(self.pending_changes, t_source_abs,
-                                                   t_applied, self.h, self.record)
         self._check_record()
         self._finish_if_complete()
 
-    def _relay_delay_at(self, t):
-        """The delay the relays held for a control applied at run time ``t``."""
-        total = 0.0
-        for changes in self.relay_delays.values():
-            for since, value in reversed(changes):
-                if since <= t + 0.5 * self.h:
-                    total += value
-                    break
-        return total
-
     def _finish_if_complete(self, grace_over=False):
-        """End the record once the last state and (sim mode) every applied control are in.
-
-        The end event, the last state and the last applied control travel on
-        three topics, in no guaranteed order across processes.
         """
-        end = self.ended.get(self.key) if self.run is not None else None
-        if end is None or self.tracker.last_t < end['t'] - 0.5 * self.h:
-            if not grace_over:
-                return
-        if end is not None and self.count_applied < self._applied_expected(end) \
-                and not grace_over:
+        End the record once the last state and (sim mode) every applied control are in.
+
+        That is :meth:`RunIngest.all_in`; or, ``grace_over``, with what came.
+        """
+        if self.run is None:
             return
-        if self.record.pending_bytes and not grace_over:
-            return  # a full disk: the rows still wait to be written
+        end = self.ended.get(self.key)
+        # A full disk: the rows still wait to be written (pending_bytes).
+        if not grace_over and (not self.ingest.all_in(end) or self.record.pending_bytes):
+            return
         if end is not None and 'error' in end:
             self._finish('ended_with_error')
             return
-        short = 0 if end is None else self._applied_expected(end) - self.count_applied
+        short = 0 if end is None else self.ingest.expected_applied(end) - \
+            self.ingest.count_applied
+        # The status text is part of summary.json: 'records' is kept as it was.
         self._finish('completed' + (f' (missing {short} applied-control records)'
                                     if short > 0 else ''))
 
@@ -558,12 +448,12 @@ class Monitor(GraphMember, Node):
                 return  # said once; the state callback says when it is back
             self.lost = True
             self.record.event({'event': 'peer_missing', 'peer': 'plant', 'run': self.run['run'],
-                               't': self.tracker.last_t})
+                               't': self.ingest.tracker.last_t})
             self.diagnose('ERROR', 'missing peer: plant (no state for peer_timeout)',
-                          run=self.run['run'], t=self.tracker.last_t)
+                          run=self.run['run'], t=self.ingest.tracker.last_t)
             self._begin_held()   # a restarted plant's run may be waiting
             return
-        s = self.tracker
+        s = self.ingest.tracker
         if s.samples:
             level, text = ('OK', 'converging')
             norm = s.system.norm(s.last_state)

@@ -1,4 +1,5 @@
-"""Reading the bags the bag_recorder writes: states, events, a rebuilt summary, a replay.
+"""
+Reading the bags the bag_recorder writes: states, events, a rebuilt summary, a replay.
 
 This is the package's own reading path, through ``rosbags`` (its rosbag2
 Reader and the Jazzy typestore's CDR deserializer), so it needs no ROS
@@ -7,27 +8,28 @@ else.  A bag holds one run (``run<id>_bag/``, see ``nodes/bag_recorder``);
 its start event on ``/delaystab/run_event`` says what the run was.
 
 What the summary is rebuilt from, and how it relates to the monitor's: the
-states on ``/delaystab/state`` in their stamp order, each taken once (a
-state the plant offered again, with the same stamp, is left out, as the
-monitor leaves it out), fed to the same ``ConvergenceTracker`` with the fit
-window ``delaystab replay`` uses (the second half of the run).  A bag holds
-every member of an ensemble, so the summary covers all of them.
+bag's states, applied controls and (for a run folder) events of the run, in
+log order, fed to the monitor's own ingestion (``record.ingest.RunIngest``):
+the same step, gap and conflict rules, the same ``ConvergenceTracker``,
+the same ``complete`` rule.  The fit window is the one ``delaystab replay``
+uses (the second half of the run).  A bag holds every member of an
+ensemble, so the summary covers all of them.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 import os
+from pathlib import Path
 import shutil
 import tempfile
-from contextlib import contextmanager
-from pathlib import Path
 
 import numpy as np
 
-from ..core.convergence import ConvergenceTracker
-from ..core.systems import system_from_config
+from .folder import RunRecord, write_summary
+from .ingest import RunIngest
 from ..ros import topics
-from ..ros.conversions import (NS, PRIME, MessageError, RunKey, msg_to_applied,
-                              msg_to_vectors, parse_tag)
+from ..ros.conversions import (MessageError, msg_to_applied, msg_to_vectors, parse_tag, PRIME,
+                               RunKey)
 from ..ros.events import parse_event
 
 
@@ -36,7 +38,7 @@ class BagError(ValueError):
 
 
 def is_bag(path) -> bool:
-    """A rosbag2 folder (``metadata.yaml`` or ``*.mcap`` inside) or an ``.mcap`` file."""
+    """Tell a rosbag2 folder (``metadata.yaml`` or ``*.mcap`` inside) or ``.mcap`` file."""
     p = Path(path)
     if p.is_file():
         return p.suffix == '.mcap'
@@ -49,7 +51,7 @@ def _typestore():
 
 
 def _metadata(path) -> dict:
-    """The ``rosbag2_bagfile_information`` of a bag folder's metadata.yaml ({} if it has none)."""
+    """Read ``rosbag2_bagfile_information`` of a bag folder's metadata.yaml ({} if none)."""
     meta_path = Path(path) / 'metadata.yaml'
     if not meta_path.is_file():
         return {}
@@ -66,7 +68,7 @@ def _metadata(path) -> dict:
 
 @contextmanager
 def _reader(path):
-    """An open rosbags Reader; every failure becomes a BagError that says what is wrong."""
+    """Open a rosbags Reader; every failure becomes a BagError that says what is wrong."""
     from rosbags.rosbag2 import Reader
     p = Path(path)
     if not p.exists():
@@ -156,147 +158,109 @@ def _start_event(path, events=None):
 
 
 class _Run:
-    """What the monitor keeps of a run, rebuilt from the bag's messages in log order."""
+    """
+    Driver of a :class:`~.ingest.RunIngest` with a bag's messages of one run.
+
+    The messages come in log order; the monitor drives the same class with
+    the live ones.
+    """
 
     def __init__(self, path, cfg, events, record_dir=None, record_members=16, record_every=1,
                  keep=False):
         self.path, self.cfg = path, cfg
         self.run = int(cfg['run'])
-        self.key = RunKey(self.run, cfg['key'])
-        self.next_step = 0
-        self.gaps = []
-        self.system = system_from_config(cfg)
-        self.h = float(cfg['step'])
-        self.batch = int(cfg['batch'])
-        duration = float(cfg['duration'])
-        initial = np.reshape(cfg['initial_state'], (-1, self.system.dim))
-        self.tracker = ConvergenceTracker(self.system, initial, (0.5 * duration, duration))
-        mine = [e for e in events if RunKey(e['run'], e['key']) == self.key]
-        wall = [e for e in mine if e['event'] == 'wall_start']
-        self.t0_ns = (int(wall[0]['t0_ns']) if wall else None) \
-            if cfg.get('mode', 'sim') == 'wall' else 0
+        self.record = None
+        if record_dir is not None:
+            self.record = RunRecord(record_dir, cfg, record_members)
+        self.ingest = RunIngest(cfg, record=self.record, record_every=record_every)
+        key = self.ingest.key
+        mine = [e for e in events if RunKey(e['run'], e['key']) == key]
+        if self.ingest.wall:
+            # The bag holds the whole run: its wall_start gives t0 even when it was
+            # logged after the first state (the monitor then takes that state's).
+            wall = [e for e in mine if e['event'] == 'wall_start']
+            if wall:
+                self.ingest.t0_ns = int(wall[0]['t0_ns'])
         ends = [e for e in mine if e['event'] == 'end']
         self.end = ends[0] if ends else None
         self.t, self.states = [], []
         self.keep = keep  # keep the states in memory (read_bag_states)
-        self.count = 0
-        self.repeated = 0
+        self.offered = 0       # the run's states in the bag that could be read
         self.other_runs = 0
-        self.rejected = 0
-        self.applied = 0
-        self.record_every = int(record_every)
-        self.pending_changes = []
-        self.record = None
-        if record_dir is not None:
-            from .writer import RunRecord
-            self.record = RunRecord(record_dir, cfg, record_members)
+        self.rejected = 0      # messages of the run that could not be read, or were refused
 
-    def _vectors(self, msg, names, field='position'):
+    def _tag(self, msg):
+        """Return the message's tag if it is part of this run, else None (counted)."""
         try:
             tag = parse_tag(msg.header.frame_id)
-            if tag.step == PRIME:
-                return None  # wall mode's loop check before t = 0, not part of the run
-            if tag.run_key != self.key:
-                self.other_runs += 1
-                return None
-            return msg_to_vectors(msg, names, field, batch=self.batch)
         except MessageError:
             self.rejected += 1
             return None
+        if tag.step == PRIME:
+            return None  # wall mode's loop check before t = 0, not part of the run
+        if not self.ingest.owns(tag):
+            self.other_runs += 1
+            return None
+        return tag
 
     def state(self, msg):
-        got = self._vectors(msg, self.system.component_names)
-        if got is None:
+        tag = self._tag(msg)
+        if tag is None:
             return
-        states, stamp_ns, tag = got
-        if tag.step is not None and tag.step >= self.next_step:
-            if tag.step > self.next_step:
-                self.gaps.append({'from_step': self.next_step, 'to_step': tag.step - 1})
-            self.next_step = tag.step + 1
-        if self.t0_ns is None:
-            self.t0_ns = stamp_ns  # wall mode without wall_start: the first state is t = 0
-        t = (stamp_ns - self.t0_ns) / NS
-        if self.count and t <= self.tracker.last_t:
-            self.repeated += 1  # offered again (same stamp), or out of order: the monitor drops it
-            return
-        switches = self.tracker.update(t, states)
-        if self.record is not None:
-            if len(switches):
-                self.record.switches(t, *switches)
-            if self.count % self.record_every == 0:
-                self.record.state(t, states)
-        if self.keep:
-            self.t.append(t)
-            self.states.append(states)
-        self.count += 1
-
-    def applied_control(self, msg):
+        ingest = self.ingest
         try:
-            tag = parse_tag(msg.header.frame_id)
-            if tag.step == PRIME:
-                return
-            if tag.run_key != self.key:
-                self.other_runs += 1
-                return
-            times, controls, _ = msg_to_applied(
-                msg, self.system.control_names,
-                int(self.cfg.get('applied_members', self.batch)))
+            states, stamp_ns, _ = msg_to_vectors(msg, ingest.system.component_names,
+                                                 batch=ingest.batch)
         except MessageError:
             self.rejected += 1
             return
-        t0 = (self.t0_ns or 0) / NS
-        for (t_applied, t_source, t_arrival), u in zip((times - t0).tolist(), controls):
-            if self.record is not None:
-                if self.applied % self.record_every == 0:
-                    self.record.control(t_applied, t_source, t_arrival, u)
-                if self.pending_changes:  # as the monitor: a change's time is its first use
-                    from .writer import take_effect
-                    self.pending_changes = take_effect(self.pending_changes, t_source + t0,
-                                                       t_applied, self.h, self.record)
-            self.applied += 1
+        self.offered += 1
+        intake = ingest.state(tag, states, stamp_ns)
+        if intake.taken and self.keep:
+            self.t.append(intake.t)
+            self.states.append(states)
+
+    def applied_control(self, msg):
+        tag = self._tag(msg)
+        if tag is None:
+            return
+        ingest = self.ingest
+        try:
+            times, controls, _ = msg_to_applied(msg, ingest.system.control_names,
+                                                ingest.applied_members)
+        except MessageError:
+            self.rejected += 1
+            return
+        if ingest.applied(times, controls) is not None:
+            self.rejected += 1
 
     def event(self, msg):
-        if self.record is None:
-            return
         try:
             event = parse_event(msg)
         except MessageError:
             return
-        if RunKey(event['run'], event['key']) != self.key or event['event'] in ('start', 'end'):
-            return
-        if event['event'] == 'parameter' and 'source_t' in event:
-            self.pending_changes.append(event)
-        else:
-            self.record.event(event)
-
-    def missing(self):
-        """The state steps the bag lacks: holes between its states, and its tail."""
-        gaps = list(self.gaps)
-        if self.end is not None and self.next_step <= int(self.end['steps']):
-            gaps.append({'from_step': self.next_step, 'to_step': int(self.end['steps'])})
-        return gaps
-
-    def complete(self):
-        """As the monitor decides it: the run ended as planned, with every state and
-        every applied record the plant says it sent."""
-        end = self.end
-        if end is None or 'error' in end or 'superseded_by' in end:
-            return False
-        wall = self.cfg.get('mode', 'sim') == 'wall'
-        applied = int(end.get('applied', 0 if wall else end['steps']))
-        return self.count > 0 and not self.missing() and self.applied >= applied and \
-            self.tracker.last_t >= float(end['t']) - 0.5 * self.h
+        if RunKey(event['run'], event['key']) != self.ingest.key or \
+                event['event'] in ('start', 'end'):
+            return  # the start is run.json, the end went into the summary
+        self.ingest.event(event)
 
     def summary(self, custom):
-        out = {'run': self.run, 'system': self.cfg['system'], 'step': self.h,
-               'duration_planned': self.cfg['duration'], 'recorded_members': self.batch,
-               'complete': bool(self.complete()), 'gaps': self.missing(),
+        """
+        Return the summary rebuilt from the bag.
+
+        It has the keys of ``replay.recompute_summary`` and what the bag adds.
+        """
+        ingest = self.ingest
+        out = {'run': self.run, 'system': self.cfg['system'], 'step': ingest.h,
+               'duration_planned': self.cfg['duration'], 'recorded_members': ingest.batch,
+               'complete': ingest.complete(self.end), 'gaps': ingest.missing(self.end),
                'source': 'bag', 'bag': str(self.path),
                'bag_status': custom.get('delaystab.status', 'unknown')}
-        out.update(self.tracker.summary())
-        out['states_in_bag'] = self.count + self.repeated
-        out['states_repeated'] = self.repeated
-        out['controls_applied'] = self.applied
+        out.update(ingest.tracker.summary())
+        out['states_in_bag'] = self.offered
+        out['states_repeated'] = self.offered - ingest.count_states   # offered, not taken
+        out['controls_applied'] = ingest.count_applied
+        out['conflicts'] = ingest.conflicts
         return out
 
 
@@ -318,7 +282,7 @@ def _rebuild(path, record_dir=None, record_members=16, record_every=1, topic_nam
     finally:
         if run.record is not None:
             run.record.close()
-    if run.count == 0:
+    if run.ingest.count_states == 0:
         raise BagError(f'{path}: no state of run {run.run} on {topics.STATE}')
     try:
         custom = bag_info(path)['custom']
@@ -328,7 +292,8 @@ def _rebuild(path, record_dir=None, record_members=16, record_every=1, topic_nam
 
 
 def read_bag_states(path, topic=topics.STATE):
-    """``(t, states, names)`` of the bag's run: t (n,), states (n, batch, dim), names (dim,).
+    """
+    ``(t, states, names)`` of the bag's run: t (n,), states (n, batch, dim), names (dim,).
 
     t is run time (the stamp; in wall mode minus the run's first stamp), each
     state once, in stamp order, exactly as the monitor records it.
@@ -337,32 +302,36 @@ def read_bag_states(path, topic=topics.STATE):
         raise BagError(f'read_bag_states reads {topics.STATE}, not {topic}')
     run, _ = _rebuild(path, topic_names=(topics.STATE,), keep=True)
     return (np.asarray(run.t, dtype=float), np.stack(run.states),
-            list(run.system.component_names))
+            list(run.ingest.system.component_names))
 
 
 def recompute_bag_summary(path) -> dict:
-    """The run's summary rebuilt from the bag (the keys of ``replay.recompute_summary``)."""
+    """Rebuild the run's summary from the bag (the keys of ``replay.recompute_summary``)."""
     run, custom = _rebuild(path, topic_names=(topics.STATE, topics.APPLIED))
     return run.summary(custom)
 
 
 def bag_to_record(path, out_dir, record_members=16, record_every=1) -> dict:
-    """Write the bag's run as a monitor record folder (``run.json``, ``trajectory.csv``,
-    ``controls.csv``, ``switches.csv``, ``events.jsonl``, and ``summary.json`` with the
-    rebuilt summary); return that summary."""
-    from . import jsonfile
+    """
+    Write the bag's run as a run folder; return the rebuilt summary.
+
+    The folder has what a monitor's has (``run.json``, ``trajectory.csv``,
+    ``controls.csv``, ``switches.csv``, ``events.jsonl``), and ``summary.json``
+    with the rebuilt summary.
+    """
     run, custom = _rebuild(path, record_dir=out_dir, record_members=record_members,
                            record_every=record_every)
     summary = run.summary(custom)
-    with open(os.path.join(out_dir, 'summary.json'), 'w') as f:
-        jsonfile.dump(jsonfile.to_jsonable(summary), f)
+    write_summary(out_dir, summary)
     return summary
 
 
 def replay_bag(path, png=None) -> dict:
-    """Re-plot a bag's run (member 0, as ``delaystab replay`` does a record) and
-    recompute its summary.  The figure goes next to the bag, never into it
-    (default ``<bag>_replay.png``)."""
+    """
+    Re-plot a bag's run (member 0, as ``delaystab replay`` does a record), re-summarize it.
+
+    The figure goes next to the bag, never into it (default ``<bag>_replay.png``).
+    """
     from ..plots import plot_run
     base = str(path).rstrip('/')
     png = png or (os.path.splitext(base)[0] if base.endswith('.mcap') else base) + '_replay.png'

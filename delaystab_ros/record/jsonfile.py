@@ -1,4 +1,5 @@
-"""The JSON files of a record (run.json, summary.json): one top-level key per line.
+"""
+The JSON files of a record (run.json, summary.json): one top-level key per line.
 
 ``json.dump(indent=...)`` falls back to the pure-Python encoder and puts every
 list element on a line of its own: the summary of a 10,000-member ensemble
@@ -15,7 +16,10 @@ import numpy as np
 
 
 def to_jsonable(value):
-    """numpy to Python, inf/nan to None (strict JSON has neither), keys to str.
+    """
+    Make ``value`` plain JSON: numpy to Python, inf/nan to None, keys to str.
+
+    Strict JSON has neither inf nor nan.
 
     The one conversion every JSON file and message of the package goes through.
     """
@@ -47,8 +51,12 @@ def dump(obj, f, allow_nan=False):
 
 
 def write_atomic(path, obj):
-    """Write :func:`dumps` of ``obj`` to ``path`` whole or not at all (a tmp file
-    renamed over it); OSError if it cannot be written, with no tmp file left."""
+    """
+    Write :func:`dumps` of ``obj`` to ``path`` whole or not at all.
+
+    A tmp file is renamed over it; OSError if it cannot be written, with no
+    tmp file left.
+    """
     import os
     tmp = f'{path}.tmp'
     try:

@@ -1,4 +1,5 @@
-"""Re-plot a recorded run and recompute its summary from what is on disk.
+"""
+Re-plot a recorded run and recompute its summary from what is on disk (its run folder).
 
 Works on a complete record and on one cut short by a killed monitor or a
 full disk: the summary is rebuilt from ``run.json`` and ``trajectory.csv``
@@ -9,54 +10,22 @@ bag instead (``delaystab_ros.record.bag.replay_bag``).
 """
 from __future__ import annotations
 
-import io
-import json
 import os
 
 import numpy as np
 
+from .folder import read_config, read_rows, read_summary, read_trajectory
 from ..core.convergence import ConvergenceTracker
 from ..core.systems import system_from_config
 
-
-def read_run_config(directory):
-    """The run's start event as the monitor saved it (run.json)."""
-    with open(os.path.join(directory, 'run.json')) as f:
-        return json.load(f)
-
-
-def read_csv_rows(path):
-    """``(header, rows)`` of a record CSV: its whole lines only (a last line torn by a
-    kill is left out); rows is a float array (n, columns), n may be 0."""
-    with open(path, 'rb') as f:
-        raw = f.read()
-    end = raw.rfind(b'\n')
-    first = raw.find(b'\n')
-    if first < 0:
-        raise ValueError(f'{path}: no header line')
-    header = raw[:first].decode().split(',')
-    body = raw[first + 1:end + 1]
-    if not body.strip():
-        return header, np.empty((0, len(header)))
-    return header, np.loadtxt(io.StringIO(body.decode()), delimiter=',', ndmin=2)
-
-
-def _read_summary(directory):
-    """``(summary or None, error text or None)``."""
-    try:
-        with open(os.path.join(directory, 'summary.json')) as f:
-            summary = json.load(f)
-    except FileNotFoundError:
-        return None, None
-    except (OSError, ValueError) as exc:
-        return None, f'summary.json: {exc}'
-    if not isinstance(summary, dict):
-        return None, 'summary.json: not a JSON object'
-    return summary, None
+# The names this module had before the run folder's readers moved to .folder.
+read_run_config = read_config
+read_csv_rows = read_rows
 
 
 def derive_gaps(times, step=None):
-    """Gaps in the recorded times: a spacing above 1.5 times the median one.
+    """
+    Find the gaps in the recorded times: a spacing above 1.5 times the median one.
 
     The entries have the monitor's layout.  Given ``step`` (sim mode, times are
     steps * step): ``from_step``..``to_step`` the steps between the recorded
@@ -83,7 +52,8 @@ def derive_gaps(times, step=None):
 
 
 def recompute_summary(directory):
-    """The run's summary rebuilt from ``run.json`` and ``trajectory.csv``.
+    """
+    Rebuild the run's summary from ``run.json`` and ``trajectory.csv``.
 
     ``complete`` is True only when summary.json is there, readable, says
     ``complete: true`` (a summary from before that field: its status is
@@ -91,9 +61,9 @@ def recompute_summary(directory):
     rows.  ``gaps``: summary.json's, else derived from the recorded times
     (:func:`derive_gaps`).  ``summary_error``: why summary.json could not be read.
     """
-    cfg = read_run_config(directory)
+    cfg = read_config(directory)
     system = system_from_config(cfg)
-    _, data = read_csv_rows(os.path.join(directory, 'trajectory.csv'))
+    _, data = read_trajectory(directory)
     if data.size == 0:
         raise ValueError(f'{directory}: trajectory.csv holds no rows')
     rows = len(data)
@@ -108,7 +78,7 @@ def recompute_summary(directory):
     for t, i, c in zip(times, start, count):
         if c == members:
             tracker.update(float(t), data[i:i + c, 2:])
-    summary, error = _read_summary(directory)
+    summary, error = read_summary(directory)
     complete = False
     if summary is not None:
         said = summary.get('complete')

@@ -26,16 +26,15 @@ each with its caption, its tasks and a ``make`` that draws the PNG and returns
 its report section and numbers; :mod:`.registry` lists them in order (the one
 place that does); :mod:`.common` has the configurations and the drawing and
 table helpers; :mod:`.driver` runs the tasks and writes the report;
-:mod:`.compare` compares two report.json files; :mod:`.engines_adapter` is the
-one place that uses private names of other modules.
+:mod:`.compare` compares two report.json files.  The command line is in
+:mod:`delaystab_ros.cli` with every other subcommand.
 """
 from __future__ import annotations
 
-from .command import add_subcommands, cmd_reproduce, main
 from .common import CONFIGS
 from .compare import compare_reports
 from .driver import reproduce
 from .registry import CAPTIONS, EXTRA_FILES, FIGURE_FILES, FIGURES, TITLES
 
 __all__ = ['CAPTIONS', 'CONFIGS', 'EXTRA_FILES', 'FIGURES', 'FIGURE_FILES', 'TITLES',
-           'add_subcommands', 'cmd_reproduce', 'compare_reports', 'main', 'reproduce']
+           'compare_reports', 'reproduce']

@@ -1,6 +1,6 @@
-"""``python -m delaystab_ros.reproduce --out DIR [--quick]``."""
+"""``python -m delaystab_ros.reproduce --out DIR [--quick]``: ``delaystab reproduce``."""
 import sys
 
-from .command import main
+from ..cli import main
 
-sys.exit(main())
+sys.exit(main(['reproduce'] + sys.argv[1:]))

@@ -14,8 +14,8 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from . import engines_adapter as engines
 from ..core import theory
+from ..experiments.rate import reference_options
 
 FIG2_IN = (1.0, 0.5, 0.4)     # V0 = 1.25: |z0| < alpha V0 / 2 = 0.625
 FIG2_OUT = (-0.8, 0.6, 0.8)   # V0 = 1:    |z0| > 0.5, z -> z* = 0.3
@@ -84,7 +84,7 @@ def graph_cost(cfg):
 
 
 def ref_opts(cfg, tau):
-    return engines.ref_options(tau, cfg['ref_max_step'])
+    return reference_options(tau, cfg['ref_max_step'])
 
 
 def guard_coefficient(alpha, tau):

@@ -12,7 +12,7 @@ import numpy as np
 
 from .common import every, FIG2_IN, FIG2_OUT, graph_cost, pyplot, save, section, table, Task
 from ..core import theory
-from ..experiments import sweeps
+from ..graph.ensembles import run_ensemble
 
 KEY = 1
 PNG = 'fig01_undelayed_basin.png'
@@ -33,7 +33,7 @@ def task_graph_undelayed(cfg):
     """Figs 1-2 through the graph: tau = 0, members 0-1 the two trajectories, then random points."""
     P = _fig1_states(cfg)
     h = cfg['h']
-    run = sweeps.run_ensemble(P, delay=0.0, alpha=1.0, step=h, duration=cfg['f1_T'],
+    run = run_ensemble(P, delay=0.0, alpha=1.0, step=h, duration=cfg['f1_T'],
                               history='constant', record_members=2,
                               record_every=every(h, 0.01))
     s = run.summary

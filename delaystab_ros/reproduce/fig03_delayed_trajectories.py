@@ -17,7 +17,9 @@ from .common import (dominant_switch_ratio, every, FIG3_IN, FIG3_OUT, graph_cost
 from .fig06_basin_boundary import basin_data
 from ..core import theory
 from ..core.systems import planar
-from ..experiments import sweeps
+from ..graph.ensembles import run_ensemble
+from ..experiments.fitting import monitor_converged
+from ..experiments.switching import switch_states
 
 KEY = 3
 PNG = 'fig03_delayed_trajectories.png'
@@ -39,7 +41,7 @@ def task_graph_f35(cfg):
     """Figs 3-5 through the graph: alpha = 1, tau = 0.1, iota+; fig 3 members, then fig 5's."""
     P = np.vstack([FIG3_IN, FIG3_OUT, _fig5_states(cfg)])
     h = cfg['h']
-    run = sweeps.run_ensemble(P, delay=0.1, alpha=1.0, step=h, duration=cfg['f35_T'],
+    run = run_ensemble(P, delay=0.1, alpha=1.0, step=h, duration=cfg['f35_T'],
                               history='iota+', record_members=P.shape[0],
                               record_every=every(h, 0.02))
     s = run.summary
@@ -57,12 +59,12 @@ def task_ref_f35(cfg):
     t = np.linspace(0.0, T, int(round(T / 0.002)) + 1)
     res = solve_dde(planar(), 1.0, 0.1, P, T, history='iota+', t_eval=t, **ref_opts(cfg, 0.1))
     norms = np.linalg.norm(res.y, axis=1)
-    conv = sweeps.monitor_converged(planar(), P, res.final_state, norms.max(axis=1))
+    conv = monitor_converged(planar(), P, res.final_state, norms.max(axis=1))
     pts = []
     for m in range(2, P.shape[0]):
         zt = res.zero_times[m]
         zt = zt[(zt >= 0) & (zt + 0.1 <= T)]
-        ts, st = sweeps.switch_states(t, res.y[m].T, zt, 0.1)
+        ts, st = switch_states(t, res.y[m].T, zt, 0.1)
         for t_zero, t_s, x in zip(zt, ts, st):
             after = np.interp(min(t_zero + 0.01, T), t, res.y[m, 2])
             pts.append([m, t_s, x[0], x[1], x[2], np.sign(after)])

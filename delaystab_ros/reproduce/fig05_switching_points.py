@@ -11,7 +11,7 @@ import numpy as np
 
 from . import fig03_delayed_trajectories
 from .common import dominant_switch_ratio, guard_coefficient, pyplot, save, section, table
-from ..experiments import sweeps
+from ..experiments.switching import switch_states
 
 KEY = 5
 PNG = 'fig05_switching_points.png'
@@ -30,7 +30,7 @@ def _graph_switch_points(g):
         sel = (rows[:, 1] == m) & (rows[:, 2] == 0) if rows.size else np.zeros(0, bool)
         if not np.any(sel):
             continue
-        ts, st = sweeps.switch_states(g['t'], g['traj'][m], rows[sel, 0], d)
+        ts, st = switch_states(g['t'], g['traj'][m], rows[sel, 0], d)
         sg = rows[sel, 3][:len(ts)]
         for a, b, c in zip(ts, st, sg):
             pts.append([m, a, b[0], b[1], b[2], c])
@@ -95,7 +95,7 @@ def make(R, cfg, out):
                 'tau = 0.1, iota+, T = 10 s). A switch is the instant the control changes sign, '
                 'i.e. z(t - tau) = 0 (for the graph: the step at which the sample the controller '
                 'gets, d steps old, has changed sign); z has a kink there, so the state is '
-                'extrapolated from the samples just before it (sweeps.switch_states). The '
+                'extrapolated from the samples just before it (experiments.switching.switch_states). The '
                 'curves are z = -+alpha tau V/kappa; the dotted one is the level a pure dominant '
                 'mode of the linear DDE would switch at.')
     numbers = table(['quantity', 'reference', 'graph'], [

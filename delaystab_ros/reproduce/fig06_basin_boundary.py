@@ -12,10 +12,9 @@ import time
 
 import numpy as np
 
-from . import engines_adapter as engines
 from .common import fmt, graph_cost, pyplot, ref_opts, save, section, table, Task
 from ..core import theory
-from ..experiments import sweeps
+from ..experiments.basin import basin_boundary, basin_bracket, basin_duration
 
 KEY = 6
 PNG = 'fig06_basin_boundary.png'
@@ -25,18 +24,17 @@ CAPTION = ('The computed boundary of R^{iota+}_{alpha,tau} versus the predicted 
 
 
 def task_graph_basin(cfg, tau):
-    return sweeps.basin_bracket_ros(1.0, tau, step=cfg['h'], members=cfg['basin_members'])
+    return basin_bracket(1.0, tau, engine='ros', step=cfg['h'], members=cfg['basin_members'])
 
 
 def task_ref_basin(cfg, taus):
-    from ..core.experiments import basin_boundary_coefficient
     out = []
     for tau in taus:
         t0 = time.perf_counter()
         if tau == 0.0:
             out.append(dict(delay=0.0, C=0.5, wall=0.0))
             continue
-        r = basin_boundary_coefficient(1.0, tau, verify=False, **ref_opts(cfg, tau))
+        r = basin_boundary(1.0, tau, verify=False, **ref_opts(cfg, tau))
         out.append(dict(delay=tau, C=r['boundary_coefficient'], wall=time.perf_counter() - t0,
                         z_kept_sign=r['z_kept_sign']))
     return out
@@ -44,12 +42,11 @@ def task_ref_basin(cfg, taus):
 
 def task_ref_basin_check(cfg, tau, dtau=0.005):
     """At a graph tau: the verified coefficient and dC/dtau (central difference)."""
-    from ..core.experiments import basin_boundary_coefficient
-    r = basin_boundary_coefficient(1.0, tau, verify=cfg['verify'], **ref_opts(cfg, tau))
-    up = basin_boundary_coefficient(1.0, tau + dtau, verify=False, **ref_opts(cfg, tau + dtau))
-    dn = basin_boundary_coefficient(1.0, tau - dtau, verify=False, **ref_opts(cfg, tau - dtau))
+    r = basin_boundary(1.0, tau, verify=cfg['verify'], **ref_opts(cfg, tau))
+    up = basin_boundary(1.0, tau + dtau, verify=False, **ref_opts(cfg, tau + dtau))
+    dn = basin_boundary(1.0, tau - dtau, verify=False, **ref_opts(cfg, tau - dtau))
     h = cfg['h']
-    half = basin_boundary_coefficient(1.0, tau + h / 2, verify=False,
+    half = basin_boundary(1.0, tau + h / 2, verify=False,
                                       **ref_opts(cfg, tau + h / 2))
     return dict(delay=tau, C=r['boundary_coefficient'], verified=r.get('verified'),
                 bracket=r['bracket'],
@@ -58,7 +55,7 @@ def task_ref_basin_check(cfg, tau, dtau=0.005):
 
 
 def graph_basin_task(cfg, tau):
-    T = engines.basin_duration(1.0, tau)
+    T = basin_duration(1.0, tau)
     return Task(f'graph_basin_{tau:g}', task_graph_basin, (cfg, tau), 2 * T * graph_cost(cfg))
 
 
@@ -168,9 +165,9 @@ def make(R, cfg, out):
     small = taus[(taus > 0) & (taus <= 0.1)]
     e_small = float(np.max(np.abs(e1[(taus > 0) & (taus <= 0.1)]))) if small.size else math.nan
     computed = ('C(tau) of R^{iota+}_{1,tau} by the reference engine '
-                '(experiments.basin_boundary_coefficient: one run far above the boundary, '
+                '(experiments.basin.basin_boundary: one run far above the boundary, '
                 'C = z0 - z(T)) on a tau grid, and through the node graph by ensemble bisection '
-                f'(sweeps.basin_bracket_ros: {cfg["basin_members"]} members (1, 0, z0_i) in one '
+                f'(experiments.basin.basin_bracket: {cfg["basin_members"]} members (1, 0, z0_i) in one '
                 'run, boundary between the last converging and the first non-converging member, '
                 'refined by a second run over that bracket). Theory: first-order coefficient '
                 '(corrected direction, ERRATA 3) and the dominant-mode estimate.\n\n'

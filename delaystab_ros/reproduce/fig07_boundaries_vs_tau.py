@@ -14,7 +14,9 @@ from .common import every, graph_cost, pyplot, RATE_WINDOW, ref_opts, save, sect
 from .fig06_basin_boundary import basin_data
 from ..core import theory
 from ..core.systems import planar
-from ..experiments import sweeps
+from ..graph.ensembles import run_ensemble
+from ..experiments.fitting import fit_rates, monitor_converged
+from ..experiments.rate import rate
 
 KEY = 7
 PNG = 'fig07_boundaries_vs_tau.png'
@@ -30,7 +32,7 @@ def task_graph_f7(cfg):
     z0 = np.asarray(cfg['f7_z0'], dtype=float)
     P = np.stack([np.ones_like(z0), np.zeros_like(z0), z0], axis=1)
     h = cfg['h']
-    run = sweeps.run_ensemble(P, delay=tau, alpha=1.0, step=h, duration=20.0, history='iota+',
+    run = run_ensemble(P, delay=tau, alpha=1.0, step=h, duration=20.0, history='iota+',
                               fit_window=RATE_WINDOW, record_members=P.shape[0],
                               record_every=every(h, 0.02))
     s = run.summary
@@ -41,7 +43,7 @@ def task_graph_f7(cfg):
 
 def task_ref_f7(cfg):
     from ..core.dde import solve_dde
-    rates = [sweeps.rate(alpha=1.0, delay=tau, initial=(1.0, 0.0, 0.3), engine='reference',
+    rates = [rate(alpha=1.0, delay=tau, initial=(1.0, 0.0, 0.3), engine='reference',
                          max_step=cfg['ref_max_step']) for tau in cfg['f7_taus']]
     tau = cfg['f7_graph_tau']
     z0 = np.asarray(cfg['f7_z0'], dtype=float)
@@ -51,8 +53,8 @@ def task_ref_f7(cfg):
                     **ref_opts(cfg, tau))
     norms = np.linalg.norm(res.y, axis=1)
     return dict(rates=rates, t=t, norms=norms,
-                large_rates=sweeps.fit_rates(t, norms, RATE_WINDOW)[0],
-                large_converged=sweeps.monitor_converged(planar(), P, res.final_state,
+                large_rates=fit_rates(t, norms, RATE_WINDOW)[0],
+                large_converged=monitor_converged(planar(), P, res.final_state,
                                                          norms.max(axis=1)))
 
 

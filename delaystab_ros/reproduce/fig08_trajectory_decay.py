@@ -11,7 +11,8 @@ import numpy as np
 from .common import fmt, graph_cost, pyplot, RATE_P, RATE_WINDOW, save, section, table, Task
 from ..core import theory
 from ..core.systems import planar
-from ..experiments import sweeps
+from ..experiments.fitting import fit_rate
+from ..experiments.rate import rate
 
 KEY = 8
 PNG = 'fig08_trajectory_decay.png'
@@ -23,13 +24,13 @@ CAPTION = ('A log plot of ||T_t(iota+(p))|| versus time. As |alpha| < 1, the rat
 
 
 def task_graph_f8(cfg, tau):
-    return sweeps.rate(alpha=0.5, delay=tau, initial=RATE_P, window=RATE_WINDOW, engine='ros',
+    return rate(alpha=0.5, delay=tau, initial=RATE_P, window=RATE_WINDOW, engine='ros',
                        step=cfg['h'], trajectory=True)
 
 
 def task_ref_f8(cfg):
     from ..core.sampled import simulate_sampled
-    out = [sweeps.rate(alpha=0.5, delay=tau, initial=RATE_P, window=RATE_WINDOW,
+    out = [rate(alpha=0.5, delay=tau, initial=RATE_P, window=RATE_WINDOW,
                        engine='reference', trajectory=True, max_step=cfg['ref_max_step'])
            for tau in cfg['f8_taus_ref']]
     # The sampled-data twin at tau = 0.1 with the graph's step: what the graph must equal.
@@ -37,7 +38,7 @@ def task_ref_f8(cfg):
     tw = simulate_sampled(planar(), 0.5, 0.1, np.asarray(RATE_P), RATE_WINDOW[1], h,
                           history='iota+')
     norms = np.linalg.norm(tw.y[0], axis=0)
-    twin_rate = sweeps.fit_rate(tw.t, norms, RATE_WINDOW)[0]
+    twin_rate = fit_rate(tw.t, norms, RATE_WINDOW)[0]
     return dict(rates=out, twin_rate=twin_rate, twin_final=tw.final_state[0])
 
 

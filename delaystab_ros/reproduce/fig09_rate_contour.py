@@ -11,7 +11,7 @@ import numpy as np
 
 from .common import fmt, graph_cost, pyplot, RATE_P, RATE_WINDOW, save, section, table, Task
 from ..core import theory
-from ..experiments import sweeps
+from ..experiments.rate import rate_grid
 
 KEY = 9
 PNG = 'fig09_rate_contour.png'
@@ -22,12 +22,12 @@ CAPTION = ('A contour plot of the convergence rate as a function of tau and alph
 
 
 def task_graph_f9(cfg, tau):
-    return sweeps.rate_grid(cfg['f9_alphas'], [tau], RATE_P, RATE_WINDOW, history='constant',
+    return rate_grid(cfg['f9_alphas'], [tau], RATE_P, RATE_WINDOW, history='constant',
                             engine='ros', step=cfg['h'])
 
 
 def task_ref_f9(cfg, taus, history):
-    return sweeps.rate_grid(cfg['f9_alphas'], taus, RATE_P, RATE_WINDOW, history=history,
+    return rate_grid(cfg['f9_alphas'], taus, RATE_P, RATE_WINDOW, history=history,
                             engine='reference', max_step=cfg['ref_max_step'])
 
 

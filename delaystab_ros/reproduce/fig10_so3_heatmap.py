@@ -9,9 +9,8 @@ import os
 
 import numpy as np
 
-from . import engines_adapter as engines
 from .common import graph_cost, pyplot, save, section, table, Task
-from ..experiments import sweeps
+from ..experiments.heatmap import cell_edges, heatmap, heatmap_stats, SO3_Y
 
 KEY = 10
 PNG = 'fig10_so3_heatmap.png'
@@ -22,11 +21,11 @@ CAPTION = ('A heatmap of log ||y(20)|| against (alpha, tau) for the example in S
 
 
 def task_graph_f10(cfg, tau):
-    return sweeps.heatmap(cfg['f10_alphas'], [tau], order='both', engine='ros', step=cfg['h'])
+    return heatmap(cfg['f10_alphas'], [tau], order='both', engine='ros', step=cfg['h'])
 
 
 def task_ref_f10(cfg, taus):
-    return sweeps.heatmap(cfg['f10_alphas'], taus, order='both', engine='reference',
+    return heatmap(cfg['f10_alphas'], taus, order='both', engine='reference',
                           step=cfg['tau0_step'], max_step=cfg['ref_max_step'])
 
 
@@ -51,7 +50,7 @@ def make(R, cfg, out):
     for o in orders:
         L[o] = np.vstack([np.asarray(p['log_norm_y'][o], dtype=float) for p in parts])[order]
         C[o] = np.vstack([np.asarray(p['converged'][o], dtype=bool) for p in parts])[order]
-    stats = {o: engines.heatmap_stats(alphas, delays, L[o], C[o]) for o in orders}
+    stats = {o: heatmap_stats(alphas, delays, L[o], C[o]) for o in orders}
     graph = sorted((R[n] for n in R if n.startswith('graph_f10')),
                    key=lambda g: g['delays'][0])
     gdel = np.array([g['delays'][0] for g in graph])
@@ -60,13 +59,13 @@ def make(R, cfg, out):
     n_g = max(1, len(graph))
     fig, axes = plt.subplots(2, 2, figsize=(13, 8.5 + 0.0 * n_g),
                              gridspec_kw=dict(height_ratios=[3, 0.6 + 0.35 * n_g]))
-    center = float(np.log(np.linalg.norm(sweeps.SO3_Y)))
+    center = float(np.log(np.linalg.norm(SO3_Y)))
     lim = 8.0
     norm = TwoSlopeNorm(vcenter=center, vmin=-lim, vmax=lim)
     diffs = {}
     for col, o in enumerate(orders):
         ax = axes[0, col]
-        im = ax.pcolormesh(engines.edges(alphas), engines.edges(delays), L[o], cmap='RdBu_r',
+        im = ax.pcolormesh(cell_edges(alphas), cell_edges(delays), L[o], cmap='RdBu_r',
                            norm=norm, shading='flat')
         if C[o].any():
             jj, ii = np.nonzero(C[o].T)
@@ -83,7 +82,7 @@ def make(R, cfg, out):
         ax = axes[1, col]
         if graph:
             Lg = np.vstack([np.asarray(g['log_norm_y'][o], dtype=float) for g in graph])
-            im2 = ax.pcolormesh(engines.edges(alphas), np.arange(len(gdel) + 1) - 0.5, Lg,
+            im2 = ax.pcolormesh(cell_edges(alphas), np.arange(len(gdel) + 1) - 0.5, Lg,
                                 cmap='RdBu_r', norm=norm, shading='flat')
             ax.set_yticks(np.arange(len(gdel)))
             ax.set_yticklabels([f'{t:g}' for t in gdel])
@@ -114,7 +113,7 @@ def make(R, cfg, out):
                 'the consistent law with -alpha; tau = 0 by the sampled twin since the reference '
                 'engine has no tau = 0 solver for so(3)); bottom: the node graph, one run per tau '
                 'with the alphas (and -alphas) as ensemble members. History "constant" because '
-                "the relay's iota slopes use one alpha (sweeps module docstring). A cell is "
+                "the relay's iota slopes use one alpha (graph engine limits). A cell is "
                 "'converged' by the monitor's rule (||x(T)|| <= 0.01 ||x0||, ||y|| <= 100 ||x||^2: "
                 'with ||x(20)|| ~ 1e-8 that means log||y(20)|| below about -30).')
     numbers = table(['quantity', 'consistent order', 'printed order'], [

@@ -1,40 +1,216 @@
-"""The files of one monitor record: run.json, trajectory.csv, controls.csv, switches.csv,
-events.jsonl and summary.json (layout in the monitor's docstring and the README).
+"""
+The run folder: the one place that knows its layout, writes it and reads it.
 
-Plain Python: the monitor node and the bag replay (``bag.replay_bag``) both
-write records through it.
+A run folder (``<out_dir>/run<id>/``, or ``run<id>_part<k>/`` when a restarted
+monitor finds the first one there) holds:
 
-A full disk (or any other OSError while writing) never raises out of a
-:class:`RunRecord`: every file on disk ends with a whole line, the lines not
-written wait in memory (bounded by ``max_pending_bytes``) for :meth:`RunRecord.retry`
-and :meth:`RunRecord.close`, and a record that lost lines says so in its
-summary (``status: write_failed``, ``complete: false``).
+``run.json``
+    The run's start event as the monitor took it (system, step, initial
+    states, the fit window used), one top-level key per line
+    (:mod:`.jsonfile`).
+``trajectory.csv``
+    ``t,member,<component names>``: every ``record_every``-th state of the
+    first ``record_members`` members.
+``controls.csv``
+    ``t_applied,t_source,carried_delay,t_arrival,member,<control names>``:
+    the applied controls, of as many of those members as the plant's
+    ``applied_members`` lets the monitor see.
+``switches.csv``
+    ``t,member,entry,sign``: every sign change of z (or of each Y_ij).
+``events.jsonl``
+    One JSON object a line: parameter changes at the run time they took
+    effect, peer losses, the relays' and nodes' other run events.
+``summary.json``
+    Written once, atomically, when the run ends.
+
+Writing goes through :class:`RunRecord`.  A full disk (or any other OSError
+while writing) never raises out of it: every file on disk ends with a whole
+line, the lines not written wait in memory (bounded by ``max_pending_bytes``)
+for :meth:`RunRecord.retry` and :meth:`RunRecord.close`, and a record that
+lost lines says so in its summary (``status: write_failed``, ``complete:
+false``).  The readers (``read_*``) take whole lines only, so a folder cut
+short by a killed monitor or a full disk reads up to its last complete line.
+
+Plain Python: the monitor node, the bag replay (``bag.bag_to_record``),
+``delaystab replay``, the plots and the runner all go through this module.
 """
 from __future__ import annotations
 
+from collections import deque
 import errno
+import io
 import json
 import os
-from collections import deque
 
 import numpy as np
 
 from . import jsonfile
 from ..core.systems import system_from_config
 
+RUN_CONFIG = 'run.json'
+TRAJECTORY = 'trajectory.csv'
+CONTROLS = 'controls.csv'
+SWITCHES = 'switches.csv'
+EVENTS = 'events.jsonl'
+SUMMARY = 'summary.json'
+# Created when the record opens, in this order; summary.json comes at the end.
+FILES = (RUN_CONFIG, TRAJECTORY, CONTROLS, SWITCHES, EVENTS)
+SWITCHES_HEADER = ('t', 'member', 'entry', 'sign')
 
-def take_effect(pending, t_source_abs, t_applied, h, record):
-    """Write the controller's parameter changes first used by the control computed from
-    the sample stamped ``t_source_abs`` (their ``source_t``), at its application time;
-    return the changes still waiting."""
-    keep = []
-    for ev in pending:
-        if abs(ev['source_t'] - t_source_abs) < 0.5 * h:
-            record.event(dict(ev, t=t_applied, step=int(round(t_applied / h))))
-        else:
-            keep.append(ev)
-    return keep
 
+def trajectory_header(system) -> list:
+    """Name the columns of trajectory.csv for ``system``."""
+    return ['t', 'member', *system.component_names]
+
+
+def controls_header(system) -> list:
+    """Name the columns of controls.csv for ``system``."""
+    return ['t_applied', 't_source', 'carried_delay', 't_arrival', 'member',
+            *system.control_names]
+
+
+def new_run_dir(out_dir, run) -> str:
+    """
+    Choose the folder a new record of run ``run`` goes to.
+
+    It is ``run<id>``, or the first free ``run<id>_part<k>`` (k >= 2) when a
+    monitor restarted mid-run finds its predecessor's record there and keeps it.
+    """
+    directory = os.path.join(out_dir, f'run{run}')
+    part = 1
+    while os.path.exists(directory):
+        part += 1
+        directory = os.path.join(out_dir, f'run{run}_part{part}')
+    return directory
+
+
+# -- reading ----------------------------------------------------------------------------
+
+def _whole_lines(path) -> bytes:
+    """Read ``path`` up to and with its last newline (a torn last line is left out)."""
+    with open(path, 'rb') as f:
+        raw = f.read()
+    return raw[:raw.rfind(b'\n') + 1]
+
+
+def read_config(directory) -> dict:
+    """Read the run's start event as the monitor saved it (run.json)."""
+    with open(os.path.join(directory, RUN_CONFIG)) as f:
+        return json.load(f)
+
+
+def read_rows(path):
+    """
+    Read a CSV of the folder, its whole lines only (a last line torn by a kill is left out).
+
+    Returns
+    -------
+    header : list of str
+        The column names.
+    rows : numpy.ndarray, shape (n, columns)
+        The rows as floats; n may be 0.
+
+    Raises
+    ------
+    ValueError
+        The file has no (whole) header line.
+
+    """
+    raw = _whole_lines(path)
+    first = raw.find(b'\n')
+    if first < 0:
+        raise ValueError(f'{path}: no header line')
+    header = raw[:first].decode().split(',')
+    body = raw[first + 1:]
+    if not body.strip():
+        return header, np.empty((0, len(header)))
+    return header, np.loadtxt(io.StringIO(body.decode()), delimiter=',', ndmin=2)
+
+
+def read_trajectory(directory):
+    """Read trajectory.csv: ``(header, rows)``, rows ``(n, 2 + dim)`` of t, member, state."""
+    return read_rows(os.path.join(directory, TRAJECTORY))
+
+
+def read_member(directory, member=0):
+    """
+    Read one member's trajectory from trajectory.csv.
+
+    Returns
+    -------
+    names : list of str
+        The state's component names.
+    t : numpy.ndarray, shape (n,)
+        Run times, in the order written (time order).
+    states : numpy.ndarray, shape (n, dim)
+        The member's states at those times.
+
+    """
+    header, rows = read_trajectory(directory)
+    rows = rows[rows[:, 1] == member]
+    return header[2:], rows[:, 0], rows[:, 2:]
+
+
+def read_controls(directory):
+    """
+    Read controls.csv, the applied controls: ``(header, rows)``.
+
+    Rows are ``(n, 5 + controls)``: t_applied, t_source, carried_delay,
+    t_arrival, member, control.
+    """
+    return read_rows(os.path.join(directory, CONTROLS))
+
+
+def read_switches(directory):
+    """Read the rows of switches.csv, ``(k, 4)``: t, member, entry, sign."""
+    return read_rows(os.path.join(directory, SWITCHES))[1]
+
+
+def read_events(directory) -> list:
+    """Read the run events of events.jsonl as dicts, in the order written (whole lines)."""
+    text = _whole_lines(os.path.join(directory, EVENTS)).decode()
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def read_summary(directory):
+    """
+    Read summary.json.
+
+    Returns
+    -------
+    summary : dict or None
+        The summary; None when there is none (a run still going, a killed
+        monitor) or it cannot be read or is not a JSON object.
+    error : str or None
+        Why a summary.json that is there could not be taken.
+
+    """
+    try:
+        with open(os.path.join(directory, SUMMARY)) as f:
+            summary = json.load(f)
+    except FileNotFoundError:
+        return None, None
+    except (OSError, ValueError) as exc:
+        return None, f'{SUMMARY}: {exc}'
+    if not isinstance(summary, dict):
+        return None, f'{SUMMARY}: not a JSON object'
+    return summary, None
+
+
+def write_summary(directory, summary):
+    """
+    Write ``summary`` as the folder's summary.json, whole or not at all.
+
+    numpy values and non-finite floats are made plain JSON first; OSError if
+    it cannot be written.
+
+    For a folder whose :class:`RunRecord` is already closed (``bag.bag_to_record``);
+    the monitor's summary goes through :meth:`RunRecord.close`.
+    """
+    jsonfile.write_atomic(os.path.join(directory, SUMMARY), jsonfile.to_jsonable(summary))
+
+
+# -- writing ----------------------------------------------------------------------------
 
 _OPEN_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, 'O_CLOEXEC', 0)
 # Pending lines are written again in batches of about this many bytes.
@@ -42,8 +218,12 @@ _RETRY_BATCH = 1 << 20
 
 
 def _write_all(fd, data, offset):
-    """Write all of ``data`` at ``offset``; an OSError (ENOSPC after a short write
-    too) propagates, the caller cuts the file back."""
+    """
+    Write all of ``data`` at ``offset``.
+
+    An OSError (ENOSPC after a short write too) propagates: the caller cuts
+    the file back.
+    """
     n = os.pwrite(fd, data, offset)
     while n < len(data):
         if n <= 0:  # no progress and no error: never loop forever
@@ -54,8 +234,13 @@ def _write_all(fd, data, offset):
 
 
 class _File:
-    """One file of the record: its fd, the byte offset after its last whole write
-    (all of it is on disk and ends with a newline) and the writes waiting in memory."""
+    """
+    One file of the run folder, and the writes waiting in memory for it.
+
+    ``offset`` is the byte offset after its last whole write: all of it is
+    on disk and ends with a newline.
+    """
+
     __slots__ = ('name', 'path', 'fd', 'created', 'offset', 'lines', 'pending', 'lost', 'torn')
 
     def __init__(self, directory, name):
@@ -71,7 +256,8 @@ class _File:
 
 
 class RunRecord:
-    """The files of one run; every write reaches the file (the kernel) at once.
+    """
+    Writer of one run folder; every write reaches the file (the kernel) at once.
 
     Never raises OSError: the first one is kept in :attr:`failed`, each file is
     cut back to its last whole write, and the lines not written wait in memory
@@ -100,14 +286,12 @@ class RunRecord:
         self.lost_lines = 0     # lines dropped for good (max_pending_bytes, or left at close)
         self._closed = False
         self._dropping = False  # max_pending_bytes reached: drop until nothing waits
-        comps = self.system.component_names
         contents = [  # formatted first: a config that is not JSON raises before any file exists
-            ('run.json', jsonfile.dumps(cfg)),
-            ('trajectory.csv', 't,member,' + ','.join(comps) + '\n'),
-            ('controls.csv', 't_applied,t_source,carried_delay,t_arrival,member,'
-             + ','.join(self.system.control_names) + '\n'),
-            ('switches.csv', 't,member,entry,sign\n'),
-            ('events.jsonl', ''),
+            (RUN_CONFIG, jsonfile.dumps(cfg)),
+            (TRAJECTORY, ','.join(trajectory_header(self.system)) + '\n'),
+            (CONTROLS, ','.join(controls_header(self.system)) + '\n'),
+            (SWITCHES, ','.join(SWITCHES_HEADER) + '\n'),
+            (EVENTS, ''),
         ]
         self._files = [_File(directory, name) for name, _ in contents]
         self._run, self.traj, self.ctrl, self.sw, self.events = self._files
@@ -215,8 +399,11 @@ class RunRecord:
         return self.pending_bytes == 0 and all(f.created and not f.torn for f in self._files)
 
     def retry(self) -> bool:
-        """Write the lines waiting in memory, in order (and create the folder or the
-        files that could not be created); True when nothing waits."""
+        """
+        Write the lines waiting in memory, in order; True when nothing waits.
+
+        The folder or files that could not be created are created first.
+        """
         if self._settled():
             return True
         if self._closed:
@@ -252,14 +439,22 @@ class RunRecord:
         self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
 
     def state(self, t, states):
+        """Write the states ``(batch, dim)`` at run time ``t`` of the first members."""
         self._rows(self.traj, [repr(t)], states[:self.members])
 
     def control(self, t_applied, t_source, t_arrival, u):
+        """
+        Write one applied control ``u`` ``(members, controls)`` to controls.csv.
+
+        With its application, source and arrival run times; carried_delay is
+        written as ``t_applied - t_source``.
+        """
         # u holds the plant's applied_members, which may be fewer than self.members.
         self._rows(self.ctrl, [repr(t_applied), repr(t_source), repr(t_applied - t_source),
                                repr(t_arrival)], u[:self.members])
 
     def switches(self, t, m, e, s):
+        """Write the switches of members ``m`` whose entry ``e`` changed sign to ``s``."""
         # Plain ints, not numpy scalars: an ensemble switching together writes
         # thousands of rows at once, and formatting numpy scalars is ~4x slower.
         prefix = f'{t!r},'
@@ -270,6 +465,7 @@ class RunRecord:
             self._put(self.sw, ''.join(lines).encode(), len(lines))
 
     def event(self, event):
+        """Write ``event`` (plain JSON) as a line of events.jsonl."""
         self._put(self.events, (json.dumps(event, sort_keys=True) + '\n').encode(), 1)
 
     # -- the end -----------------------------------------------------------------------
@@ -283,7 +479,7 @@ class RunRecord:
         summary['lost_lines'] = self.lost_lines
 
     def _write_summary(self, summary):
-        tmp = os.path.join(self.dir, 'summary.json.tmp')
+        tmp = os.path.join(self.dir, SUMMARY + '.tmp')
         data = jsonfile.dumps(summary).encode()  # a value that is not JSON raises here, no file
         fd = None
         try:
@@ -291,10 +487,10 @@ class RunRecord:
             _write_all(fd, data, 0)
             os.close(fd)
             fd = None
-            os.replace(tmp, os.path.join(self.dir, 'summary.json'))  # never a half-written file
+            os.replace(tmp, os.path.join(self.dir, SUMMARY))  # never a half-written file
             return True
         except OSError as exc:
-            self._note('summary.json', exc)
+            self._note(SUMMARY, exc)
             if fd is not None:
                 try:
                     os.close(fd)
@@ -307,8 +503,10 @@ class RunRecord:
             return False
 
     def close(self, summary=None) -> bool:
-        """Write what waits (one more try), close the files and, given ``summary``,
-        write summary.json atomically; return whether summary.json was written.
+        """
+        Write what waits (one more try), close the files, write summary.json atomically.
+
+        Returns whether summary.json was written (with no ``summary``: False).
 
         ``summary`` is updated in place: ``rows_written`` (rows of trajectory.csv on
         disk) unless it has one; for a record that did not get every line to disk,
@@ -342,7 +540,7 @@ class RunRecord:
         if not complete:
             self._mark_failed(summary)
         if not self._have_dir:
-            self._note('summary.json', 'the record folder does not exist')
+            self._note(SUMMARY, 'the record folder does not exist')
             return False
         written = self._write_summary(summary)
         if not written and complete:
@@ -358,3 +556,9 @@ class RunRecord:
                 except OSError:
                     pass
                 f.fd = None
+
+
+__all__ = ['RUN_CONFIG', 'TRAJECTORY', 'CONTROLS', 'SWITCHES', 'EVENTS', 'SUMMARY', 'FILES',
+           'SWITCHES_HEADER', 'trajectory_header', 'controls_header', 'new_run_dir',
+           'read_config', 'read_rows', 'read_trajectory', 'read_member', 'read_controls',
+           'read_switches', 'read_events', 'read_summary', 'write_summary', 'RunRecord']
