@@ -53,6 +53,18 @@ def test_positive_and_negative_controls_solve_coupled_uv(alpha, tau):
                            rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.parametrize('alpha,tau', PARAMS)
+def test_controls_are_the_closed_forms_of_the_papers_equations(alpha, tau):
+    """The one law, first order in tau, evaluates to u + i v = (c - i q alpha) w / kappa."""
+    x, y = RNG.normal(size=(2, 50))
+    w = x + 1j * y
+    for q, controls in ((1.0, T.positive_controls), (-1.0, T.negative_controls)):
+        closed = (T.rate_constant(alpha, tau) - 1j * q * alpha) * w / T.kappa(alpha, tau)
+        u, v = controls(x, y, alpha, tau)
+        np.testing.assert_allclose(u, closed.real, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(v, closed.imag, rtol=0, atol=1e-14)
+
+
 def test_controls_at_zero_delay_are_the_undelayed_law():
     x, y, alpha = 0.7, -1.3, 0.8
     assert np.allclose(T.positive_controls(x, y, alpha, 0.0), (-x + alpha * y, -y - alpha * x))

@@ -47,6 +47,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import lambertw
 
+from .feedback import first_order_controls, law_gain
+from .systems import planar
+
 __all__ = [
     'kappa', 'rate_constant',
     'positive_controls', 'negative_controls', 'mode_controls',
@@ -163,12 +166,14 @@ def mode_controls(x, y, alpha, delay, mode):
     u, v : ndarray or float
     """
     q = _check_mode(mode)
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
-    alpha = np.asarray(alpha, dtype=float)
-    k = kappa(alpha, delay)
-    c = rate_constant(alpha, delay)
-    return (c * x + q * alpha * y) / k, (-q * alpha * x + c * y) / k
+    x, y, alpha, delay, q = np.broadcast_arrays(*(np.asarray(v, dtype=float)
+                                                  for v in (x, y, alpha, delay, q)))
+    # The package's one law, first order in tau (feedback.first_order_controls);
+    # the closed form above is what it evaluates to (test_theory.py).
+    system = planar()
+    u = first_order_controls(system, np.stack([x, y], axis=-1), q[..., None],
+                             law_gain(system, alpha), delay)
+    return u[..., 0], u[..., 1]
 
 
 def positive_controls(x, y, alpha, delay):
@@ -1031,3 +1036,40 @@ def summary(alpha, delay) -> dict:
         'switching_time': float(switching_time(alpha, delay)),
         'printed_switching_time': float(printed_switching_time(alpha, delay)),
     }
+
+
+# ---------------------------------------------------------------------------
+# Beyond the plane: the first-order switching band of any Cartan pair
+# ---------------------------------------------------------------------------
+
+def switching_band(system, state, signs, alpha, delay, order='consistent'):
+    """The first-order value of Y at which the delayed law switches, entry by entry.
+
+    The control at t uses sign(Y(t - tau)), and to first order
+    Y(t - tau) = Y(t) - tau dY/dt = Y(t) - tau [u, x].  Entry k of the
+    pattern therefore flips where Y_k = tau [u_S(x), x]_k, with u_S the
+    first-order controls of the pattern S in force before the flip
+    (:func:`feedback.first_order_controls`).  For the planar system and
+    S = +1 this is the boundary z = -alpha tau V / kappa of P+
+    (eq:positive_zone); the construction uses nothing but the pair's brackets,
+    so it carries over to so(n) and sl(n) unchanged.
+
+    Parameters
+    ----------
+    system : CartanSystem
+    state : array_like (..., dim)
+    signs : array_like (..., n_y)
+        The pattern S in force (entries +-1).
+    alpha, delay : float or array_like (...,)
+
+    Returns
+    -------
+    ndarray (..., n_y)
+        tau [u_S(x), x]: the band's value for every entry of Y.
+    """
+    state = np.asarray(state, dtype=float)
+    x = system.x_part(state)
+    tau = np.broadcast_to(np.asarray(delay, dtype=float), x.shape[:-1])
+    gain = np.broadcast_to(law_gain(system, alpha, order), x.shape[:-1])
+    u = first_order_controls(system, x, signs, gain, tau)
+    return tau[..., None] * system.pair.bracket(u, x)

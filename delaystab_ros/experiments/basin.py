@@ -280,3 +280,37 @@ def plot_basin_sweep(out, png):
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     plt.close(fig)
+
+
+def basin_along_ray(system, x_direction, y_direction, scales, alpha, delay, T, *,
+                    engine='reference', step=DEFAULT_STEP, history='constant') -> dict:
+    """Which members of the ray (x_dir, c y_dir), c in ``scales``, converge.
+
+    The law is homogeneous: (x, Y, t) -> (l x, l^2 Y, t) maps solutions to
+    solutions, so along x = x_dir (unit) the basin is an interval of c = |Y0|
+    and one ensemble of c values finds its edge.  ``boundary`` is the bracket
+    [last c of the converged prefix, next c] (None when no prefix converges
+    or every member does); ``monotone`` says the converged members form a
+    prefix.  Where ``engine`` cannot run the problem (the reference engine at
+    tau = 0 beyond the planar system) the sampled twin runs it.
+    """
+    x = np.asarray(x_direction, dtype=float)
+    x = x / np.linalg.norm(x)
+    y = np.asarray(y_direction, dtype=float)
+    y = y / np.linalg.norm(y)
+    c = np.asarray(scales, dtype=float)
+    P = np.concatenate([np.tile(x, (c.size, 1)), c[:, None] * y], axis=1)
+    options = dict(record_members=1, record_every=1000, read=False) if engine == 'ros' \
+        else dict(record_every=10 ** 9)
+    problem = Problem(system, P, alpha, delay, T, history=history, step=step, options=options)
+    used = engine if not get_engine(engine).limits(problem) else 'sampled'
+    sol = simulate(problem, used)
+    conv = np.asarray(sol.converged, dtype=bool)
+    prefix = int(np.argmin(conv)) if not conv.all() else c.size
+    boundary = [float(c[prefix - 1]), float(c[prefix])] if 0 < prefix < c.size else None
+    return to_jsonable(dict(
+        system=system.name, alpha=float(alpha), delay=float(delay), T=float(T),
+        engine=used, scales=c, converged=conv, boundary=boundary,
+        monotone=bool(np.all(np.diff(conv.astype(int)) <= 0)),
+        final_log_norm_y=np.log(np.maximum(np.linalg.norm(system.y_part(sol.final_state),
+                                                          axis=-1), 1e-300))))

@@ -1,0 +1,270 @@
+"""Beyond the paper: sl(3), the system of eq:sl(n), through the same seams.
+
+Does a delay help sl(3) converge as it helps so(3)?  Three experiments from
+documented initial states, the reference engine beside the node graph:
+
+* the heatmap of log ||Y(20)|| over (alpha, tau) (the so(3) figure's
+  experiment, :func:`experiments.heatmap.heatmap` with ``system=sln(3)``);
+* the basin along a ray x = x_dir, Y0 = c y_dir (the law is homogeneous,
+  (x, Y) -> (l x, l^2 Y), so the basin along a ray is an interval of c);
+* the first-order switching band of the paper's Section IV carried over:
+  entry k of Y flips the control where Y_k = tau [u_S(x), x]_k
+  (:func:`core.theory.switching_band`), checked at every switch the
+  reference engine locates.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .common import fmt, graph_cost, pyplot, ref_opts, save, section, table, Task
+from ..core.systems import sln
+from ..experiments.basin import basin_along_ray
+from ..experiments.heatmap import cell_edges, heatmap, heatmap_stats
+from ..experiments.switching import band_at_switches
+
+KEY = 'beyond_sl3'
+PNG = 'beyond_sl3.png'
+TITLE = 'Beyond the paper: sl(3)'
+CAPTION = None
+#: x in the orthonormal basis of sym_0(3) (d1, d2, X12, X13, X23), then Y12, Y13, Y23: the
+#: so(3) example's numbers where they fit (x = (0.2, 1.1, 1.1, ..), Y = (3, -0.2, 0.1)).
+X_DIR = (0.2, 1.1, 1.1, 0.4, -0.3)
+Y_DIR = (3.0, -0.2, 0.1)
+STATE = X_DIR + Y_DIR
+#: a second state for the band check (every entry of Y switches before t = 3)
+BAND_STATES = (STATE, (-0.64, 2.0, 0.76, -1.2, 0.07, 0.58, -0.19, 0.68))
+RAY_ALPHAS = (1.0, 2.0)
+T = 20.0
+
+
+def settings(cfg):
+    """This figure's grid, coarser in quick mode (derived from the shared config)."""
+    quick = cfg['h'] > 1e-3
+    return dict(ray_taus=[0.0, 0.05, 0.1, 0.2], ray_graph_tau=0.1,
+                ray_scales=np.geomspace(0.02, 20.0, 16 if quick else 40).tolist(),
+                band_taus=[0.05, 0.1] if quick else [0.02, 0.05, 0.1, 0.2], band_T=10.0)
+
+
+def task_ref_heatmap(cfg, taus):
+    return heatmap(cfg['f10_alphas'], taus, T=T, engine='reference', step=cfg['tau0_step'],
+                   max_step=cfg['ref_max_step'], system=sln(3), initial_state=STATE)
+
+
+def task_graph_heatmap(cfg, tau):
+    return heatmap(cfg['f10_alphas'], [tau], T=T, engine='ros', step=cfg['h'], system=sln(3),
+                   initial_state=STATE)
+
+
+def task_ref_rays(cfg):
+    s = settings(cfg)
+    return [basin_along_ray(sln(3), X_DIR, Y_DIR, s['ray_scales'], a, tau, T,
+                            step=cfg['tau0_step'])
+            for a in RAY_ALPHAS for tau in s['ray_taus']]
+
+
+def task_graph_rays(cfg):
+    s = settings(cfg)
+    return [basin_along_ray(sln(3), X_DIR, Y_DIR, s['ray_scales'], a, s['ray_graph_tau'], T,
+                            engine='ros', step=cfg['h']) for a in RAY_ALPHAS]
+
+
+def task_ref_band(cfg):
+    s = settings(cfg)
+    return [dict(delay=tau, **band_at_switches(sln(3), 1.0, tau, BAND_STATES, s['band_T'],
+                                               **ref_opts(cfg, tau)))
+            for tau in s['band_taus']]
+
+
+def tasks(cfg):
+    out = [Task(f'graph_sl3_{tau:g}', task_graph_heatmap, (cfg, tau), 20 * graph_cost(cfg) * 1.3)
+           for tau in cfg['f10_graph_taus']]
+    tt = cfg['f10_taus']
+    for k in range(0, len(tt), 4):
+        out.append(Task(f'ref_sl3_{k // 4}', task_ref_heatmap, (cfg, tt[k:k + 4]),
+                        3.0 * len(tt[k:k + 4])))
+    out.append(Task('ref_sl3_rays', task_ref_rays, (cfg,), 30.0))
+    out.append(Task('graph_sl3_rays', task_graph_rays, (cfg,), 2 * T * graph_cost(cfg) * 1.3))
+    out.append(Task('ref_sl3_band', task_ref_band, (cfg,), 20.0))
+    return out
+
+
+def _heatmap_rows(R):
+    parts = [R[n] for n in sorted(R) if n.startswith('ref_sl3_') and n[8:].isdigit()]
+    alphas = np.asarray(parts[0]['alphas'], dtype=float)
+    delays = np.concatenate([np.asarray(p['delays'], dtype=float) for p in parts])
+    order = np.argsort(delays)
+    L = np.vstack([np.asarray(p['log_norm_y']['consistent'], dtype=float) for p in parts])[order]
+    C = np.vstack([np.asarray(p['converged']['consistent'], dtype=bool) for p in parts])[order]
+    return alphas, delays[order], L, C
+
+
+def _graph_vs_reference(graph, delays, L):
+    diffs = []
+    for g in graph:
+        i = np.flatnonzero(np.abs(delays - g['delays'][0]) < 1e-9)
+        if i.size:
+            diffs.append(np.abs(np.asarray(g['log_norm_y']['consistent'][0]) - L[i[0]]))
+    d = np.concatenate(diffs) if diffs else np.full(1, np.nan)
+    return dict(median_abs_diff=float(np.median(d)), fraction_within_0_5=float(np.mean(d < 0.5)),
+                rows=len(diffs))
+
+
+def make(R, cfg, out):
+    s = settings(cfg)
+    alphas, delays, L, C = _heatmap_rows(R)
+    stats = heatmap_stats(alphas, delays, L, C)
+    graph = sorted((R[n] for n in R if n.startswith('graph_sl3_') and n != 'graph_sl3_rays'),
+                   key=lambda g: g['delays'][0])
+    versus = _graph_vs_reference(graph, delays, L)
+    rays, graph_rays, bands = R['ref_sl3_rays'], R['graph_sl3_rays'], R['ref_sl3_band']
+    log_y0 = float(np.log(np.linalg.norm(Y_DIR)))
+
+    plt = pyplot()
+    from matplotlib.colors import TwoSlopeNorm
+    fig, axes = plt.subplots(2, 2, figsize=(13, 9))
+    ax = axes[0, 0]
+    norm = TwoSlopeNorm(vcenter=log_y0, vmin=min(-6.0, np.nanmin(L)), vmax=max(3.0, np.nanmax(L)))
+    im = ax.pcolormesh(cell_edges(alphas), cell_edges(delays), L, cmap='RdBu_r', norm=norm,
+                       shading='flat')
+    if C.any():
+        jj, ii = np.nonzero(C.T)
+        ax.plot(alphas[jj], delays[ii], 'k*', ms=5, label='converged (monitor rule)')
+        ax.legend(fontsize=7, loc='upper right')
+    fig.colorbar(im, ax=ax, label='log ||Y(20)||')
+    ax.set_xlabel('alpha')
+    ax.set_ylabel('tau')
+    ax.set_title('sl(3), reference engine (tau = 0: sampled twin), constant history', fontsize=9)
+    ax = axes[0, 1]
+    for g in graph:
+        ax.plot(alphas, g['log_norm_y']['consistent'][0], 'o', ms=4,
+                label=f"graph, tau = {g['delays'][0]:g}")
+        i = np.flatnonzero(np.abs(delays - g['delays'][0]) < 1e-9)
+        if i.size:
+            ax.plot(alphas, L[i[0]], '-', color=ax.lines[-1].get_color(), lw=1)
+    ax.axhline(log_y0, color='0.5', lw=0.8, ls=':', label='log ||Y(0)||')
+    ax.set_xlabel('alpha')
+    ax.set_ylabel('log ||Y(20)||')
+    ax.set_title('node graph (dots) on the reference rows (lines)', fontsize=9)
+    ax.legend(fontsize=7)
+    ax = axes[1, 0]
+    for r in rays:
+        ax.semilogx(r['scales'], r['final_log_norm_y'], '-',
+                    label=f"alpha {r['alpha']:g}, tau {r['delay']:g} ({r['engine']})")
+    for g in graph_rays:
+        ax.semilogx(g['scales'], g['final_log_norm_y'], 'k.', ms=4)
+    ax.set_xlabel('c = |Y(0)| along the ray (x(0) = x_dir, unit)')
+    ax.set_ylabel('log ||Y(20)||')
+    ax.set_title(f"basin along a ray (dots: graph at tau = {s['ray_graph_tau']:g})", fontsize=9)
+    ax.legend(fontsize=6, ncol=2)
+    ax = axes[1, 1]
+    for b in bands:
+        if not b.get('count'):
+            continue
+        a, p, iso = (np.asarray(b[k]) for k in ('actual', 'predicted', 'isolated'))
+        ax.loglog(np.abs(p[iso]), np.abs(a[iso]), '.', ms=3, label=f"tau {b['delay']:g}")
+        ax.loglog(np.abs(p[~iso]), np.abs(a[~iso]), 'x', ms=3, color=ax.lines[-1].get_color())
+    lim = ax.get_xlim()
+    ax.plot(lim, lim, 'k-', lw=0.8)
+    ax.set_xlabel('|tau [u_S(x), x]_k| (first-order band)')
+    ax.set_ylabel('|Y_k| at the switch (reference engine)')
+    ax.set_title('switching band: dots isolated switches, crosses another switch within tau',
+                 fontsize=9)
+    ax.legend(fontsize=7)
+    save(fig, os.path.join(out, PNG))
+
+    below = stats.get('cells_below_tau0_min') or 0
+    helps_heatmap = bool(stats['converged_cells_positive_tau'] > (stats['converged_cells_tau0'] or 0)
+                         or below > 0)
+    ray_rows, grows = [], []
+    for a in RAY_ALPHAS:
+        mine = [r for r in rays if r['alpha'] == a]
+        base = next(r for r in mine if r['delay'] == 0.0)
+        for r in mine:
+            edge = r['boundary'][0] if r['boundary'] else None
+            ray_rows.append([f'{a:g}', f"{r['delay']:g}", r['engine'], sum(r['converged']),
+                             'n/a' if r['boundary'] is None else
+                             f"[{r['boundary'][0]:.3g}, {r['boundary'][1]:.3g}]",
+                             fmt(r['monotone'])])
+            if r['delay'] > 0 and edge is not None and base['boundary']:
+                grows.append(edge > base['boundary'][0])
+        for g in graph_rays:
+            if g['alpha'] == a:
+                ray_rows.append([f'{a:g}', f"{g['delay']:g}", 'ros', sum(g['converged']),
+                                 'n/a' if g['boundary'] is None else
+                                 f"[{g['boundary'][0]:.3g}, {g['boundary'][1]:.3g}]",
+                                 fmt(g['monotone'])])
+    ray_match = all(g['converged'] == next(r['converged'] for r in rays
+                                           if r['alpha'] == g['alpha'] and
+                                           r['delay'] == g['delay'])
+                    for g in graph_rays if any(r['delay'] == g['delay'] for r in rays))
+    band_rows = [[f"{b['delay']:g}", b.get('count', 0), b.get('isolated_count', 0),
+                  b.get('median_relative_deviation_isolated'),
+                  b.get('median_relative_deviation_not_isolated'),
+                  b.get('median_relative_deviation')] for b in bands]
+    iso_dev = [b['median_relative_deviation_isolated'] for b in bands
+               if b.get('median_relative_deviation_isolated') is not None]
+    band_first_order = bool(iso_dev and all(d <= 2.0 * b['delay'] + 0.01 for d, b in
+                                            zip(iso_dev, bands)))
+    numbers = '\n\n'.join([
+        table(['quantity', 'value'], [
+            ['min log||Y(20)|| at tau = 0 (over alpha)', stats['min_at_tau0']],
+            ['min log||Y(20)|| over tau > 0', stats.get('min_positive_tau')],
+            ['... at (alpha, tau)', f"({stats['argmin_positive_tau']['alpha']:g}, "
+                                    f"{stats['argmin_positive_tau']['delay']:g})"],
+            ['cells with tau > 0 below the tau = 0 minimum', below],
+            ['converged cells at tau = 0', f"{stats['converged_cells_tau0']} of {alphas.size}"],
+            ['converged cells with tau > 0',
+             f"{stats['converged_cells_positive_tau']} of {stats['cells_positive_tau']}"],
+            ['graph vs reference: median |delta log||Y(20)||| on the graph rows',
+             versus['median_abs_diff']],
+            ['graph vs reference: cells within 0.5', versus['fraction_within_0_5']],
+        ]),
+        'Basin along the ray x(0) = x_dir, Y(0) = c y_dir (c from '
+        f"{s['ray_scales'][0]:.3g} to {s['ray_scales'][-1]:.3g}):\n\n"
+        + table(['alpha', 'tau', 'engine', 'members converged', 'edge of the converged prefix',
+                 'converged set is a prefix'], ray_rows),
+        'First-order switching band (two documented states, alpha = 1, t <= '
+        f"{s['band_T']:g}):\n\n"
+        + table(['tau', 'switches', 'isolated', 'median rel. deviation (isolated)',
+                 'median rel. deviation (another switch within tau)', 'median (all)'],
+                band_rows),
+    ])
+    grew = sum(1 for g in grows if g)
+    verdict = (
+        f"**{'A delay helps only in part' if helps_heatmap else 'A delay does not help'}.** "
+        f"From Y(0) = {Y_DIR} (the so(3) example's y), at tau = 0 "
+        f"{stats['converged_cells_tau0']} of {alphas.size} gains converge and the smallest "
+        f"log||Y(20)|| is {stats['min_at_tau0']:.2f}; with tau > 0, {below} cells end below that "
+        f"(down to {stats.get('min_positive_tau', float('nan')):.2f} at alpha = "
+        f"{stats['argmin_positive_tau']['alpha']:g}, tau = "
+        f"{stats['argmin_positive_tau']['delay']:g}) and "
+        f"{stats['converged_cells_positive_tau']} converge by the monitor's rule. Along the ray "
+        f"the edge of the converged prefix grows with the delay in {grew} of {len(grows)} "
+        '(alpha, tau > 0) cases where both edges exist'
+        + (', unlike the planar basin, which grows with every small tau (Observation 1, '
+           'figure 6)' if grew < len(grows) else ', as the planar basin does')
+        + '; the converged set is not always an interval (see the table). The first-order band carries over: at switches with no other switch in the '
+        'tau before (the premise of the Taylor step) it predicts Y_k at the switch to a median '
+        + ', '.join(f'{100 * d:.1f}%' for d in iso_dev) + ' at tau = '
+        + ', '.join(f"{b['delay']:g}" for b in bands if b.get('count'))
+        + ' (O(tau), as in the plane), while switches that follow another within tau -- '
+        'impossible with the one entry of the planar z -- break it. '
+        f"The graph reproduces the reference rows to a median {versus['median_abs_diff']:.2g} "
+        '(it is the sampled loop, delay tau + h/2 on average)'
+        + ('' if ray_match else '; on the ray the graph and the reference differ in '
+           'which members converge near the edge') + '.')
+    return section(KEY, PNG,
+                   'sl(3) (X traceless symmetric in an orthonormal basis, Y in so(3), the law '
+                   'U = -X - (alpha/2)[sign(Y), X]): the so(3) heatmap experiment, the basin '
+                   'along a ray and the first-order switching band, reference engine and node '
+                   'graph (`system: sln`, `n: 3`).', numbers, verdict, helps_heatmap,
+                   dict(stats=stats, graph_vs_reference=versus, helps=helps_heatmap,
+                        ray_edges={f"{r['alpha']:g}/{r['delay']:g}": r['boundary'] for r in rays},
+                        ray_graph_matches_reference=bool(ray_match),
+                        band_isolated_median=iso_dev, band_first_order=band_first_order),
+                   note=('delay ' + ('helps in part' if helps_heatmap else 'does not help')
+                         + '; first-order band ' + ('carries over' if band_first_order
+                                                    else 'does not carry over')
+                         + ' for isolated switches'))
