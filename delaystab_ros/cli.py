@@ -215,13 +215,13 @@ def _remove_if_empty(top, path):
 
 def _node_problems(node, values):
     from .ros.parameters import check_values
-    from .ros.params_file import node_classes
+    from .nodes import node_classes
     return check_values(node_classes()[node], values)
 
 
 def _default(node, name):
     from .ros.parameters import node_specs
-    from .ros.params_file import node_classes
+    from .nodes import node_classes
     return next(s.default for s in node_specs(node_classes()[node])[1] if s.name == name)
 
 
@@ -316,7 +316,8 @@ def _flag(dest):
 def _scenario(args):
     """``(params, source)``: the run's ``{node: {parameter: value}}`` and where each came from."""
     from .ros.parameters import show
-    from .ros.params_file import load_params_file, NODES, ParamsFileError
+    from .graph.scenario import load_params_file, NODES
+    from .ros.params_file import ParamsFileError
     origin = {}
     if args.params_file:
         try:
@@ -364,7 +365,8 @@ def load_schedule(path, params, placement):
     and the changes before it; read-only parameters cannot change.
     """
     from .ros.parameters import node_specs, show
-    from .ros.params_file import closest, node_classes
+    from .nodes import node_classes
+    from .ros.params_file import closest
     where = f'--schedule {path}'
     try:
         with open(path, encoding='utf-8') as f:

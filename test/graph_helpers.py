@@ -1,10 +1,9 @@
 """Helpers for tests that build nodes by hand on an in-process executor."""
 import time
 
+from delaystab_ros.graph.runner import reserve_domain_id
 import rclpy
 from rclpy.context import Context
-
-from delaystab_ros.graph.runner import reserve_domain_id
 
 
 def spin_until(ex, cond, seconds):
@@ -16,7 +15,7 @@ def spin_until(ex, cond, seconds):
 
 
 def new_context(stack, domain_id=None):
-    """A Context on a reserved domain id, shut down when ``stack`` closes."""
+    """Make a Context on a reserved domain id, shut down when ``stack`` closes."""
     ctx = Context()
     rclpy.init(context=ctx, domain_id=reserve_domain_id(stack) if domain_id is None
                else domain_id)

@@ -2,6 +2,7 @@
 import contextlib
 
 import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -18,6 +19,8 @@ from delaystab_ros.ros import topics
 from graph_helpers import new_context, spin_until
 from delaystab_ros.ros.conversions import applied_to_msg, seconds_to_ns, vectors_to_msg
 from delaystab_ros.graph.runner import read_trajectory, reserve_domain_id
+
+pytestmark = pytest.mark.graph
 
 
 def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path):

@@ -14,9 +14,12 @@ from sensor_msgs.msg import JointState
 from delaystab_ros.core.sampled import simulate_sampled
 from delaystab_ros.core.systems import planar, so3, so3_to_state
 from delaystab_ros.graph.params import graph_params
-from delaystab_ros.ros.params_file import ParamsFileError, load_params_file
+from delaystab_ros.graph.scenario import load_params_file
+from delaystab_ros.ros.params_file import ParamsFileError
 from delaystab_ros.ros import topics
 from delaystab_ros.graph.runner import GraphSession, RunError, run_graph
+
+pytestmark = pytest.mark.graph
 
 
 def twin_trajectory(system, alpha, delay, init, duration, step, history):

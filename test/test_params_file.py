@@ -17,8 +17,9 @@ from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
 from delaystab_ros.ros.parameters import check_values, node_specs, ParameterError
-from delaystab_ros.ros.params_file import (command_line_entries, load_params_file, node_overrides,
-                                           ParamsFileError, scalar_value)
+from delaystab_ros.graph.scenario import load_params_file
+from delaystab_ros.ros.params_file import (command_line_entries, node_overrides, ParamsFileError,
+                                           scalar_value)
 import pytest
 from rcl_interfaces.msg import ParameterType
 import rclpy

@@ -3,6 +3,7 @@ import contextlib
 import time
 
 import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -17,6 +18,8 @@ from delaystab_ros.nodes.plant import Plant
 from delaystab_ros.graph.runner import read_events, read_trajectory
 from delaystab_ros.ros import topics
 from graph_helpers import new_context, spin_until
+
+pytestmark = pytest.mark.graph
 
 
 def _params(d):

@@ -38,6 +38,8 @@ from delaystab_ros.core.sampled import simulate_sampled
 from delaystab_ros.graph.runner import reserved_domain_id  # noqa: F401 (test_wall imports it here)
 from delaystab_ros.core.systems import planar
 
+pytestmark = pytest.mark.graph
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = 'delaystab_ros'
 EXECUTABLES = ('plant', 'controller', 'delay_relay', 'monitor')

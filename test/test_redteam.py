@@ -21,6 +21,8 @@ from delaystab_ros.graph.runner import reserved_domain_id
 from redteam_graph import (NODES, Graph, no_traceback, read_summary, rss_mb, wait_for,
                            write_params)
 
+pytestmark = pytest.mark.graph
+
 DURATION = 3.0           # s of sim time: 3,000 steps, long enough to attack mid-run
 STEPS = 3000
 RUN_TIMEOUT = 90.0       # s of wall time for one run

@@ -27,6 +27,8 @@ from delaystab_ros.ros.conversions import time_to_ns
 from delaystab_ros.graph.runner import read_trajectory
 from test_processes import NodeGraph, install, reserved_domain_id  # noqa: F401 (fixture)
 
+pytestmark = pytest.mark.graph
+
 DELAY = 0.1
 LOOP = ('monitor', 'delay_relay', 'controller', 'plant')
 # Each node costs ~0.3-0.5 of a core at 1 kHz (rclpy's per-message cost), so

@@ -1,4 +1,5 @@
-"""bag_recorder: writes every run as a rosbag2 bag (MCAP storage) that ROS tools open.
+"""
+bag_recorder: writes every run as a rosbag2 bag (MCAP storage) that ROS tools open.
 
 One bag folder per run, ``out_dir/run<id>_bag/`` (``metadata.yaml`` and
 ``run<id>_bag.mcap``), written with the ``rosbags`` library in rosbag2
@@ -40,10 +41,10 @@ of every state is its header stamp, which ``delaystab_ros.record.bag`` reads.
 """
 from __future__ import annotations
 
+from collections import deque
 import os
 import shutil
 import struct
-from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
@@ -52,14 +53,14 @@ from rclpy.serialization import deserialize_message
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import get_typestore, Stores
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..ros import topics
 from ..ros.common import Announcements, EarlyBuffer, GraphMember, run_node, steady_ns
-from ..ros.conversions import NS, MessageError, RunKey, parse_tag, time_to_ns
+from ..ros.conversions import MessageError, NS, parse_tag, RunKey, time_to_ns
 from ..ros.events import parse_event, progress_msg
 from ..ros.parameters import ParameterSet, Spec
 
@@ -96,7 +97,8 @@ def ros_type_name(msg_class) -> str:
 
 
 def header_of(raw: bytes, msg_class=JointState):
-    """``(stamp_ns, frame_id)`` of a serialized message that starts with a std_msgs/Header.
+    """
+    ``(stamp_ns, frame_id)`` of a serialized message that starts with a std_msgs/Header.
 
     Plain CDR (the encapsulation rmw uses in Jazzy) is read in place, without
     deserializing the arrays behind the header; any other encapsulation is
@@ -126,7 +128,8 @@ def _to_rosbags_qos(profile: QoSProfile) -> Qos:
 
 
 def connection_specs(topic_names):
-    """``{topic: (type name, Jazzy msgdef, RIHS01 hash, [offered Qos])}`` for the Writer.
+    """
+    ``{topic: (type name, Jazzy msgdef, RIHS01 hash, [offered Qos])}`` for the Writer.
 
     Loading the typestore takes a few hundred ms: done once, when the node
     starts, never in a callback (the plant re-offers a state whose answer is
@@ -270,9 +273,13 @@ class BagRecorder(GraphMember, Node):
         self._maybe_close()
 
     def _may_start(self):
-        """A new run's bag may begin once the current run has ended (the plant ends a
-        run before it starts the next) or its states stopped: states of another
-        run while this one goes on are a second plant's."""
+        """
+        Tell whether a new run's bag may begin.
+
+        It may once the current run has ended (the plant ends a run before it
+        starts the next) or its states stopped: states of another run while this
+        one goes on are a second plant's.
+        """
         return self.run is None or self.end is not None or \
             (not self.paused and steady_ns() - self.state_seen_ns > LOST_NS)
 
@@ -294,8 +301,12 @@ class BagRecorder(GraphMember, Node):
             self._progress()
 
     def _watch(self):
-        """4 Hz: the progress word, and a run whose end came but whose last states never
-        will (lost to a stalled recorder in wall mode) is closed, its gaps said."""
+        """
+        Say the progress word and close a run whose last states never came (4 Hz).
+
+        A run whose end came but whose last states never will (lost to a stalled
+        recorder in wall mode) is closed, its gaps said.
+        """
         self._progress()
         if self.bag is not None and self.end is not None and self.end_seen_ns is not None \
                 and steady_ns() - self.end_seen_ns > LOST_NS and not self._draining:
@@ -305,8 +316,11 @@ class BagRecorder(GraphMember, Node):
                 self._close_bag('completed' if self._complete() else 'ended, states missing')
 
     def _progress(self):
-        """Tell the plant which states are off the wire (sim mode: it waits for this):
-        written to the bag, or held, or refused; none is left for DDS to drop."""
+        """
+        Tell the plant which states are off the wire (sim mode: it waits for this).
+
+        Written to the bag, or held, or refused; none is left for DDS to drop.
+        """
         if self.taken is not None:
             self.progress_pub.publish(progress_msg(self.get_fully_qualified_name(),
                                                    *self.taken))
@@ -502,7 +516,7 @@ class BagRecorder(GraphMember, Node):
             self.get_logger().error(f'closing {bag.path} failed: {exc}')
             info['status'] = f'failed: {exc}'
         self.bags[run] = info
-        self.get_logger().info(f"bag of run {run} closed ({status}, {bag.count} messages): "
+        self.get_logger().info(f'bag of run {run} closed ({status}, {bag.count} messages): '
                                f'{bag.path}')
         if self.on_bag_closed is not None:
             self.on_bag_closed(info)
@@ -562,7 +576,7 @@ def _check_topics(value):
 
 
 def _clear_old_bag(path, run):
-    """An earlier bag of the same run id is replaced (as the monitor replaces its record)."""
+    """Replace an earlier bag of the same run id (as the monitor replaces its record)."""
     if not os.path.lexists(path):
         return
     ours = {'metadata.yaml', f'run{run}_bag.mcap'}

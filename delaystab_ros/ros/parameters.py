@@ -380,9 +380,18 @@ def check_values(node_class, values: Mapping[str, Any]) -> List[tuple]:
     return problems
 
 
+# Which parameters the graph's nodes declare, told by the nodes package when it
+# is imported (the ROS layer does not import the nodes built on it).
+_GRAPH_PARAMETERS = [lambda: set()]
+
+
+def graph_parameters(provider: Callable[[], set]):
+    """Set the function that returns every parameter name a node of the graph declares."""
+    _GRAPH_PARAMETERS[0] = provider
+
+
 def _declared_anywhere() -> set:
-    from .params_file import node_classes
-    return {s.name for cls in node_classes().values() for s in node_specs(cls)[1]}
+    return set(_GRAPH_PARAMETERS[0]())
 
 
 class ParameterSet:

@@ -68,7 +68,6 @@ from typing import Any, Dict, List
 
 import yaml
 
-NODES = ('plant', 'controller', 'delay_relay', 'monitor')   # what `delaystab run` starts
 PARAMS_KEY = 'ros__parameters'
 
 _TRUE = frozenset('Y y yes Yes YES true True TRUE on On ON'.split())
@@ -403,68 +402,7 @@ def node_overrides(entries, fqn) -> Dict[str, tuple]:
     return out
 
 
-# --------------------------------------------------------------------------
-# The graph's nodes and their parameters
-# --------------------------------------------------------------------------
-
-def node_classes() -> dict:
-    """``{node name: class}`` of every delaystab node."""
-    from ..nodes.bag_recorder import BagRecorder
-    from ..nodes.controller import Controller
-    from ..nodes.delay_relay import DelayRelay
-    from ..nodes.monitor import Monitor
-    from ..nodes.plant import Plant
-
-    # The split placement's two relays are delay_relays under other names.
-    return {'plant': Plant, 'controller': Controller, 'delay_relay': DelayRelay,
-            'delay_relay_sensor': DelayRelay, 'delay_relay_actuator': DelayRelay,
-            'monitor': Monitor, 'bag_recorder': BagRecorder}
-
-
 def closest(name, candidates) -> str:
     """`` (did you mean 'x'?)`` for the nearest of ``candidates``, or ''."""
     match = difflib.get_close_matches(str(name), list(candidates), n=1, cutoff=0.6)
     return f' (did you mean {match[0]!r}?)' if match else ''
-
-
-def load_params_file(path, nodes=NODES) -> dict:
-    """
-    ``{node: {parameter: value}}`` the nodes ``nodes`` (root namespace) get from ``path``.
-
-    What rclpy would give each node, with two refusals rclpy does not make:
-    an entry that reaches no delaystab node (the bag_recorder's and the split
-    relays' entries are checked, not returned), and a parameter no node it
-    reaches declares (both with the closest valid name).  A wildcard entry's
-    parameter goes only to the nodes that declare it, as a node ignores the rest.
-
-    Raises
-    ------
-    ParamsFileError
-        With one line naming the file, the node and the parameter.
-
-    """
-    from .parameters import node_specs, RCLPY_PARAMETERS
-    classes = node_classes()
-    known = list(dict.fromkeys([*nodes, *classes]))
-    declared = {n: [s.name for s in node_specs(classes[n])[1]] for n in known}
-    anywhere = sorted({name for names in declared.values() for name in names})
-    entries = read_params_file(path)
-    out = {n: {} for n in nodes}
-    for entry in entries:
-        reached = [n for n in known if entry.matches('/' + n)]
-        if not reached:
-            raise ParamsFileError(
-                f'{entry.source}: {entry.key!r} names none of the delaystab nodes '
-                f'({", ".join("/" + n for n in known)}){closest(entry.key.lstrip("/"), known)}')
-        for name, value in entry.params.items():
-            builtin = name in RCLPY_PARAMETERS or name.startswith('qos_overrides.')
-            users = [n for n in reached if builtin or name in declared[n]]
-            if not users:
-                where = f'node {reached[0]}' if entry.names_a_node else 'any node'
-                known = declared[reached[0]] if entry.names_a_node else anywhere
-                raise ParamsFileError(f'{entry.where(name)}: {name!r} is not a parameter of '
-                                      f'{where}{closest(name, known)}')
-            for n in users:
-                if n in out:
-                    out[n][name] = value
-    return out
