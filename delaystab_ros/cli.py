@@ -549,7 +549,7 @@ def cmd_heatmap(args):
     result = heatmap(args.alphas, args.delays, T=args.T, order=args.order, engine=args.engine,
                      history=args.history, step=args.step, png=args.png)
     if not args.json:
-        print(f"so(3) log||y({args.T:g})||, engine {args.engine}, history {args.history}")
+        print(f'so(3) log||y({args.T:g})||, engine {args.engine}, history {args.history}')
         for o in result['orders']:
             print(f'  order {o}:  rows tau = {result["delays"]}, columns alpha = '
                   f'{result["alphas"]}')
@@ -673,7 +673,7 @@ def build_parser():
     p.add_argument('--engine', choices=tuple(ENGINES), default='reference')
     p.add_argument('--history', choices=('constant', 'iota'), default='constant',
                    help="'constant' (default; the only one for alpha ensembles through the "
-                        "graph)")
+                        'graph)')
     p.add_argument('--step', type=step, default=1e-3,
                    help='h of the sampled loop (and the tau = 0 row of the reference heatmap)')
     p.add_argument('--png', type=out_file)
@@ -697,7 +697,7 @@ def build_parser():
     p.add_argument('--json', action='store_true')
     p.set_defaults(func=cmd_basin_sweep, check=check_basin_sweep)
 
-    p = sub.add_parser('reproduce', help="regenerate every figure of the paper with REPORT.md")
+    p = sub.add_parser('reproduce', help='regenerate every figure of the paper with REPORT.md')
     p.add_argument('--out', required=True, type=out_dir,
                    help='output folder (PNGs, REPORT.md, report.json)')
     p.add_argument('--quick', action='store_true',

@@ -1,4 +1,5 @@
-"""The node graph as separate OS processes, with attackers beside it (test/test_redteam.py).
+"""
+The node graph as separate OS processes, with attackers beside it (test/test_redteam.py).
 
 The nodes are the venv's console scripts (what `pip install` puts on PATH);
 an attacker is a small rclpy script run with the venv's Python on the same
@@ -9,12 +10,12 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import yaml
 
@@ -154,7 +155,7 @@ def no_traceback(text: str) -> bool:
 
 
 # An attacker script starts with these names: `node`, `spin(seconds)`, `matched(pub)`.
-ATTACK_PRELUDE = '''
+ATTACK_PRELUDE = """
 import json, sys, time
 import rclpy
 from rclpy.node import Node
@@ -180,9 +181,9 @@ def matched(pub, n=1, seconds=20):
         ex.spin_once(timeout_sec=0.01)
     return pub.get_subscription_count() >= n
 print('intruder up', flush=True)
-'''
-ATTACK_EPILOGUE = '''
+"""
+ATTACK_EPILOGUE = """
 node.destroy_node()   # leave the graph at once (a vanished participant lingers ~20 s)
 rclpy.shutdown()
 print('intruder gone', flush=True)
-'''
+"""

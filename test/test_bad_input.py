@@ -1,24 +1,23 @@
 """Bad input on the wire is rejected with a reason, counted, and leaves the record intact."""
 import contextlib
 
-import numpy as np
-import pytest
-from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-from std_msgs.msg import String
-
 from delaystab_ros.core.sampled import simulate_sampled
 from delaystab_ros.core.systems import planar
+from delaystab_ros.graph.runner import read_trajectory, reserve_domain_id
 from delaystab_ros.nodes.controller import Controller
 from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
 from delaystab_ros.ros import topics
-from graph_helpers import new_context, spin_until
 from delaystab_ros.ros.conversions import applied_to_msg, seconds_to_ns, vectors_to_msg
-from delaystab_ros.graph.runner import read_trajectory, reserve_domain_id
+from diagnostic_msgs.msg import DiagnosticArray
+from graph_helpers import new_context, spin_until
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
 
 pytestmark = pytest.mark.graph
 

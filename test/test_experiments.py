@@ -61,7 +61,7 @@ def test_sampled_engine_boundary_is_close_at_first_order(boundary_alpha1_tau01):
 
 
 def test_first_order_coefficient():
-    """alpha / (2 (1 - tau - alpha^2 tau)), inf where the denominator is not positive."""
+    """Check alpha / (2 (1 - tau - alpha^2 tau)), inf where the denominator is not positive."""
     assert predicted_basin_coefficient(0.5, 0.1) == pytest.approx(0.5 / (2 * (0.9 - 0.025)))
     assert predicted_basin_coefficient(1.0, 0.5) == math.inf       # 1 - tau - alpha^2 tau = 0
     assert predicted_basin_coefficient(1.0, 0.0) == 0.5

@@ -4,20 +4,19 @@ import os
 import subprocess
 import sys
 
+from delaystab_ros.core.sampled import simulate_sampled
+from delaystab_ros.core.systems import planar, so3, so3_to_state
+from delaystab_ros.graph.params import graph_params
+from delaystab_ros.graph.runner import GraphSession, run_graph, RunError
+from delaystab_ros.graph.scenario import load_params_file
+from delaystab_ros.ros import topics
+from delaystab_ros.ros.params_file import ParamsFileError
 import numpy as np
 import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
-
-from delaystab_ros.core.sampled import simulate_sampled
-from delaystab_ros.core.systems import planar, so3, so3_to_state
-from delaystab_ros.graph.params import graph_params
-from delaystab_ros.graph.scenario import load_params_file
-from delaystab_ros.ros.params_file import ParamsFileError
-from delaystab_ros.ros import topics
-from delaystab_ros.graph.runner import GraphSession, RunError, run_graph
 
 pytestmark = pytest.mark.graph
 
@@ -233,7 +232,7 @@ def test_params_file_errors_name_the_problem(tmp_path):
     with pytest.raises(ParamsFileError, match='not valid YAML'):
         load_params_file(bad)
     bad.write_text('plant:\n  step: 0.1\n')
-    with pytest.raises(ParamsFileError, match="ros__parameters"):
+    with pytest.raises(ParamsFileError, match='ros__parameters'):
         load_params_file(bad)
     good = tmp_path / 'good.yaml'
     good.write_text('/**:\n  ros__parameters:\n    alpha: 0.5\n'

@@ -12,12 +12,12 @@ import contextlib
 import math
 
 from delaystab_ros.graph.runner import reserve_domain_id
+from delaystab_ros.graph.scenario import load_params_file
 from delaystab_ros.nodes.controller import Controller
 from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
 from delaystab_ros.ros.parameters import check_values, node_specs, ParameterError
-from delaystab_ros.graph.scenario import load_params_file
 from delaystab_ros.ros.params_file import (command_line_entries, node_overrides, ParamsFileError,
                                            scalar_value)
 import pytest

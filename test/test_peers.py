@@ -1,23 +1,26 @@
-"""A peer that disappears stops the lockstep with an ERROR naming it; when it is back the run goes on."""
+"""
+A peer that disappears stops the lockstep with an ERROR naming it.
+
+When it is back the run goes on.
+"""
 import contextlib
 import time
 
-import numpy as np
-import pytest
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-
 from delaystab_ros.core.sampled import simulate_sampled
 from delaystab_ros.core.systems import planar
+from delaystab_ros.graph.runner import read_events, read_trajectory
 from delaystab_ros.nodes.controller import Controller
 from delaystab_ros.nodes.delay_relay import DelayRelay
 from delaystab_ros.nodes.monitor import Monitor
 from delaystab_ros.nodes.plant import Plant
-from delaystab_ros.graph.runner import read_events, read_trajectory
 from delaystab_ros.ros import topics
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from graph_helpers import new_context, spin_until
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 pytestmark = pytest.mark.graph
 

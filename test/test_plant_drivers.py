@@ -1,4 +1,5 @@
-"""The plant as a shell around a driver: one run's state in a PlantRun a reset replaces.
+"""
+The plant as a shell around a driver: one run's state in a PlantRun a reset replaces.
 
 Unit tests of ros.plant_run.PlantRun, and node tests on real rclpy (no peers,
 so a run is started but never stepped): the driver of each mode, what a new run
@@ -9,6 +10,13 @@ import contextlib
 import json
 from pathlib import Path
 
+from delaystab_ros.nodes.plant import Plant
+from delaystab_ros.ros import topics
+from delaystab_ros.ros.conversions import new_key, RunKey, vectors_to_msg
+from delaystab_ros.ros.lockstep import LockstepDriver
+from delaystab_ros.ros.plant_run import PlantRun
+from delaystab_ros.ros.wallclock import WallClockDriver
+from graph_helpers import new_context, spin_until
 import numpy as np
 import pytest
 from rclpy.executors import SingleThreadedExecutor
@@ -16,14 +24,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
-
-from delaystab_ros.nodes.plant import Plant
-from delaystab_ros.ros import topics
-from delaystab_ros.ros.conversions import RunKey, new_key, vectors_to_msg
-from delaystab_ros.ros.lockstep import LockstepDriver
-from delaystab_ros.ros.plant_run import PlantRun
-from delaystab_ros.ros.wallclock import WallClockDriver
-from graph_helpers import new_context, spin_until
 
 pytestmark = pytest.mark.graph
 

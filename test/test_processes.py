@@ -1,4 +1,5 @@
-"""The node graph as `ros2 run` starts it: a colcon install, four OS processes.
+"""
+The node graph as `ros2 run` starts it: a colcon install, four OS processes.
 
 A module fixture builds the package with colcon into a scratch workspace (the
 repository is only read), and checks the four executables sit where
@@ -24,19 +25,18 @@ import contextlib
 import glob
 import json
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
+from delaystab_ros.core.sampled import simulate_sampled
+from delaystab_ros.core.systems import planar
+from delaystab_ros.graph.runner import reserved_domain_id  # noqa: F401 (test_wall imports it here)
 import numpy as np
 import pytest
 import yaml
-
-from delaystab_ros.core.sampled import simulate_sampled
-from delaystab_ros.graph.runner import reserved_domain_id  # noqa: F401 (test_wall imports it here)
-from delaystab_ros.core.systems import planar
 
 pytestmark = pytest.mark.graph
 
@@ -275,7 +275,7 @@ class NodeGraph:
 
 # -- the record on disk ---------------------------------------------------------------
 def complete_rows(path: Path, columns: int):
-    """The rows of a flushed CSV that a kill may have cut: header, then complete lines only."""
+    """Return the rows of a flushed CSV a kill may have cut: header, then complete lines only."""
     text = path.read_text()
     lines = text.split('\n')
     header, body = lines[0], lines[1:]
@@ -360,7 +360,8 @@ def test_four_processes_match_sampled_twin(short_run):
 
 
 def test_four_processes_record_is_exact(short_run):
-    """Every applied control is on record and nothing was rejected.
+    """
+    Every applied control is on record and nothing was rejected.
 
     Across processes the first answers can be lost while the relay->controller
     link is still matching; the plant then re-offers the state (the monitor

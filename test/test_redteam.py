@@ -1,4 +1,5 @@
-"""Attacks on the graph, each replayed against the four nodes started as OS processes.
+"""
+Attacks on the graph, each replayed against the four nodes started as OS processes.
 
 Each test replays one finding of the issue "A record you can trust" the way a
 careless or hostile user would: the attack itself, from a process of its own
@@ -9,17 +10,15 @@ lacks).
 """
 from __future__ import annotations
 
+from pathlib import Path
 import signal
 import subprocess
 import time
-from pathlib import Path
 
-import pytest
-
-from delaystab_ros.record.replay import recompute_summary
 from delaystab_ros.graph.runner import reserved_domain_id
-from redteam_graph import (NODES, Graph, no_traceback, read_summary, rss_mb, wait_for,
-                           write_params)
+from delaystab_ros.record.replay import recompute_summary
+import pytest
+from redteam_graph import Graph, no_traceback, NODES, read_summary, rss_mb, wait_for, write_params
 
 pytestmark = pytest.mark.graph
 
@@ -53,7 +52,8 @@ def clean_run(tmp_path_factory):
     """trajectory.csv and controls.csv of an undisturbed run of the same parameters."""
     tmp = tmp_path_factory.mktemp('clean')
     out = tmp / 'out'
-    with reserved_domain_id() as d, Graph(d, tmp, write_params(tmp / 'p.yaml', out, DURATION)) as g:
+    with reserved_domain_id() as d, Graph(
+            d, tmp, write_params(tmp / 'p.yaml', out, DURATION)) as g:
         g.start(*NODES)
         summary = finish(g, out)
         assert summary['status'] == 'completed' and summary['complete'], summary
@@ -85,8 +85,8 @@ def attacked_run(tmp, clean, script, *args, before=False, extra=None, expect=Non
                  observers=()):
     """One run with the attacker ``script`` beside it; the record must equal the clean one."""
     out = tmp / 'out'
-    with reserved_domain_id() as d, Graph(d, tmp, write_params(tmp / 'p.yaml', out, DURATION, extra=extra)) \
-            as g:
+    with reserved_domain_id() as d, Graph(
+            d, tmp, write_params(tmp / 'p.yaml', out, DURATION, extra=extra)) as g:
         if before:
             g.attack('intruder', script, *args)
             wait_for(lambda: 'intruder up' in g.log('intruder'), 30, 'the intruder')
@@ -105,13 +105,13 @@ def attacked_run(tmp, clean, script, *args, before=False, extra=None, expect=Non
 
 
 # -- 1. malformed run events -------------------------------------------------------
-MALFORMED_EVENTS = '''
+MALFORMED_EVENTS = """
 pub = node.create_publisher(String, '/delaystab/run_event', EVENTS)
 for text in ['{"event":"start","run":[1]}', '{"event":"start","run":2}', 'not json',
              '{"event":"end"}', '[1, 2]', '{"event":"start","run":1,"key":"00","step":1e999}']:
     pub.publish(String(data=text))
 spin(float(sys.argv[1]))
-'''
+"""
 
 
 def test_malformed_run_events_kill_no_node_and_a_restarted_monitor_survives_them(
@@ -120,7 +120,8 @@ def test_malformed_run_events_kill_no_node_and_a_restarted_monitor_survives_them
     assert summary['rejected'].get('run event', 0) >= 1, summary['rejected']
     # The topic is transient-local: a monitor started now gets the same events at once.
     out2 = tmp_path / 'out2'
-    with reserved_domain_id() as d, Graph(d, tmp_path, write_params(tmp_path / 'p2.yaml', out2)) as g:
+    with reserved_domain_id() as d, Graph(
+            d, tmp_path, write_params(tmp_path / 'p2.yaml', out2)) as g:
         g.attack('intruder', MALFORMED_EVENTS, 60)
         wait_for(lambda: 'intruder up' in g.log('intruder'), 30, 'the intruder')
         g.start('monitor')
@@ -131,7 +132,7 @@ def test_malformed_run_events_kill_no_node_and_a_restarted_monitor_survives_them
 
 
 # -- 2. forged end, relay and start events -----------------------------------------
-FORGED_EVENTS = '''
+FORGED_EVENTS = """
 pub = node.create_publisher(String, '/delaystab/run_event', EVENTS)
 starts = []
 node.create_subscription(String, '/delaystab/run_event',
@@ -151,7 +152,7 @@ forged = [{'event': 'end', 'run': 1, 't': 0.5, 'steps': 500, 'node': 'plant'},
 for event in forged:
     pub.publish(String(data=json.dumps(event)))
 spin(3.0)
-'''
+"""
 
 
 def test_forged_end_relay_and_start_events_change_nothing(tmp_path, clean_run):
@@ -165,7 +166,7 @@ def test_forged_end_relay_and_start_events_change_nothing(tmp_path, clean_run):
 
 
 # -- 3. a state with a huge stamp --------------------------------------------------
-HUGE_STAMP = '''
+HUGE_STAMP = """
 tags = []
 node.create_subscription(JointState, '/delaystab/state',
                          lambda m: tags.append(m.header.frame_id), DATA)
@@ -180,7 +181,7 @@ while time.monotonic() < end:
         m.header.stamp.sec = 2 ** 31 - 1
         pub.publish(m)
     spin(0.05)
-'''
+"""
 
 
 def test_a_state_stamped_2_31_is_refused_and_the_record_is_whole(tmp_path, clean_run):
@@ -191,7 +192,7 @@ def test_a_state_stamped_2_31_is_refused_and_the_record_is_whole(tmp_path, clean
 
 
 # -- 4. forged controls copying the delayed state's header ---------------------------
-FORGED_CONTROLS = '''
+FORGED_CONTROLS = """
 pub = node.create_publisher(JointState, '/delaystab/control', DATA)
 def answer(m):
     c = JointState(name=['u', 'v'], effort=[0.0, 0.0])
@@ -199,7 +200,7 @@ def answer(m):
     pub.publish(c)
 node.create_subscription(JointState, '/delaystab/delayed_state', answer, DATA)
 spin(1.5)
-'''
+"""
 
 
 def test_forged_controls_are_refused_while_their_publisher_lives(tmp_path, clean_run):
@@ -214,8 +215,8 @@ def test_sigstop_of_monitor_and_bag_recorder_pauses_the_sim_loop_and_loses_nothi
         tmp_path, clean_run):
     from delaystab_ros.record.bag import read_bag_states, recompute_bag_summary
     out = tmp_path / 'out'
-    with reserved_domain_id() as d, Graph(d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) \
-            as g:
+    with reserved_domain_id() as d, Graph(
+            d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) as g:
         g.start('bag_recorder', *NODES)
         traj = run_dir(out) / 'trajectory.csv'
         wait_for(lambda: traj.exists() and traj.read_bytes().count(b'\n') > 300, 60,
@@ -242,8 +243,8 @@ def test_sigstop_in_wall_mode_is_a_gap_on_record_and_in_the_bag(tmp_path):
     from delaystab_ros.record.bag import recompute_bag_summary
     out = tmp_path / 'out'
     observers = ('monitor', 'bag_recorder')
-    with reserved_domain_id() as d, Graph(d, tmp_path,
-                              write_params(tmp_path / 'p.yaml', out, 7.0, mode='wall')) as g:
+    with reserved_domain_id() as d, Graph(
+            d, tmp_path, write_params(tmp_path / 'p.yaml', out, 7.0, mode='wall')) as g:
         g.start('bag_recorder', *NODES)
         traj = run_dir(out) / 'trajectory.csv'
         wait_for(lambda: traj.exists() and traj.read_bytes().count(b'\n') > 1500, 60,
@@ -282,8 +283,8 @@ def test_a_full_disk_leaves_a_line_complete_record_and_the_sim_loop_waits(tmp_pa
                       capture_output=True).returncode != 0:
         pytest.skip('cannot mount a tmpfs here (needs root)')
     try:
-        with reserved_domain_id() as d, Graph(d, tmp_path,
-                                  write_params(tmp_path / 'p.yaml', out, DURATION)) as g:
+        with reserved_domain_id() as d, Graph(
+                d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) as g:
             g.start(*NODES)
             wait_for(lambda: 'cannot write the record' in g.log('monitor'), 60, 'the ERROR')
             wait_for(lambda: 'paused' in g.log('plant'), 30, 'the paused loop')
@@ -316,7 +317,7 @@ def test_a_bag_recorder_that_cannot_write_does_not_hold_the_loop(tmp_path, clean
 
 
 # -- 7. a flood of huge states of an unknown run ------------------------------------
-FLOOD = '''
+FLOOD = """
 pub = node.create_publisher(JointState, '/delaystab/state', DATA)
 matched(pub, 3)
 print('matched', flush=True)
@@ -329,13 +330,13 @@ for i in range(40):
     spin(0.02)
 spin(2.0)
 print('flood sent', flush=True)
-'''
+"""
 
 
 def test_a_flood_of_unknown_run_states_stays_bounded_in_memory(tmp_path, clean_run):
     out = tmp_path / 'out'
-    with reserved_domain_id() as d, Graph(d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) \
-            as g:
+    with reserved_domain_id() as d, Graph(
+            d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) as g:
         watched = ('monitor', 'bag_recorder', 'delay_relay')
         g.start('monitor', 'bag_recorder', 'delay_relay', 'controller')
         g.attack('intruder', FLOOD)
@@ -388,8 +389,8 @@ def test_alphas_that_do_not_fit_the_batch_refuse_the_run_and_naming_the_paramete
 # -- 9. a second plant, a second graph ---------------------------------------------
 def test_a_second_plant_and_a_second_graph_are_named_and_change_nothing(tmp_path, clean_run):
     out = tmp_path / 'out'
-    with reserved_domain_id() as d, Graph(d, tmp_path,
-                              write_params(tmp_path / 'p.yaml', out, 4 * DURATION)) as g:
+    with reserved_domain_id() as d, Graph(
+            d, tmp_path, write_params(tmp_path / 'p.yaml', out, 4 * DURATION)) as g:
         # B: a whole second graph recording elsewhere; its plant comes first.
         other = write_params(tmp_path / 'b.yaml', tmp_path / 'out_b', 4 * DURATION)
         g.start(*NODES)

@@ -160,7 +160,7 @@ def test_compare_identical_reports_reports_no_change():
     import copy
     r = rp.compare_reports(_report(), copy.deepcopy(_report()))
     assert r['identical'] and r['changes'] == [] and r['numbers_compared'] == N_NUMBERS
-    assert r['max_abs_change'] == dict(path=None, old=None, new=None, value=0.0)
+    assert r['max_abs_change'] == {'path': None, 'old': None, 'new': None, 'value': 0.0}
     assert r['max_rel_change']['value'] == 0.0
 
 
@@ -237,7 +237,7 @@ def test_reproduce_compares_with_the_report_already_in_out(tmp_path, monkeypatch
     def make(R, cfg, out):
         value = R['t1']
         return common.section(1, 'fake.png', 'computed', 'numbers', '**Holds.**', True,
-                              dict(value=value), summary=dict(fake_top=value))
+                              {'value': value}, summary={'fake_top': value})
     fig = types.SimpleNamespace(KEY=1, PNG='fake.png', TITLE='fake', CAPTION='caption',
                                 tasks=lambda cfg: [common.Task('t1', float, ('2.5',), 1.0)],
                                 make=make)

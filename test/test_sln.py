@@ -1,11 +1,10 @@
 """sl(n) through every engine and the graph: the proof that the Cartan-pair seams are real."""
-import numpy as np
-import pytest
-
 from delaystab_ros.core import feedback
 from delaystab_ros.core.engines import ENGINES, Problem, simulate
 from delaystab_ros.core.history import make_history
 from delaystab_ros.core.systems import planar, sln
+import numpy as np
+import pytest
 
 SL3 = sln(3)
 # Documented initial state (x in the basis of sym_0(3), then Y12, Y13, Y23): every
@@ -73,7 +72,8 @@ def jit_sl3():
     now = [y(k) for k in range(SL3.dim)]
 
     def m_matrix(coords):
-        return symengine.Matrix([[sum(c * float(pair.m_basis[a, i, j]) for a, c in enumerate(coords))
+        return symengine.Matrix([[sum(c * float(pair.m_basis[a, i, j])
+                                      for a, c in enumerate(coords))
                                   for j in range(n)] for i in range(n)])
 
     def skew(ys):

@@ -27,7 +27,7 @@ H = 1e-2
 def test_graph_rate_equals_the_sampled_twin_rate_on_the_same_window():
     window = (1.0, 4.0)
     g = rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), window=window,
-                    engine='ros', step=H)
+             engine='ros', step=H)
     tw = simulate_sampled(planar(), 0.5, 0.1, np.array([1.0, 0.0, 0.25]), window[1], H,
                           history='iota+')
     twin_rate, _ = fitting.fit_rate(tw.t, np.linalg.norm(tw.y[0], axis=0), window)
@@ -54,13 +54,13 @@ def test_reference_rate_is_the_fit_of_the_reference_trajectory():
 def test_rate_grid_through_the_graph_equals_the_twin_per_member():
     alphas, window = [0.6, 1.2], (1.0, 3.0)
     g = rate_grid(alphas, [0.1], (1.0, 0.0, 0.25), window, history='constant',
-                         engine='ros', step=H)
+                  engine='ros', step=H)
     tw = simulate_sampled(planar(), np.array(alphas), 0.1, np.tile([1.0, 0.0, 0.25], (2, 1)),
                           window[1], H, history='constant')
     rates, _ = fitting.fit_rates(tw.t, np.linalg.norm(tw.y, axis=1), window)
     assert np.allclose(g['rate'][0], rates, atol=1e-9)
     ref = rate_grid(alphas, [0.1], (1.0, 0.0, 0.25), window, history='constant',
-                           engine='reference')
+                    engine='reference')
     # the twin acts like the DDE with delay tau + h/2: close, not equal
     assert np.allclose(g['rate'][0], ref['rate'][0], atol=0.05)
 
@@ -77,13 +77,13 @@ def test_a_tau_sweep_is_successive_runs_of_one_graph_equal_to_fresh_graphs(monke
     monkeypatch.setattr(runner.GraphSession, '__init__', counting)
     alphas, delays, window = [0.6, 1.2], [0.0, 0.05, 0.2], (1.0, 2.0)
     grid = rate_grid(alphas, delays, (1.0, 0.0, 0.25), window, history='constant',
-                            engine='ros', step=H)
+                     engine='ros', step=H)
     assert len(built) == 1          # one graph, three runs over the plant's reset service
     # each tau's run is exactly the run a graph of its own gives
     for i, tau in enumerate(delays):
         alone = run_ensemble(np.tile([1.0, 0.0, 0.25], (2, 1)), delay=tau,
-                                    alpha=0.6, alphas=alphas, step=H, duration=window[1],
-                                    history='constant', fit_window=window, read=False)
+                             alpha=0.6, alphas=alphas, step=H, duration=window[1],
+                             history='constant', fit_window=window, read=False)
         assert grid['rate'][i] == alone.summary['rate']
         assert grid['converged'][i] == alone.summary['converged']
     assert len(built) == 1 + len(delays)
@@ -91,7 +91,7 @@ def test_a_tau_sweep_is_successive_runs_of_one_graph_equal_to_fresh_graphs(monke
 
 
 def so3_log_norm_y(alpha, tau, T, order, engine='reference', step=None):
-    """log ||y(T)|| of the so(3) example, computed directly (not through heatmap())."""
+    """Return log ||y(T)|| of the so(3) example, computed directly (not through heatmap())."""
     state = so3_to_state(np.array(SO3_X), np.array(SO3_Y))
     if engine == 'sampled':
         final = simulate_sampled(so3(), alpha, tau, state, T, step, history='constant',
@@ -132,7 +132,7 @@ def test_alpha_ensemble_through_the_graph_refuses_an_iota_history():
         heatmap([1.0, 2.0], [0.1], T=1.0, engine='ros', history='iota', step=H)
     with pytest.raises(ValueError, match='ONE alpha'):
         run_ensemble(np.tile([1.0, 0.0, 0.25], (2, 1)), delay=0.1, alphas=[0.5, 1.0],
-                            step=H, duration=0.1, history='iota+')
+                     step=H, duration=0.1, history='iota+')
 
 
 @pytest.mark.graph

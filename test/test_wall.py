@@ -1,4 +1,5 @@
-"""Wall mode: the DDE through real message latency, four OS processes, steady clock.
+"""
+Wall mode: the DDE through real message latency, four OS processes, steady clock.
 
 The nodes run from the colcon install (the ``install`` fixture of
 test_processes), as `ros2 run` would start them, with a bag recorder beside
@@ -9,23 +10,26 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import time
-from pathlib import Path
-
-import numpy as np
-import pytest
-import yaml
-from mcap.reader import make_reader
-from rclpy.serialization import deserialize_message
-from sensor_msgs.msg import JointState
 
 from delaystab_ros.graph.params import compare_with_reference
+from delaystab_ros.graph.runner import read_trajectory
 from delaystab_ros.ros import topics
 from delaystab_ros.ros.conversions import time_to_ns
-from delaystab_ros.graph.runner import read_trajectory
-from test_processes import NodeGraph, install, reserved_domain_id  # noqa: F401 (fixture)
+from mcap.reader import make_reader
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+import test_processes
+from test_processes import NodeGraph, reserved_domain_id
+import yaml
+
+# The module-scoped ``install`` fixture of test_processes, requested by name below.
+install = test_processes.install
 
 pytestmark = pytest.mark.graph
 
@@ -62,10 +66,14 @@ def summary_of(graph, out: Path, run=1, timeout=60.0):
 
 
 def test_wall_run_matches_the_dde_at_the_measured_delay(install, tmp_path):
-    """The 2 % match assumes what the DDE assumes, one constant delay. A scheduling stall
+    """
+    Match the DDE at the measured delay in a wall-clock run.
+
+    The 2 % match assumes what the DDE assumes, one constant delay. A scheduling stall
     on this 2-core machine (four Python nodes at 1 kHz use ~1.6 cores) can hold a
     message 40 ms near a switch; such a run is reported, not judged, and run again
-    (at most three times). Every run must still converge with the delay accounted for."""
+    (at most three times). Every run must still converge with the delay accounted for.
+    """
     clean = None
     for attempt in range(3):
         out = tmp_path / f'out{attempt}'
@@ -163,7 +171,7 @@ def _events(out: Path, run=1):  # run: the record folder's suffix, 1 or '1_part2
 
 @pytest.mark.parametrize('victim', ['controller', 'delay_relay'])
 def test_a_killed_loop_node_is_reported_within_2s_and_the_run_continues(install, tmp_path,
-                                                                         victim):
+                                                                        victim):
     out = tmp_path / 'out'
     # Zero, not hold, while the loop is broken: a control held through the ~2 s a
     # node takes to restart would push x far off (that is what 'hold' means).
@@ -302,7 +310,7 @@ def test_a_killed_monitor_is_reported_by_the_plant_and_a_new_one_records_on(inst
         t_kill = read_trajectory(str(out / 'run1'))[0][-1]   # the last row on disk
         graph.start(['monitor'])
         part2 = out / 'run1_part2'
-        graph.wait_for((part2 / 'summary.json').exists, 'the second monitor\'s summary',
+        graph.wait_for((part2 / 'summary.json').exists, "the second monitor's summary",
                        timeout=60.0, expect_exit=('monitor',))
         s = json.loads((part2 / 'summary.json').read_text())
     lost = [e for e in _events(out, run='1_part2') if e['event'] == 'peer_missing'

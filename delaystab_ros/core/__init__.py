@@ -1,4 +1,5 @@
-"""The paper's mathematics as a plain numpy/scipy library.
+"""
+The paper's mathematics as a plain numpy/scipy library.
 
 Nothing under this package imports rclpy: the dynamics, feedback laws, history
 embeddings, first-order theory and the reference DDE engine run anywhere.

@@ -1,4 +1,5 @@
-"""Cartan pairs g = h + m: the algebra of the paper's Section VI (eq:genLie).
+"""
+Cartan pairs g = h + m: the algebra of the paper's Section VI (eq:genLie).
 
 The systems of the paper all have the form
 
@@ -48,7 +49,8 @@ import numpy as np
 
 @dataclass(frozen=True, eq=False)
 class CartanPair:
-    """g = h + m in coordinates.
+    """
+    g = h + m in coordinates.
 
     Attributes
     ----------
@@ -69,6 +71,7 @@ class CartanPair:
     m_basis, h_basis : ndarray
         The basis matrices (dim_m, N, N) and (dim_h, N, N) the coordinates
         refer to (N = n for sl(n), n + 1 for so(n)); for tests and plots.
+
     """
 
     name: str
@@ -91,15 +94,18 @@ class CartanPair:
         return len(self.h_names)
 
     def bracket(self, u, x, axis=-1, out=None):
-        """[u, x] in h, components along ``axis`` (of ``u``, ``x`` and the result).
+        """
+        [u, x] in h, components along ``axis`` (of ``u``, ``x`` and the result).
 
         Parameters
         ----------
         u, x : ndarray
             Elements of m, component axis ``axis`` (-1 or -2); they broadcast.
         axis : int
+            The component axis of ``u``, ``x`` and the result.
         out : ndarray, optional
             Written in place (components along ``axis``).
+
         """
         x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
         ix, iu = _component(axis)
@@ -123,7 +129,8 @@ class CartanPair:
         return out
 
     def add_action(self, out, Y, x, axis=-1):
-        """out += [Y, x]; ``Y`` has its components last, ``x`` and ``out`` along ``axis``.
+        """
+        Accumulate out += [Y, x]; ``Y`` has its components last, ``x`` and ``out`` along ``axis``.
 
         Accumulating into ``out`` (instead of returning [Y, x]) lets the law
         u = -x + g [S, x] be one pass over the terms, in the same floating
@@ -150,7 +157,7 @@ class CartanPair:
         return self.add_action(np.zeros(shape), Y, x, axis)
 
     def action_matrix(self, Y):
-        """The matrix of x -> [Y, x], shape ``Y.shape[:-1] + (dim_m, dim_m)``."""
+        """Return the matrix of x -> [Y, x], shape ``Y.shape[:-1] + (dim_m, dim_m)``."""
         Y = np.asarray(Y, dtype=float)
         A = np.zeros(Y.shape[:-1] + (self.dim_m, self.dim_m))
         for o, k, b, c in self.action_terms:
@@ -159,7 +166,7 @@ class CartanPair:
 
     # Matrices (tests, plots): the coordinates in the basis and back.
     def m_matrix(self, x):
-        """x as a matrix of g, shape ``x.shape[:-1] + (N, N)``."""
+        """Return x as a matrix of g, shape ``x.shape[:-1] + (N, N)``."""
         return np.tensordot(np.asarray(x, dtype=float), self.m_basis, axes=(-1, 0))
 
     def h_matrix(self, Y):
@@ -186,7 +193,8 @@ def _as_m_shape(batch, x, axis):
 # --------------------------------------------------------------------------
 
 def _snap(c):
-    """A structure constant is +-sqrt(rational): remove the basis' rounding from it.
+    """
+    Remove the basis' rounding from a structure constant, which is +-sqrt(rational).
 
     The sl(2) constants come out as 0.9999999999999998 from the 1/sqrt 2
     normalisations; snapped, sl(2) in the paper's coordinates is the planar

@@ -1,4 +1,5 @@
-"""The continuous reference engine for the delayed feedback DDE.
+"""
+The continuous reference engine for the delayed feedback DDE.
 
 Solves, for a whole batch of members at once,
 
@@ -96,10 +97,10 @@ recorded on ``t_eval`` or every ``record_every`` steps.
 """
 from __future__ import annotations
 
-import time as _time
 from collections import deque
 from dataclasses import dataclass, field
 from functools import lru_cache
+import time as _time
 
 import numpy as np
 from numpy.polynomial import chebyshev as _cheb
@@ -136,7 +137,7 @@ def _lobatto(npts: int):
 
 
 def _antiderivative_matrix(q: int):
-    """Maps Chebyshev coefficients (q+1) to those of int_{-1}^s (q+2)."""
+    """Map Chebyshev coefficients (q+1) to those of int_{-1}^s (q+2)."""
     eye = np.eye(q + 1)
     return np.stack([_cheb.chebint(eye[k], lbnd=-1) for k in range(q + 1)], axis=1)
 
@@ -153,13 +154,13 @@ def _operators(q: int):
     fine_to_coef = np.linalg.inv(cheb_basis(f, R - 1))
     A_q = _antiderivative_matrix(q)
     A_R = _antiderivative_matrix(R - 1)
-    ops = dict(
-        s=s, to_coef=to_coef,
-        interp_fine=cheb_basis(f, q) @ to_coef,                 # (R, q+1)
-        int_store=cheb_basis(s, q + 1) @ A_q @ to_coef,         # (q+1, q+1)
-        int_fine=cheb_basis(f, q + 1) @ A_q @ to_coef,          # (R, q+1)
-        int_fine_to_store=cheb_basis(s, R) @ A_R @ fine_to_coef,  # (q+1, R)
-    )
+    ops = {
+        's': s, 'to_coef': to_coef,
+        'interp_fine': cheb_basis(f, q) @ to_coef,                 # (R, q+1)
+        'int_store': cheb_basis(s, q + 1) @ A_q @ to_coef,         # (q+1, q+1)
+        'int_fine': cheb_basis(f, q + 1) @ A_q @ to_coef,          # (R, q+1)
+        'int_fine_to_store': cheb_basis(s, R) @ A_R @ fine_to_coef,  # (q+1, R)
+    }
     samples = _lobatto(2 * q + 3)
     ops['samples'] = samples
     ops['sample_basis'] = cheb_basis(samples, q)                # (S, q+1)
@@ -182,7 +183,8 @@ _PAD_GEN = np.iinfo(np.int64).max // 2
 
 @dataclass
 class _Step:
-    """Solution on [t_k, t_{k+1}] for every member.
+    """
+    Solution on [t_k, t_{k+1}] for every member.
 
     edges : (B, P+1) piece boundaries; trailing zero-length padding pieces
         repeat t_{k+1}.
@@ -204,7 +206,8 @@ class _Step:
 
 
 def _eval_step(step: _Step, t, comps=slice(None), members=None):
-    """Evaluate ``step`` at per-member times.
+    """
+    Evaluate ``step`` at per-member times.
 
     ``t`` has shape (B, K) (one row per member), or (F, K) with ``members``
     (F,) naming the member of each row.  Returns (rows, K, n_comps).
@@ -254,7 +257,8 @@ def _history_step(system, history: History, t0, t1, q):
 # --------------------------------------------------------------------------
 
 def _find_zeros(system, step: _Step):
-    """Interior zeros (sign changes) of every entry of Y on every piece.
+    """
+    Interior zeros (sign changes) of every entry of Y on every piece.
 
     Returns flat arrays ``member, entry, time``.  Decisions use signs of
     polynomial values only (no absolute tolerance; see the module docstring).
@@ -287,7 +291,8 @@ def _find_zeros(system, step: _Step):
 
 
 def _newton_bracketed(c, lo, hi, flo, der):
-    """Root of the Chebyshev series ``c`` (R, q+1) in [lo, hi] with a sign change.
+    """
+    Root of the Chebyshev series ``c`` (R, q+1) in [lo, hi] with a sign change.
 
     Safeguarded Newton: the bracket shrinks on the sign of f every iteration,
     and a Newton step leaving the bracket is replaced by bisection.  Stops on
@@ -384,7 +389,8 @@ def _exclusive_cumsum(a, axis=1):
 
 
 def _past_x_at_nodes(system, past: _Step, a, b, tau, q):
-    """x(t - tau) at the storage nodes of every new piece, shape (B, P, n, q+1).
+    """
+    x(t - tau) at the storage nodes of every new piece, shape (B, P, n, q+1).
 
     Most new pieces are a past piece shifted by exactly tau (up to rounding of
     the times); their nodes ARE the past piece's nodes, and the stored node
@@ -426,7 +432,8 @@ def _past_x_at_nodes(system, past: _Step, a, b, tau, q):
 
 
 def _advance(system, past: _Step, tau, t0, t1, state, gain, q, cap):
-    """Compute step [t0, t1] from the past step [t0 - tau, t1 - tau].
+    """
+    Compute step [t0, t1] from the past step [t0 - tau, t1 - tau].
 
     Arrays are laid out (member, piece, component, node) so that every
     fixed-matrix operation is one matrix product over all members.
@@ -487,7 +494,8 @@ def _advance(system, past: _Step, tau, t0, t1, state, gain, q, cap):
 
 @dataclass
 class DDEResult:
-    """Result of :func:`solve_dde` (fields after ``scipy.integrate.OdeResult``).
+    """
+    Result of :func:`solve_dde` (fields after ``scipy.integrate.OdeResult``).
 
     Attributes
     ----------
@@ -510,6 +518,7 @@ class DDEResult:
     success : bool
     step, steps_per_delay, degree, order_claimed, n_steps, max_pieces,
     dropped_breakpoints, wall_time : step information.
+
     """
 
     t: np.ndarray
@@ -560,11 +569,13 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
               order='consistent', steps_per_delay=None, degree=DEFAULT_DEGREE, t_eval=None,
               record_every=1, breakpoint_generations=None,
               max_breakpoints=DEFAULT_MAX_BREAKPOINTS) -> DDEResult:
-    """Integrate the delayed feedback DDE for a batch of initial conditions.
+    """
+    Integrate the delayed feedback DDE for a batch of initial conditions.
 
     Parameters
     ----------
     system : CartanSystem
+        The system whose delayed feedback loop is integrated.
     alpha : float or array_like (batch,)
         Gain, per member allowed.
     delay : float
@@ -572,6 +583,7 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
     initial_states : array_like (batch, dim) or (dim,)
         phi(0) of every member.
     t_final : float
+        End of the integration interval [0, t_final].
     history : str, callable or History
         'iota+' (default), 'iota-', 'iota', 'constant', a callable
         ``f(s) -> (batch, dim)`` or a prebuilt History (see
@@ -585,6 +597,8 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
     t_eval : array_like, optional
         Output times in [0, t_final] (sorted).  Default: the grid every
         ``record_every`` steps, plus t_final.
+    record_every : int
+        Spacing, in steps, of the default ``t_eval`` grid.
     breakpoint_generations : int, optional
         How many delays a derivative kink is propagated (default q).
     max_breakpoints : int
@@ -594,6 +608,7 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
     Returns
     -------
     DDEResult
+
     """
     check_order(order)
     wall0 = _time.perf_counter()
@@ -711,8 +726,8 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
         step=h, steps_per_delay=m, degree=q, order_claimed=q + 1, n_steps=N,
         max_pieces=max_pieces, dropped_breakpoints=dropped,
         wall_time=_time.perf_counter() - wall0, method='steps',
-        info=dict(breakpoint_generations=generations, max_breakpoints=max_breakpoints,
-                  history=getattr(hist, 'kind', None)))
+        info={'breakpoint_generations': generations, 'max_breakpoints': max_breakpoints,
+              'history': getattr(hist, 'kind', None)})
 
 
 def _eval_final(ring, t_final, state, B):
@@ -721,7 +736,8 @@ def _eval_final(ring, t_final, state, B):
 
 
 def _log_grid_zeros(system, prev, step, start_state, zm_all, ze_all, zt_all):
-    """A zero exactly on the grid point t_k (e.g. z0 = 0) is not interior to any piece.
+    """
+    Record zeros exactly on the grid point t_k (e.g. z0 = 0): they are interior to no piece.
 
     Only exact zeros of Y(t_k) are checked (no tolerance); the sign just after
     t_k is compared with the sign just before it, both read a fraction 1e-7 of
@@ -748,13 +764,19 @@ def _log_grid_zeros(system, prev, step, start_state, zm_all, ze_all, zt_all):
 # --------------------------------------------------------------------------
 
 def undelayed_planar_state(alpha, initial_states, t, order='consistent'):
-    """Closed-form Filippov solution of the undelayed planar law at times ``t``.
+    """
+    Closed-form Filippov solution of the undelayed planar law at times ``t``.
 
     Parameters
     ----------
     alpha : array (batch,)
+        Gain of the switching term, per member.
     initial_states : array (batch, 3)
+        Initial planar states (x0, y0, z0).
     t : array (n_points,)
+        Output times.
+    order : {'consistent', 'printed'}
+        As in :func:`feedback.law_gain`: 'printed' is the law with -alpha.
 
     Returns
     -------
@@ -762,6 +784,7 @@ def undelayed_planar_state(alpha, initial_states, t, order='consistent'):
     t_hit : ndarray (batch,)
         Time at which z reaches the sliding plane z = 0 (inf if never; 0 if
         z0 = 0).
+
     """
     check_order(order)
     p = np.atleast_2d(np.asarray(initial_states, dtype=float))
@@ -801,4 +824,4 @@ def _undelayed_planar(alpha_b, p, t_final, t_eval, order):
         zero_entries=[np.zeros(len(z), dtype=np.int64) for z in zero_times],
         switch_times=[z.copy() for z in zero_times], status=0, message='ok (closed form)',
         delay=0.0, alpha=alpha_b, method='closed_form_tau0', n_steps=0,
-        info=dict(t_hit=t_hit, batch=B))
+        info={'t_hit': t_hit, 'batch': B})

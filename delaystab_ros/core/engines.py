@@ -1,4 +1,5 @@
-"""The engine table: one problem description, one ``simulate`` per engine.
+"""
+The engine table: one problem description, one ``simulate`` per engine.
 
 Like ``scipy.integrate.solve_ivp``'s ``METHODS``, :data:`ENGINES` maps a name
 to an engine, and every engine takes the same :class:`Problem` and returns the
@@ -19,8 +20,8 @@ iota history, output times.
 """
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, field, replace
+import importlib
 
 import numpy as np
 
@@ -34,7 +35,8 @@ DEFAULT_SAMPLED_STEP = 1e-3
 
 @dataclass(frozen=True)
 class Problem:
-    """One delayed-feedback run of a batch of members.
+    """
+    One delayed-feedback run of a batch of members.
 
     Attributes
     ----------
@@ -56,6 +58,7 @@ class Problem:
         Output times (the reference engine); the others record their grid.
     options : dict
         Engine-specific options, passed on as they are.
+
     """
 
     system: object
@@ -88,7 +91,8 @@ class Problem:
 
 @dataclass
 class Solution:
-    """What every engine returns (fields after ``scipy.integrate.OdeResult``).
+    """
+    What every engine returns (fields after ``scipy.integrate.OdeResult``).
 
     Attributes
     ----------
@@ -114,6 +118,7 @@ class Solution:
     message : str
     raw : object
         The engine's own result (DDEResult, SampledResult, GraphRun).
+
     """
 
     t: np.ndarray
@@ -144,7 +149,7 @@ class Engine:
         return []
 
     def check(self, problem: Problem):
-        """ValueError naming every limit ``problem`` runs into."""
+        """Raise a ValueError naming every limit ``problem`` runs into."""
         why = self.limits(problem)
         if why:
             raise ValueError(f'engine {self.name!r} cannot run this problem: ' + '; '.join(why))
@@ -239,7 +244,7 @@ ENGINES = {
 
 
 def get_engine(name: str) -> Engine:
-    """The engine called ``name``; ValueError listing the names otherwise."""
+    """Return the engine called ``name``; ValueError listing the names otherwise."""
     try:
         return ENGINES[name]
     except (KeyError, TypeError):
@@ -253,5 +258,5 @@ def simulate(problem: Problem, engine: str = 'reference') -> Solution:
 
 
 def history_kind(history) -> str:
-    """The name of a history (a History's kind, or the string itself)."""
+    """Return the name of a history (a History's kind, or the string itself)."""
     return history.kind if isinstance(history, History) else str(history)

@@ -1,4 +1,5 @@
-"""The sign-switching feedback law, written once for every Cartan pair.
+"""
+The sign-switching feedback law, written once for every Cartan pair.
 
 In the paper's Section VI terms the law is
 
@@ -29,12 +30,12 @@ ORDERS = ('consistent', 'printed')
 
 def check_order(order: str) -> str:
     if order not in ORDERS:
-        raise ValueError(f"law order must be one of {ORDERS}, got {order!r}")
+        raise ValueError(f'law order must be one of {ORDERS}, got {order!r}')
     return order
 
 
 def law_gain(system, alpha, order: str = 'consistent'):
-    """a = alpha g, with the sign flip of the 'printed' order; shape of ``alpha``."""
+    """Return a = alpha g, with the sign flip of the 'printed' order; shape of ``alpha``."""
     check_order(order)
     a = np.asarray(alpha, dtype=float) * system.pair.switch_gain
     return -a if order == 'printed' else a
@@ -46,11 +47,13 @@ def sign_pattern(system, state):
 
 
 def switching_law(system, x, signs, gain, axis=-1):
-    """u = -x + gain [signs, x]: the law for a given sign pattern.
+    """
+    Return u = -x + gain [signs, x]: the law for a given sign pattern.
 
     Parameters
     ----------
     system : CartanSystem
+        The system whose bracket the law uses.
     x : ndarray
         Elements of m, components along ``axis`` (-1, or -2 in the reference
         engine's (member, piece, component, node) layout).
@@ -58,6 +61,9 @@ def switching_law(system, x, signs, gain, axis=-1):
         The sign pattern (components last).
     gain : ndarray, shape (...,)
         :func:`law_gain` per member (the leading axes of ``signs``).
+    axis : int
+        The component axis of ``x`` and of the result.
+
     """
     x = np.asarray(x, dtype=float)
     u = -x
@@ -66,17 +72,20 @@ def switching_law(system, x, signs, gain, axis=-1):
 
 
 def feedback(system, state, alpha, order: str = 'consistent'):
-    """The sign-switching control u(state), shape ``(..., n_x)``.
+    """
+    Return the sign-switching control u(state), shape ``(..., n_x)``.
 
     Parameters
     ----------
     system : CartanSystem
+        The system the law acts on.
     state : array_like, shape (..., system.dim)
         The (possibly delayed) state the law acts on.
     alpha : float or array_like, shape (...,)
         Gain of the switching term; one value per batch member allowed.
     order : {'consistent', 'printed'}
         See the module docstring.
+
     """
     state = np.asarray(state, dtype=float)
     gain = law_gain(system, alpha, order)
@@ -86,7 +95,8 @@ def feedback(system, state, alpha, order: str = 'consistent'):
 
 
 def law_matrix(system, signs, gain):
-    """The law for a fixed sign pattern as a matrix A: u = A x, shape (..., n_x, n_x).
+    """
+    Return the law for a fixed sign pattern as a matrix A: u = A x, shape (..., n_x, n_x).
 
     Built by applying :func:`switching_law` to the basis of m, so it is the
     same law (and the same rounding) as the one the engines apply.
@@ -100,7 +110,8 @@ def law_matrix(system, signs, gain):
 
 
 def first_order_controls(system, x, signs, gain, delay):
-    """The first-order delayed law: u = A (x - tau u) solved for u.
+    """
+    Return the first-order delayed law: u = A (x - tau u) solved for u.
 
     Replacing the delayed state by its Taylor expansion x(t - tau) ~ x - tau u
     (eq:first_order_taylor) turns the delayed law with a fixed sign pattern

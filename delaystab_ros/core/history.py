@@ -1,4 +1,5 @@
-"""History embeddings: initial data on [-delay, 0] for the delayed feedback.
+"""
+History embeddings: initial data on [-delay, 0] for the delayed feedback.
 
 A DDE needs a whole history function phi on [-tau, 0] (Section III).  The
 paper compares basins through an embedding iota: R^dim -> C_tau with
@@ -16,8 +17,8 @@ with A the law for the sign pattern S assumed for Y(-tau)
 dY/dt = [u, x] at t = 0: m_Y = [m_x, p_x].  The construction uses nothing but
 the pair's two brackets, so it holds for every Cartan pair: for sl(n) as for
 so(n), (I1) holds by construction and (I2) exactly when sign(Y(-tau)) is the
-assumed pattern (test_history.py checks both for so(3) and sl(3)).  For the planar system with pattern +
-this is the paper's iota+ (mu+, nu+, xi+ = x0 nu+ - y0 mu+; ERRATA 5: the
+assumed pattern (test_history.py checks both for so(3) and sl(3)).  For the planar system
+with pattern + this is the paper's iota+ (mu+, nu+, xi+ = x0 nu+ - y0 mu+; ERRATA 5: the
 z-slope is xi, printed as "nu t").  The embedding is self-consistent only
 where sign(Y(-tau)) really is the assumed pattern: for y0 = 0 that is exactly
 P+ for iota+ (see :func:`is_consistent`).
@@ -34,7 +35,8 @@ KINDS = ('constant', 'iota+', 'iota-', 'iota')
 
 
 class History:
-    """phi(s) for s in [-delay, 0], for a batch of members.
+    """
+    phi(s) for s in [-delay, 0], for a batch of members.
 
     Attributes
     ----------
@@ -44,6 +46,7 @@ class History:
         For a linear history, phi(s) = initial_states + s * slope; None for a
         user callable.
     kind : str
+
     """
 
     def __init__(self, system, initial_states, kind: str, slope=None,
@@ -75,7 +78,8 @@ class History:
 
 
 def iota_slope(system, initial_states, signs, alpha, delay, order='consistent'):
-    """Slope of the derivative-consistent linear history under a sign pattern.
+    """
+    Slope of the derivative-consistent linear history under a sign pattern.
 
     (I2) asks the slope of x to be the first control applied, the law on
     phi(-tau) = p - tau m: that is the first-order delayed law
@@ -84,10 +88,19 @@ def iota_slope(system, initial_states, signs, alpha, delay, order='consistent'):
 
     Parameters
     ----------
+    system : CartanSystem
+        The system of the loop.
+    initial_states : array_like (batch, dim) or (dim,)
+        phi(0) of every member.
     signs : array_like, shape (..., n_y)
         The sign pattern assumed for Y(-delay), entries +-1.
     alpha : float or array_like (batch,)
+        Gain of the switching term, per member allowed.
     delay : float or array_like (batch,)
+        The delay tau >= 0, per member allowed.
+    order : {'consistent', 'printed'}
+        Order of the law (:func:`feedback.law_gain`).
+
     """
     p = np.atleast_2d(np.asarray(initial_states, dtype=float))
     signs = np.broadcast_to(np.asarray(signs, dtype=float), p.shape[:-1] + (system.n_y,))
@@ -99,16 +112,27 @@ def iota_slope(system, initial_states, signs, alpha, delay, order='consistent'):
 
 def make_history(system, initial_states, kind='iota+', *, alpha=None, delay=None,
                  order='consistent', signs=None) -> History:
-    """Build a history embedding for a batch of initial states.
+    """
+    Build a history embedding for a batch of initial states.
 
     Parameters
     ----------
+    system : CartanSystem
+        The system of the loop.
+    initial_states : array_like (batch, dim) or (dim,)
+        phi(0) of every member.
     kind : {'constant', 'iota+', 'iota-', 'iota'} or callable
         ``'iota+'``/``'iota-'`` assume every entry of Y(-delay) is +/- (the
         paper's iota^+- for the planar system); ``'iota'`` uses ``signs`` if
         given, else the sign pattern of Y(0) (a zero entry counts as +).  A
         callable ``f(s) -> (batch, dim)`` is used as it is.
-    alpha, delay : needed for the iota embeddings (the slopes depend on both).
+    alpha, delay : float or array_like (batch,), optional
+        Needed for the iota embeddings (the slopes depend on both).
+    order : {'consistent', 'printed'}
+        Order of the law the iota slopes follow (:func:`feedback.law_gain`).
+    signs : array_like, shape (..., n_y), optional
+        The sign pattern of ``'iota'`` (entries +-1); default: that of Y(0).
+
     """
     system.check_state(np.atleast_2d(initial_states))
     p = np.atleast_2d(np.asarray(initial_states, dtype=float))
@@ -117,9 +141,9 @@ def make_history(system, initial_states, kind='iota+', *, alpha=None, delay=None
     if kind == 'constant':
         return History(system, p, kind, slope=np.zeros_like(p))
     if kind not in KINDS:
-        raise ValueError(f"history must be one of {KINDS} or a callable, got {kind!r}")
+        raise ValueError(f'history must be one of {KINDS} or a callable, got {kind!r}')
     if alpha is None or delay is None:
-        raise ValueError(f"history {kind!r} needs alpha and delay (its slopes depend on both)")
+        raise ValueError(f'history {kind!r} needs alpha and delay (its slopes depend on both)')
     if kind == 'iota+':
         pattern = np.ones(p.shape[:-1] + (system.n_y,))
     elif kind == 'iota-':

@@ -1,4 +1,5 @@
-"""The sampled-data twin: the delayed feedback as a clocked, zero-order-hold loop.
+"""
+The sampled-data twin: the delayed feedback as a clocked, zero-order-hold loop.
 
 This is the arithmetic the ROS node graph (plant, delay relay, controller)
 performs, written once so both can be checked against each other to 1e-12.
@@ -38,7 +39,8 @@ _ROUND_SLACK = 1e-9
 
 
 def round_half_up(ratio):
-    """Nearest integer to ``ratio`` (array or scalar), ties rounded up.
+    """
+    Nearest integer to ``ratio`` (array or scalar), ties rounded up.
 
     A relative slack of 1e-9 absorbs the binary representation error of a
     ratio of decimal floats, so that e.g. 0.15 / 0.1 counts as the tie 1.5.
@@ -48,7 +50,8 @@ def round_half_up(ratio):
 
 
 def delay_steps(delay, step):
-    """Number of sampling steps d the delay is rounded to: round(delay / step), ties up.
+    """
+    Return the number of sampling steps d the delay is rounded to: round(delay / step), ties up.
 
     Parameters
     ----------
@@ -61,6 +64,7 @@ def delay_steps(delay, step):
     -------
     int or ndarray of int
         d with |d h - tau| <= h / 2; the effective delay is ``d * step``.
+
     """
     step = float(step)
     if not step > 0:
@@ -73,7 +77,8 @@ def delay_steps(delay, step):
 
 
 class SwitchLog:
-    """Control switching times per member, stored as growing flat chunks.
+    """
+    Control switching times per member, stored as growing flat chunks.
 
     Appending one step costs O(number of members that switched); the per-member
     lists are only built on request, so long runs with many members stay cheap.
@@ -123,7 +128,8 @@ def _per_member(value, batch: int, name: str):
 
 
 class SampledTwin:
-    """Step-by-step sampled-data loop; :func:`simulate_sampled` is a loop over :meth:`step`.
+    """
+    Step-by-step sampled-data loop; :func:`simulate_sampled` is a loop over :meth:`step`.
 
     Parameters
     ----------
@@ -153,6 +159,7 @@ class SampledTwin:
     last_control, last_sample : ndarray or None
         u_{k-1} and the sample it was computed from.
     switches : SwitchLog
+
     """
 
     def __init__(self, system: CartanSystem, alpha, delay, initial_states, step, *,
@@ -239,7 +246,8 @@ class SampledTwin:
 
 @dataclass
 class SampledResult:
-    """Output of :func:`simulate_sampled` (same layout as the DDE engine's result).
+    """
+    Output of :func:`simulate_sampled` (same layout as the DDE engine's result).
 
     Attributes
     ----------
@@ -263,6 +271,7 @@ class SampledResult:
         sample used by the control changed against the sample of step k - 1
         (for the planar system: sign(z)).  The first control is not a switch.
     switch_counts : ndarray of int (batch,)
+
     """
 
     t: np.ndarray
@@ -289,20 +298,25 @@ class SampledResult:
 
 def simulate_sampled(system: CartanSystem, alpha, delay, initial_states, t_final, step, *,
                      history='iota+', order='consistent', record_every=1) -> SampledResult:
-    """Run the sampled-data twin for a batch of members.
+    """
+    Run the sampled-data twin for a batch of members.
 
     Parameters
     ----------
     system : CartanSystem
+        The system of the loop.
     alpha : float or array_like (batch,)
+        Gain of the switching term, per member allowed.
     delay : float or array_like (batch,)
         Requested delays; each is rounded to ``delay_steps(delay, step)`` steps.
     initial_states : array_like (batch, dim) or (dim,)
+        phi(0) for every member.
     t_final : float
         The run has N = round(t_final / step) steps (ties up).
     step : float
         Sampling step h.
-    history, order : see :class:`SampledTwin`.
+    history, order
+        As in :class:`SampledTwin`.
     record_every : int
         Record state_k when k is a multiple of this (and always state_N);
         memory is O(batch * (max(d) + 1 + N / record_every)).
@@ -310,6 +324,7 @@ def simulate_sampled(system: CartanSystem, alpha, delay, initial_states, t_final
     Returns
     -------
     SampledResult
+
     """
     record_every = int(record_every)
     if record_every < 1:

@@ -1,4 +1,5 @@
-"""The control systems of the paper: dx/dt = u, dY/dt = [u, x] on a Cartan pair.
+"""
+The control systems of the paper: dx/dt = u, dY/dt = [u, x] on a Cartan pair.
 
 A :class:`CartanSystem` is the system (eq:genLie) on one
 :class:`~delaystab_ros.core.algebra.CartanPair`.  A state is stored as one
@@ -24,12 +25,15 @@ import numpy as np
 
 from .algebra import CartanPair, sl_pair, so_pair
 
+
 class CartanSystem:
-    """The system dx/dt = u, dY/dt = [u, x] on a Cartan pair.
+    """
+    The system dx/dt = u, dY/dt = [u, x] on a Cartan pair.
 
     Parameters
     ----------
     pair : CartanPair
+
     """
 
     def __init__(self, pair: CartanPair):
@@ -55,7 +59,7 @@ class CartanSystem:
 
     @property
     def family(self) -> str:
-        """The registry name of the system ('planar', 'so3', 'son', 'sln')."""
+        """Return the registry name of the system ('planar', 'so3', 'son', 'sln')."""
         if self.name in ('planar', 'so3'):
             return self.name
         return self.pair.name[:2] + 'n'
@@ -70,7 +74,8 @@ class CartanSystem:
         return list(self._control_names)
 
     def split(self, state):
-        """``(x, Y)``: x's coordinates ``(..., n_x)`` and Y as a skew ``(..., n, n)`` matrix.
+        """
+        ``(x, Y)``: x's coordinates ``(..., n_x)`` and Y as a skew ``(..., n, n)`` matrix.
 
         Both families store Y by its upper entries Y_ij (i < j) of an n x n
         skew matrix; x is R^n for so(n) and the coordinates of X for sl(n)
@@ -88,7 +93,7 @@ class CartanSystem:
         return np.asarray(state)[..., :self.n_x]
 
     def y_part(self, state):
-        """The coordinates of Y, shape ``(..., n_y)``."""
+        """Return the coordinates of Y, shape ``(..., n_y)``."""
         return np.asarray(state)[..., self.n_x:]
 
     def rhs(self, state, u):
@@ -98,7 +103,8 @@ class CartanSystem:
         return np.concatenate([u, self.pair.bracket(u, state[..., :self.n_x])], axis=-1)
 
     def step_held(self, state, u, h):
-        """Exact flow over a time ``h`` under a control held constant.
+        """
+        Exact flow over a time ``h`` under a control held constant.
 
         Under a constant u, x is linear in time and [u, x + s u] = [u, x]
         (the bracket is bilinear and [u, u] = 0), so dY/dt is constant over the
@@ -146,7 +152,8 @@ N_RANGE = (2, 16)
 
 
 def make_system(name: str, n: int | None = None) -> CartanSystem:
-    """A system by its registry name (:data:`SYSTEMS`) and, for 'son'/'sln', n.
+    """
+    Return a system by its registry name (:data:`SYSTEMS`) and, for 'son'/'sln', n.
 
     Also accepted: the names systems report (``'so4'``, ``'sl3'``) and 'so2'.
     """
@@ -161,37 +168,41 @@ def make_system(name: str, n: int | None = None) -> CartanSystem:
     if fixed is not None:
         return CartanSystem(build(fixed))
     if n is None:
-        raise ValueError(f"system {key!r} needs the dimension n")
+        raise ValueError(f'system {key!r} needs the dimension n')
     return CartanSystem(build(int(n)))
 
 
 def system_from_config(cfg) -> CartanSystem:
-    """The system a run's start event (or run.json) names: its 'system' and 'n'."""
+    """Return the system a run's start event (or run.json) names: its 'system' and 'n'."""
     return make_system(cfg['system'], int(cfg['n']))
 
 
 def planar() -> CartanSystem:
-    """The nonholonomic integrator (eq:nh_integrator), state (x, y, z)."""
+    """Return the nonholonomic integrator (eq:nh_integrator), state (x, y, z)."""
     return CartanSystem(so_pair(2))
 
 
 def so3() -> CartanSystem:
-    """The so(3) cross-product system of Section VI-A."""
+    """Return the so(3) cross-product system of Section VI-A."""
     return CartanSystem(so_pair(3))
 
 
 def son(n: int) -> CartanSystem:
-    """The so(n) family: x in R^n, Y in so(n)."""
+    """Return the so(n) family: x in R^n, Y in so(n)."""
     return CartanSystem(so_pair(n))
 
 
 def sln(n: int) -> CartanSystem:
-    """The sl(n) system: X traceless symmetric, Y in so(n)."""
+    """Return the sl(n) system: X traceless symmetric, Y in so(n)."""
     return CartanSystem(sl_pair(n))
 
 
 def hat(y):
-    """The so(3) hat map: ``hat(y) @ w == cross(y, w)``."""
+    """
+    Return the so(3) hat map of y.
+
+    ``hat(y) @ w == cross(y, w)``.
+    """
     y = np.asarray(y, dtype=float)
     Z = np.zeros(y.shape[:-1] + (3, 3))
     Z[..., 0, 1], Z[..., 0, 2] = -y[..., 2], y[..., 1]

@@ -1,4 +1,5 @@
-"""First-order theory of the delayed planar law (Sections IV and V), corrected.
+"""
+First-order theory of the delayed planar law (Sections IV and V), corrected.
 
 For a small delay tau the paper replaces the delayed state by its first-order
 Taylor expansion (eq:first_order_taylor), which turns the delayed law
@@ -75,7 +76,8 @@ MODES = (1, -1)
 # ---------------------------------------------------------------------------
 
 def kappa(alpha, delay):
-    """kappa = (1 - tau)^2 + alpha^2 tau^2.
+    """
+    Return kappa = (1 - tau)^2 + alpha^2 tau^2.
 
     The determinant of the linear system (eq:coupled_uv) at constant sign,
     i.e. the common denominator of (eq:positive_controls) and
@@ -92,6 +94,7 @@ def kappa(alpha, delay):
     Returns
     -------
     ndarray or float
+
     """
     alpha = np.asarray(alpha, dtype=float)
     tau = np.asarray(delay, dtype=float)
@@ -99,7 +102,8 @@ def kappa(alpha, delay):
 
 
 def rate_constant(alpha, delay):
-    """c = tau alpha^2 + tau - 1, the numerator of (eq:V_dynamics).
+    """
+    Return c = tau alpha^2 + tau - 1, the numerator of (eq:V_dynamics).
 
     dV/dt = 2 c V / kappa, so the first-order model predicts decay of
     x^2 + y^2 iff c < 0, i.e. iff tau < 1 / (1 + alpha^2).  c = -1 at tau = 0.
@@ -107,10 +111,12 @@ def rate_constant(alpha, delay):
     Parameters
     ----------
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     alpha = np.asarray(alpha, dtype=float)
     tau = np.asarray(delay, dtype=float)
@@ -142,7 +148,8 @@ def _split_state(state):
 # ---------------------------------------------------------------------------
 
 def mode_controls(x, y, alpha, delay, mode):
-    """Solution (u_q, v_q) of (eq:coupled_uv) when the sign there is ``mode``.
+    """
+    Solution (u_q, v_q) of (eq:coupled_uv) when the sign there is ``mode``.
 
     With the sign of z - tau (x v - y u) fixed to q, (eq:coupled_uv) is the
     linear system
@@ -159,11 +166,14 @@ def mode_controls(x, y, alpha, delay, mode):
     x, y : float or array_like
         The current (not delayed) planar coordinates.
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
     mode : {+1, -1} or array_like of them
+        The sign q assumed in (eq:coupled_uv).
 
     Returns
     -------
     u, v : ndarray or float
+
     """
     q = _check_mode(mode)
     x, y, alpha, delay, q = np.broadcast_arrays(*(np.asarray(v, dtype=float)
@@ -177,7 +187,8 @@ def mode_controls(x, y, alpha, delay, mode):
 
 
 def positive_controls(x, y, alpha, delay):
-    """(u+, v+) of (eq:positive_controls), valid on P+ (eq:positive_zone).
+    """
+    (u+, v+) of (eq:positive_controls), valid on P+ (eq:positive_zone).
 
     u+ = ((tau alpha^2 - 1 + tau) x + alpha y) / kappa,
     v+ = (-alpha x + (tau alpha^2 - 1 + tau) y) / kappa.
@@ -188,16 +199,19 @@ def positive_controls(x, y, alpha, delay):
     Parameters
     ----------
     x, y, alpha, delay : float or array_like
+        Planar coordinates x, y, gain of the switching term, delay tau >= 0.
 
     Returns
     -------
     u_plus, v_plus : ndarray or float
+
     """
     return mode_controls(x, y, alpha, delay, 1)
 
 
 def negative_controls(x, y, alpha, delay):
-    """(u-, v-) of (eq:negative_controls), valid on P- (eq:negative_zone).
+    """
+    (u-, v-) of (eq:negative_controls), valid on P- (eq:negative_zone).
 
     u- = ((tau alpha^2 - 1 + tau) x - alpha y) / kappa,
     v- = (alpha x + (tau alpha^2 - 1 + tau) y) / kappa.
@@ -209,10 +223,12 @@ def negative_controls(x, y, alpha, delay):
     Parameters
     ----------
     x, y, alpha, delay : float or array_like
+        Planar coordinates x, y, gain of the switching term, delay tau >= 0.
 
     Returns
     -------
     u_minus, v_minus : ndarray or float
+
     """
     return mode_controls(x, y, alpha, delay, -1)
 
@@ -222,7 +238,8 @@ def negative_controls(x, y, alpha, delay):
 # ---------------------------------------------------------------------------
 
 def positive_zone_boundary(x, y, alpha, delay):
-    """z on the boundary of P+: z = -alpha tau V / kappa (eq:positive_zone).
+    """
+    Return z on the boundary of P+: z = -alpha tau V / kappa (eq:positive_zone).
 
     P+ = {z > boundary}.  This is also the guard Sigma_+^- of the hybrid
     model (mode +1 jumps to -1 on it).
@@ -230,10 +247,12 @@ def positive_zone_boundary(x, y, alpha, delay):
     Parameters
     ----------
     x, y, alpha, delay : float or array_like
+        Planar coordinates x, y, gain of the switching term, delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     alpha = np.asarray(alpha, dtype=float)
     tau = np.asarray(delay, dtype=float)
@@ -241,7 +260,8 @@ def positive_zone_boundary(x, y, alpha, delay):
 
 
 def negative_zone_boundary(x, y, alpha, delay):
-    """z on the boundary of P-: z = +alpha tau V / kappa (eq:negative_zone).
+    """
+    Return z on the boundary of P-: z = +alpha tau V / kappa (eq:negative_zone).
 
     P- = {z < boundary}; the guard Sigma_-^+ (mode -1 jumps to +1 on it).
     For alpha tau > 0, P+ and P- overlap in the band between the two curves,
@@ -250,48 +270,59 @@ def negative_zone_boundary(x, y, alpha, delay):
     Parameters
     ----------
     x, y, alpha, delay : float or array_like
+        Planar coordinates x, y, gain of the switching term, delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     return -positive_zone_boundary(x, y, alpha, delay)
 
 
 def in_positive_zone(state, alpha, delay):
-    """Whether ``state`` lies in P+ (eq:positive_zone, second form).
+    """
+    Whether ``state`` lies in P+ (eq:positive_zone, second form).
 
     Parameters
     ----------
     state : array_like, shape (..., 3)
+        Planar states (x, y, z).
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray of bool, shape (...)
+
     """
     x, y, z = _split_state(state)
     return z > positive_zone_boundary(x, y, alpha, delay)
 
 
 def in_negative_zone(state, alpha, delay):
-    """Whether ``state`` lies in P- (eq:negative_zone).
+    """
+    Whether ``state`` lies in P- (eq:negative_zone).
 
     Parameters
     ----------
     state : array_like, shape (..., 3)
+        Planar states (x, y, z).
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray of bool, shape (...)
+
     """
     x, y, z = _split_state(state)
     return z < negative_zone_boundary(x, y, alpha, delay)
 
 
 def positive_zone_first_form(x, y, alpha, delay):
-    """tau (x v+ - y u+): the threshold of the first form of (eq:positive_zone).
+    """
+    Return tau (x v+ - y u+): the threshold of the first form of (eq:positive_zone).
 
     P+ = {z > tau (x v+ - y u+)}: the sign assumed in (eq:coupled_uv) is the
     sign actually produced by the controls.  :func:`zone_forms_agree` checks
@@ -300,10 +331,12 @@ def positive_zone_first_form(x, y, alpha, delay):
     Parameters
     ----------
     x, y, alpha, delay : float or array_like
+        Planar coordinates x, y, gain of the switching term, delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -312,15 +345,18 @@ def positive_zone_first_form(x, y, alpha, delay):
 
 
 def negative_zone_first_form(x, y, alpha, delay):
-    """tau (x v- - y u-): P- = {z < tau (x v- - y u-)} (ERRATA 4).
+    """
+    Return tau (x v- - y u-): P- = {z < tau (x v- - y u-)} (ERRATA 4).
 
     Parameters
     ----------
     x, y, alpha, delay : float or array_like
+        Planar coordinates x, y, gain of the switching term, delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -329,7 +365,8 @@ def negative_zone_first_form(x, y, alpha, delay):
 
 
 def zone_forms_agree(x, y, alpha, delay, rtol=1e-12):
-    """Whether both forms of (eq:positive_zone) and of (eq:negative_zone) agree.
+    """
+    Whether both forms of (eq:positive_zone) and of (eq:negative_zone) agree.
 
     The thresholds are quadratic in (x, y), so the comparison is relative to
     tau V / kappa (an absolute tolerance would pass trivially near the origin).
@@ -337,11 +374,14 @@ def zone_forms_agree(x, y, alpha, delay, rtol=1e-12):
     Parameters
     ----------
     x, y, alpha, delay : float or array_like
+        Planar coordinates x, y, gain of the switching term, delay tau >= 0.
     rtol : float
+        Relative tolerance, relative to tau V / kappa.
 
     Returns
     -------
     bool
+
     """
     scale = np.asarray(delay, dtype=float) * _V(x, y) / kappa(alpha, delay)
     scale = np.maximum(np.abs(scale), np.finfo(float).tiny)
@@ -357,7 +397,8 @@ def zone_forms_agree(x, y, alpha, delay, rtol=1e-12):
 # ---------------------------------------------------------------------------
 
 def V_rate(V, alpha, delay):
-    """dV/dt = 2 c V / kappa (eq:V_dynamics), in either mode.
+    """
+    dV/dt = 2 c V / kappa (eq:V_dynamics), in either mode.
 
     The mode only rotates w = x + i y (the term -i q alpha w / kappa), so V
     evolves the same way on P+ and P-.
@@ -367,16 +408,19 @@ def V_rate(V, alpha, delay):
     V : float or array_like
         x^2 + y^2.
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     return 2.0 * rate_constant(alpha, delay) * np.asarray(V, dtype=float) / kappa(alpha, delay)
 
 
 def z_rate(V, alpha, delay, mode=1):
-    """dz/dt = x v_q - y u_q = -q alpha V / kappa (eq:z_dynamics, ERRATA 2).
+    """
+    dz/dt = x v_q - y u_q = -q alpha V / kappa (eq:z_dynamics, ERRATA 2).
 
     The printed (eq:z_dynamics) has an extra factor 2 (see
     :func:`printed_z_rate`); it contradicts (eq:positive_zone), where the same
@@ -387,12 +431,14 @@ def z_rate(V, alpha, delay, mode=1):
     V : float or array_like
         x^2 + y^2.
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
     mode : {+1, -1}
         +1 on P+ (controls (eq:positive_controls)), -1 on P-.
 
     Returns
     -------
     ndarray or float
+
     """
     q = _check_mode(mode)
     alpha = np.asarray(alpha, dtype=float)
@@ -400,18 +446,22 @@ def z_rate(V, alpha, delay, mode=1):
 
 
 def printed_z_rate(V, alpha, delay, mode=1):
-    """dz/dt as printed in (eq:z_dynamics): -2 q alpha V / kappa (wrong, ERRATA 2).
+    """
+    dz/dt as printed in (eq:z_dynamics): -2 q alpha V / kappa (wrong, ERRATA 2).
 
     Kept only to show the contradiction; use :func:`z_rate`.
 
     Parameters
     ----------
     V, alpha, delay : float or array_like
+        V = x^2 + y^2, gain of the switching term and the delay tau >= 0.
     mode : {+1, -1}
+        +1 on P+, -1 on P-.
 
     Returns
     -------
     ndarray or float
+
     """
     return 2.0 * z_rate(V, alpha, delay, mode)
 
@@ -421,7 +471,8 @@ def printed_z_rate(V, alpha, delay, mode=1):
 # ---------------------------------------------------------------------------
 
 def undelayed_basin_coefficient(alpha):
-    """alpha / 2: R_alpha = {|z| < (alpha/2)(x^2 + y^2)} (ERRATA 1).
+    """
+    Return alpha / 2: R_alpha = {|z| < (alpha/2)(x^2 + y^2)} (ERRATA 1).
 
     Under the undelayed law dV/dt = -2V and |dz/dt| = alpha V, so |z| can fall
     by at most the integral of alpha V0 e^{-2t}, i.e. alpha V0 / 2.
@@ -429,16 +480,19 @@ def undelayed_basin_coefficient(alpha):
     Parameters
     ----------
     alpha : float or array_like
+        Gain of the switching term.
 
     Returns
     -------
     ndarray or float
+
     """
     return np.asarray(alpha, dtype=float) / 2.0
 
 
 def predicted_basin_coefficient(alpha, delay):
-    """alpha / (2 (1 - tau - alpha^2 tau)), the first-order basin (ERRATA 3).
+    """
+    Return alpha / (2 (1 - tau - alpha^2 tau)), the first-order basin (ERRATA 3).
 
     In a fixed mode dz/dt = -q alpha V/kappa and V = V0 exp(2 c t / kappa)
     (eq:V_dynamics, eq:z_dynamics corrected by ERRATA 2), so the total fall
@@ -457,10 +511,12 @@ def predicted_basin_coefficient(alpha, delay):
     Parameters
     ----------
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     alpha = np.asarray(alpha, dtype=float)
     denom = -rate_constant(alpha, delay)
@@ -469,7 +525,8 @@ def predicted_basin_coefficient(alpha, delay):
 
 
 def in_undelayed_basin(state, alpha):
-    """|z0| < (alpha/2)(x0^2 + y0^2): the corrected (eq:region_no_delay), ERRATA 1.
+    """
+    |z0| < (alpha/2)(x0^2 + y0^2): the corrected (eq:region_no_delay), ERRATA 1.
 
     The caption of Fig. fig:no_delay_region ("between the two paraboloids",
     "the z-axis is never inside") agrees with this direction; the printed
@@ -478,18 +535,22 @@ def in_undelayed_basin(state, alpha):
     Parameters
     ----------
     state : array_like, shape (..., 3)
+        Planar states (x, y, z).
     alpha : float or array_like
+        Gain of the switching term.
 
     Returns
     -------
     ndarray of bool, shape (...)
+
     """
     x, y, z = _split_state(state)
     return np.abs(z) < undelayed_basin_coefficient(alpha) * _V(x, y)
 
 
 def in_predicted_basin(state, alpha, delay):
-    """First-order basin |z0| < alpha V0 / (2 (1 - tau - alpha^2 tau)) (ERRATA 3).
+    """
+    First-order basin |z0| < alpha V0 / (2 (1 - tau - alpha^2 tau)) (ERRATA 3).
 
     From z0 above the hysteresis band the hybrid model reaches the guard
     iff z0 < alpha V0 / (2 |c|); once there it bounces between the two
@@ -501,11 +562,14 @@ def in_predicted_basin(state, alpha, delay):
     Parameters
     ----------
     state : array_like, shape (..., 3)
+        Planar states (x, y, z).
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray of bool, shape (...)
+
     """
     x, y, z = _split_state(state)
     decays = rate_constant(alpha, delay) < 0
@@ -513,23 +577,28 @@ def in_predicted_basin(state, alpha, delay):
 
 
 def printed_in_undelayed_basin(state, alpha):
-    """The printed (eq:region_no_delay): (alpha/2)(x^2 + y^2) < |z| (reversed, ERRATA 1).
+    """
+    Evaluate the printed (eq:region_no_delay): (alpha/2)(x^2 + y^2) < |z| (reversed, ERRATA 1).
 
     Parameters
     ----------
     state : array_like, shape (..., 3)
+        Planar states (x, y, z).
     alpha : float or array_like
+        Gain of the switching term.
 
     Returns
     -------
     ndarray of bool
+
     """
     x, y, z = _split_state(state)
     return undelayed_basin_coefficient(alpha) * _V(x, y) < np.abs(z)
 
 
 def printed_in_predicted_basin(state, alpha, delay):
-    """The printed (eq:predicted_boundary): -(1/2) alpha/(c) (x^2 + y^2) < |z| (ERRATA 3).
+    """
+    Evaluate the printed (eq:predicted_boundary): -(1/2) alpha/(c) (x^2 + y^2) < |z| (ERRATA 3).
 
     Evaluated literally (c = alpha^2 tau + tau - 1), including its reversed
     direction; for c = 0 the division gives +-inf as printed.
@@ -537,11 +606,14 @@ def printed_in_predicted_basin(state, alpha, delay):
     Parameters
     ----------
     state : array_like, shape (..., 3)
+        Planar states (x, y, z).
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray of bool
+
     """
     x, y, z = _split_state(state)
     alpha = np.asarray(alpha, dtype=float)
@@ -556,7 +628,8 @@ def printed_in_predicted_basin(state, alpha, delay):
 
 @dataclass
 class HybridResult:
-    """Output of :meth:`HybridModel.simulate`.
+    """
+    Output of :meth:`HybridModel.simulate`.
 
     Attributes
     ----------
@@ -581,6 +654,7 @@ class HybridResult:
     blocked : bool
         True if the state reached a point of G(D) cap D with nowhere to flow
         (the origin, where both guards meet).
+
     """
 
     switch_times: np.ndarray
@@ -600,7 +674,8 @@ class HybridResult:
 
 
 class HybridModel:
-    """The hybrid system H of Section IV-A, solved in closed form.
+    """
+    The hybrid system H of Section IV-A, solved in closed form.
 
     Flow sets C = (P+ x {1}) u (P- x {-1}), jump sets
     D = (Sigma_+^- x {1}) u (Sigma_-^+ x {-1}), flow F = (eq:nh_integrator)
@@ -625,6 +700,7 @@ class HybridModel:
     delay : float
         Must be > 0: at tau = 0 both guards are the plane z = 0 and H
         degenerates into the Filippov sliding mode (Zeno).
+
     """
 
     def __init__(self, alpha: float, delay: float):
@@ -648,7 +724,7 @@ class HybridModel:
         return np.stack([u, v, x * v - y * u], axis=-1)
 
     def guard_margin(self, state, mode):
-        """q z + alpha tau V / kappa: > 0 inside the flow set of mode q, 0 on its guard."""
+        """Return q z + alpha tau V / kappa: > 0 inside the flow set of mode q, 0 on its guard."""
         x, y, z = _split_state(state)
         q = _check_mode(mode)
         return q * z + self.alpha * self.delay * _V(x, y) / self.kappa
@@ -666,7 +742,8 @@ class HybridModel:
         return np.expm1(2.0 * self.c * t / self.kappa) / (2.0 * self.c)
 
     def flow_map(self, state0, mode, t):
-        """The state after flowing for time ``t`` in ``mode`` from ``state0`` (no jumps).
+        """
+        Return the state after flowing for time ``t`` in ``mode`` from ``state0`` (no jumps).
 
         ``state0`` (..., 3), ``mode`` and ``t`` broadcast against its leading axes.
         """
@@ -679,7 +756,8 @@ class HybridModel:
         return np.stack(np.broadcast_arrays(w.real, w.imag, z), axis=-1)
 
     def time_to_guard(self, state0, mode) -> float:
-        """Time until (state0, mode) reaches its guard; 0 if already in D, inf if never.
+        """
+        Time until (state0, mode) reaches its guard; 0 if already in D, inf if never.
 
         Along the flow the margin is m(t) = m0 - alpha V0 (1 - 2 c tau / kappa) phi(t),
         phi(t) = (E - 1) / (2c), so the guard time solves a linear equation in E.
@@ -704,15 +782,18 @@ class HybridModel:
 
     def simulate(self, state0, mode0=None, t_final=10.0, t_eval=None,
                  max_switches=100000) -> HybridResult:
-        """Run H from (state0, mode0) up to ``t_final``.
+        """
+        Run H from (state0, mode0) up to ``t_final``.
 
         Parameters
         ----------
         state0 : array_like, shape (3,)
+            Initial state (x, y, z).
         mode0 : {+1, -1} or None
             None picks +1 if z0 >= 0 else -1 (then jumps at once if that
             mode's flow set does not contain state0).
         t_final : float
+            End time of the run.
         t_eval : array_like, optional
             Grid for the dense trajectory (default 201 points on [0, t_final]).
         max_switches : int
@@ -723,6 +804,7 @@ class HybridModel:
         Returns
         -------
         HybridResult
+
         """
         state = np.asarray(state0, dtype=float).reshape(3).copy()
         if not np.all(np.isfinite(state)):
@@ -749,7 +831,8 @@ class HybridModel:
             state = self.flow_map(state, mode, dt)
             # Put z exactly on the guard: the closed form is exact, so this only
             # removes rounding, and keeps it from accumulating over many jumps.
-            state[2] = -mode * self.alpha * self.delay * (state[0] ** 2 + state[1] ** 2) / self.kappa
+            state[2] = (-mode * self.alpha * self.delay * (state[0] ** 2 + state[1] ** 2)
+                        / self.kappa)
             switch_times.append(t_now)
             switch_states.append(state.copy())
             mode = -mode
@@ -788,7 +871,8 @@ class HybridModel:
 
 
 def switching_time(alpha, delay):
-    """Guard-to-guard time of H: K ln((K + tau)/(K - tau)), K = kappa/(2(1 - tau - alpha^2 tau)).
+    """
+    Guard-to-guard time of H: K ln((K + tau)/(K - tau)), K = kappa/(2(1 - tau - alpha^2 tau)).
 
     Starting on Sigma_-^+ (z = +alpha tau V / kappa) in mode +1, the time to
     reach Sigma_+^- (z = -alpha tau V / kappa); by symmetry also the time
@@ -805,10 +889,12 @@ def switching_time(alpha, delay):
     Parameters
     ----------
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     tau = np.asarray(delay, dtype=float)
     k = kappa(alpha, tau)
@@ -821,7 +907,8 @@ def switching_time(alpha, delay):
 
 
 def printed_switching_time(alpha, delay):
-    """The printed t_switch = 2 (kappa/(1 - tau - alpha^2 tau)) ln(3 - (2 - 2 tau)/kappa).
+    """
+    Return the printed t_switch = 2 (kappa/(1 - tau - alpha^2 tau)) ln(3 - (2 - 2 tau)/kappa).
 
     Wrong (ERRATA 6): negative for alpha = 1, tau = 0.1.  Evaluated literally;
     NaN where the logarithm's argument is <= 0.
@@ -829,10 +916,12 @@ def printed_switching_time(alpha, delay):
     Parameters
     ----------
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     tau = np.asarray(delay, dtype=float)
     k = kappa(alpha, tau)
@@ -845,7 +934,8 @@ def printed_switching_time(alpha, delay):
 # ---------------------------------------------------------------------------
 
 def eigenvalues(alpha):
-    """lambda_{1,2} = -1 +- i alpha of A = [[-1, +-alpha], [-+alpha, -1]], shape (..., 2).
+    """
+    lambda_{1,2} = -1 +- i alpha of A = [[-1, +-alpha], [-+alpha, -1]], shape (..., 2).
 
     At constant sign of z the delayed (x, y) dynamics are the linear DDE
     dx/dt = A x(t - tau); both signs of the switching term give the same
@@ -856,7 +946,8 @@ def eigenvalues(alpha):
 
 
 def rho_delay(alpha, delay):
-    """rho_tau = min_i -(1/tau) Re W0(lambda_i tau) (Theorem IV.1, ERRATA 8).
+    """
+    rho_tau = min_i -(1/tau) Re W0(lambda_i tau) (Theorem IV.1, ERRATA 8).
 
     The exponential rate of the linear DDE dx/dt = A x(t - tau): its
     characteristic equation s = lambda e^{-s tau} has the rightmost root
@@ -868,10 +959,12 @@ def rho_delay(alpha, delay):
     Parameters
     ----------
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     lam = eigenvalues(alpha)
     tau = np.asarray(delay, dtype=float)[..., None]
@@ -881,21 +974,25 @@ def rho_delay(alpha, delay):
 
 
 def rho_0(alpha):
-    """rho_0 = |Re lambda_1| = 1, the undelayed rate (Theorem IV.1).
+    """
+    rho_0 = |Re lambda_1| = 1, the undelayed rate (Theorem IV.1).
 
     Parameters
     ----------
     alpha : float or array_like
+        Gain of the switching term.
 
     Returns
     -------
     ndarray or float
+
     """
     return np.min(np.abs(np.real(eigenvalues(alpha))), axis=-1)
 
 
 def tau_bar(alpha):
-    """tau_bar = min_i |arctan(Re lambda_i / Im lambda_i)| / |lambda_i| (Theorem IV.1).
+    """
+    tau_bar = min_i |arctan(Re lambda_i / Im lambda_i)| / |lambda_i| (Theorem IV.1).
 
     Theorem IV.1 guarantees a delay in (0, tau_bar) with rho_tau > rho_0 when
     :func:`argument_condition` holds.  |arctan(a/b)| is computed as
@@ -905,10 +1002,12 @@ def tau_bar(alpha):
     Parameters
     ----------
     alpha : float or array_like
+        Gain of the switching term.
 
     Returns
     -------
     ndarray or float
+
     """
     lam = eigenvalues(alpha)
     angle = np.arctan2(np.abs(lam.real), np.abs(lam.imag))
@@ -916,7 +1015,8 @@ def tau_bar(alpha):
 
 
 def argument_condition(alpha):
-    """Whether all arg(lambda_i) lie in (3 pi/4, 5 pi/4) (eq:argument_bound).
+    """
+    Whether all arg(lambda_i) lie in (3 pi/4, 5 pi/4) (eq:argument_bound).
 
     Both eigenvalues share the real part -1, so all of them are the ones with
     Re lambda_k = Re lambda_1 in the theorem.  arg is taken in [0, 2 pi) so
@@ -926,17 +1026,20 @@ def argument_condition(alpha):
     Parameters
     ----------
     alpha : float or array_like
+        Gain of the switching term.
 
     Returns
     -------
     ndarray of bool
+
     """
     arg = np.mod(np.angle(eigenvalues(alpha)), 2.0 * np.pi)
     return np.all((arg > 0.75 * np.pi) & (arg < 1.25 * np.pi), axis=-1)
 
 
 def dominant_mode_exponent(alpha, delay):
-    """s = W0(lambda tau)/tau for lambda = -1 - i alpha (the mode on P+).
+    """
+    Return s = W0(lambda tau)/tau for lambda = -1 - i alpha (the mode on P+).
 
     On P+ the undelayed law is dw/dt = (-1 - i alpha) w with w = x + i y, so
     the delayed law at constant sign is dw/dt = lambda w(t - tau); s is the
@@ -945,10 +1048,12 @@ def dominant_mode_exponent(alpha, delay):
     Parameters
     ----------
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray of complex
+
     """
     alpha = np.asarray(alpha, dtype=float)
     lam = -1.0 - 1j * alpha
@@ -958,7 +1063,8 @@ def dominant_mode_exponent(alpha, delay):
 
 
 def dominant_mode_coefficient(alpha, delay):
-    """|Im s| / (2 |Re s|): basin-boundary coefficient of the dominant DDE mode.
+    """
+    |Im s| / (2 |Re s|): basin-boundary coefficient of the dominant DDE mode.
 
     For the linear DDE dw/dt = lambda w(t - tau) restricted to its dominant
     mode w = w0 e^{s t}: dz/dt = Im(conj(w) dw/dt) = Im(s) V and
@@ -971,10 +1077,12 @@ def dominant_mode_coefficient(alpha, delay):
     Parameters
     ----------
     alpha, delay : float or array_like
+        Gain of the switching term and the delay tau >= 0.
 
     Returns
     -------
     ndarray or float
+
     """
     s = dominant_mode_exponent(alpha, delay)
     decays = s.real < 0
@@ -987,7 +1095,8 @@ def dominant_mode_coefficient(alpha, delay):
 # ---------------------------------------------------------------------------
 
 def summary(alpha, delay) -> dict:
-    """All scalar predictions of the theory for one (alpha, tau), as plain Python values.
+    """
+    All scalar predictions of the theory for one (alpha, tau), as plain Python values.
 
     Keys: alpha, delay, kappa, rate_constant, V_rate_coefficient (2c/kappa),
     z_rate_coefficient (alpha/kappa, ERRATA 2), printed_z_rate_coefficient,
@@ -1001,11 +1110,14 @@ def summary(alpha, delay) -> dict:
     Parameters
     ----------
     alpha : float
+        Gain of the switching term.
     delay : float, >= 0
+        The delay tau.
 
     Returns
     -------
     dict
+
     """
     alpha = float(alpha)
     delay = float(delay)
@@ -1043,7 +1155,8 @@ def summary(alpha, delay) -> dict:
 # ---------------------------------------------------------------------------
 
 def switching_band(system, state, signs, alpha, delay, order='consistent'):
-    """The first-order value of Y at which the delayed law switches, entry by entry.
+    """
+    Return the first-order value of Y at which the delayed law switches, entry by entry.
 
     The control at t uses sign(Y(t - tau)), and to first order
     Y(t - tau) = Y(t) - tau dY/dt = Y(t) - tau [u, x].  Entry k of the
@@ -1057,15 +1170,21 @@ def switching_band(system, state, signs, alpha, delay, order='consistent'):
     Parameters
     ----------
     system : CartanSystem
+        The system of the loop.
     state : array_like (..., dim)
+        The state (x, Y) the band is computed at.
     signs : array_like (..., n_y)
         The pattern S in force (entries +-1).
     alpha, delay : float or array_like (...,)
+        Gain and delay tau >= 0, per member allowed.
+    order : {'consistent', 'printed'}
+        Order of the law (:func:`feedback.law_gain`).
 
     Returns
     -------
     ndarray (..., n_y)
         tau [u_S(x), x]: the band's value for every entry of Y.
+
     """
     state = np.asarray(state, dtype=float)
     x = system.x_part(state)

@@ -1,4 +1,5 @@
-"""The basin boundary |z0| = C (x0^2 + y0^2) of R^{iota+}_{alpha,tau}, on any engine.
+"""
+The basin boundary |z0| = C (x0^2 + y0^2) of R^{iota+}_{alpha,tau}, on any engine.
 
 Two methods, each written once over the engine table:
 
@@ -18,19 +19,20 @@ import time
 
 import numpy as np
 
+from .rate import effective_delay, reference_options
 from ..core import theory
-from ..core.engines import Problem, get_engine, simulate
+from ..core.engines import get_engine, Problem, simulate
 from ..core.systems import planar
 from ..graph.ensembles import DEFAULT_STEP, graph_sessions
 from ..record.jsonfile import to_jsonable
-from .rate import effective_delay, reference_options
 
 METHODS = ('drift', 'bracket')
 
 
 def basin_boundary(alpha, delay, history='iota+', engine='reference', *, eps=1e-6, tail=1e-14,
                    z0=None, verify=True, step=None, order='consistent', **options) -> dict:
-    """Coefficient C of the basin boundary |z| = C (x^2 + y^2) for history iota+.
+    """
+    Coefficient C of the basin boundary |z| = C (x^2 + y^2) for history iota+.
 
     Method.  By rotation equivariance (Prop. equivariant) take y0 = 0, and by
     the scaling (x, y, z, t) -> (l x, l y, l^2 z, t) take x0 = 1.  For z0 large
@@ -55,15 +57,16 @@ def basin_boundary(alpha, delay, history='iota+', engine='reference', *, eps=1e-
     lo_converged, hi_converged, verified, exceeds_first_order,
     exceeds_undelayed, z0_run, t_final, z_kept_sign, tail_relative
     (r(T)^2 / C), rho_delay, z_final_lo, z_final_hi.
+
     """
     system = planar()
     alpha = float(alpha)
     tau = float(delay)
     rho = float(theory.rho_delay(alpha, tau))
     c1 = float(theory.predicted_basin_coefficient(alpha, tau))
-    out = dict(alpha=alpha, delay=tau, history=history, engine=engine,
-               first_order_coefficient=c1, undelayed_coefficient=alpha / 2.0, rho_delay=rho,
-               eps=float(eps))
+    out = {'alpha': alpha, 'delay': tau, 'history': history, 'engine': engine,
+           'first_order_coefficient': c1, 'undelayed_coefficient': alpha / 2.0, 'rho_delay': rho,
+           'eps': float(eps)}
     if not rho > 0:
         # The (x, y) part does not decay: no basin boundary of this form.
         out.update(boundary_coefficient=math.nan, bracket=[math.nan, math.nan], verified=False,
@@ -111,7 +114,8 @@ def basin_duration(alpha, delay, tail=1e-7, t_min=6.0, t_max=40.0):
 
 def basin_bracket(alpha, delay, *, engine='ros', step=DEFAULT_STEP, history='iota+', members=41,
                   span=(0.8, 1.3), duration=None, refine=True, max_widen=3) -> dict:
-    """Basin-boundary coefficient by ensemble bisection (one run carries every member).
+    """
+    Basin-boundary coefficient by ensemble bisection (one run carries every member).
 
     Run 1: members (1, 0, z0_i), z0_i spread evenly over
     span x (dominant-mode estimate); the boundary lies between the last
@@ -171,28 +175,28 @@ def basin_bracket(alpha, delay, *, engine='ros', step=DEFAULT_STEP, history='iot
     # monotone: converged members form a prefix in every run
     monotone = all(bool(np.all(np.diff(np.asarray(r['converged']).astype(int)) <= 0))
                    for r in runs)
-    return to_jsonable(dict(
-        alpha=alpha, delay=delay, history=history, engine=engine, step=float(step),
-        duration=T, members=int(members), runs=len(runs),
-        boundary_coefficient=0.5 * (bracket[0] + bracket[1]), bracket=bracket,
-        bracket_halfwidth=0.5 * (bracket[1] - bracket[0]), coarse_bracket=coarse,
-        boundary_direct=float(np.median(direct)) if direct.size else math.nan,
-        boundary_direct_spread=float(np.ptp(direct)) if direct.size else math.nan,
-        monotone=monotone,
-        first_order_coefficient=float(theory.predicted_basin_coefficient(alpha, delay)),
-        dominant_mode_coefficient=guess,
-        undelayed_coefficient=float(theory.undelayed_basin_coefficient(alpha)),
-        exceeds_undelayed=bool(bracket[0] > alpha / 2.0),
-        switch_times_member0=runs[0]['switch_times_member0'],
-        z0_member0=runs[0]['z0'][0], wall_time=wall,
-        effective_delay=runs[0]['effective_delay']))
+    return to_jsonable({
+        'alpha': alpha, 'delay': delay, 'history': history, 'engine': engine, 'step': float(step),
+        'duration': T, 'members': int(members), 'runs': len(runs),
+        'boundary_coefficient': 0.5 * (bracket[0] + bracket[1]), 'bracket': bracket,
+        'bracket_halfwidth': 0.5 * (bracket[1] - bracket[0]), 'coarse_bracket': coarse,
+        'boundary_direct': float(np.median(direct)) if direct.size else math.nan,
+        'boundary_direct_spread': float(np.ptp(direct)) if direct.size else math.nan,
+        'monotone': monotone,
+        'first_order_coefficient': float(theory.predicted_basin_coefficient(alpha, delay)),
+        'dominant_mode_coefficient': guess,
+        'undelayed_coefficient': float(theory.undelayed_basin_coefficient(alpha)),
+        'exceeds_undelayed': bool(bracket[0] > alpha / 2.0),
+        'switch_times_member0': runs[0]['switch_times_member0'],
+        'z0_member0': runs[0]['z0'][0], 'wall_time': wall,
+        'effective_delay': runs[0]['effective_delay']})
 
 
 def bracket_run(alpha, delay, z0, step, history, T, engine='ros'):
     """One ensemble from (1, 0, z0_i): who converged, z(T), switches, direct estimates."""
     P = np.stack([np.ones_like(z0), np.zeros_like(z0), z0], axis=1)
     # The graph records one member (member 0's switch times are reported).
-    options = dict(record_members=1, record_every=100) if engine == 'ros' else {}
+    options = {'record_members': 1, 'record_every': 100} if engine == 'ros' else {}
     wall0 = time.perf_counter()
     run = simulate(Problem(planar(), P, alpha, delay, T, history=history, step=step,
                            options=options), engine)
@@ -201,17 +205,18 @@ def bracket_run(alpha, delay, z0, step, history, T, engine='ros'):
     sw = np.asarray(run.n_switches)
     direct = np.where(~conv & (sw == 0) & (zf > 0), z0 - zf, np.nan)
     wall = getattr(run.raw, 'wall_time', None)
-    return dict(z0=z0.tolist(), converged=conv.tolist(), z_final=zf.tolist(),
-                switches=sw.tolist(), direct=direct.tolist(),
-                wall_time=time.perf_counter() - wall0 if wall is None else float(wall),
-                switch_times_member0=np.asarray(run.switch_times[0]).tolist(),
-                effective_delay=effective_delay(run, delay))
+    return {'z0': z0.tolist(), 'converged': conv.tolist(), 'z_final': zf.tolist(),
+            'switches': sw.tolist(), 'direct': direct.tolist(),
+            'wall_time': time.perf_counter() - wall0 if wall is None else float(wall),
+            'switch_times_member0': np.asarray(run.switch_times[0]).tolist(),
+            'effective_delay': effective_delay(run, delay)}
 
 
 def basin_sweep(alpha, delays, engine='reference', *, method='auto', history='iota+',
                 members=41, step=DEFAULT_STEP, refine=True, verify=False, png=None,
                 max_step=None) -> dict:
-    """Basin-boundary coefficient C(tau) of R^{iota+}_{alpha,tau} against theory.
+    """
+    Basin-boundary coefficient C(tau) of R^{iota+}_{alpha,tau} against theory.
 
     ``method='drift'``: :func:`basin_boundary` per tau (one run far above the
     boundary: C = z0 - z(T); ``verify`` adds its two-member bracket check).
@@ -235,7 +240,7 @@ def basin_sweep(alpha, delays, engine='reference', *, method='auto', history='io
                 r = basin_bracket(alpha, tau, engine=engine, step=step, history=history,
                                   members=members, refine=refine)
             elif tau == 0.0:
-                r = dict(boundary_coefficient=alpha / 2.0, verified=True, exact=True)
+                r = {'boundary_coefficient': alpha / 2.0, 'verified': True, 'exact': True}
             else:
                 options = reference_options(tau, max_step) if engine == 'reference' else {}
                 r = basin_boundary(alpha, tau, history=history, engine=engine, verify=verify,
@@ -243,14 +248,14 @@ def basin_sweep(alpha, delays, engine='reference', *, method='auto', history='io
             rows.append(r)
     C = np.array([r['boundary_coefficient'] for r in rows], dtype=float)
     d = np.array(delays)
-    out = dict(alpha=alpha, delays=delays, engine=engine, method=method, history=history,
-               boundary_coefficient=C,
-               first_order_coefficient=theory.predicted_basin_coefficient(alpha, d),
-               dominant_mode_coefficient=theory.dominant_mode_coefficient(alpha, d),
-               undelayed_coefficient=alpha / 2.0,
-               exceeds_undelayed=[bool(c > alpha / 2.0) for c in C],
-               step=float(step) if engine != 'reference' else None,
-               details=rows, wall_time=time.perf_counter() - wall0)
+    out = {'alpha': alpha, 'delays': delays, 'engine': engine, 'method': method,
+           'history': history, 'boundary_coefficient': C,
+           'first_order_coefficient': theory.predicted_basin_coefficient(alpha, d),
+           'dominant_mode_coefficient': theory.dominant_mode_coefficient(alpha, d),
+           'undelayed_coefficient': alpha / 2.0,
+           'exceeds_undelayed': [bool(c > alpha / 2.0) for c in C],
+           'step': float(step) if engine != 'reference' else None,
+           'details': rows, 'wall_time': time.perf_counter() - wall0}
     if method == 'bracket':
         out['bracket'] = [r['bracket'] for r in rows]
         out['boundary_direct'] = [r['boundary_direct'] for r in rows]
@@ -284,7 +289,8 @@ def plot_basin_sweep(out, png):
 
 def basin_along_ray(system, x_direction, y_direction, scales, alpha, delay, T, *,
                     engine='reference', step=DEFAULT_STEP, history='constant') -> dict:
-    """Which members of the ray (x_dir, c y_dir), c in ``scales``, converge.
+    """
+    Which members of the ray (x_dir, c y_dir), c in ``scales``, converge.
 
     The law is homogeneous: (x, Y, t) -> (l x, l^2 Y, t) maps solutions to
     solutions, so along x = x_dir (unit) the basin is an interval of c = |Y0|
@@ -300,17 +306,17 @@ def basin_along_ray(system, x_direction, y_direction, scales, alpha, delay, T, *
     y = y / np.linalg.norm(y)
     c = np.asarray(scales, dtype=float)
     P = np.concatenate([np.tile(x, (c.size, 1)), c[:, None] * y], axis=1)
-    options = dict(record_members=1, record_every=1000, read=False) if engine == 'ros' \
-        else dict(record_every=10 ** 9)
+    options = {'record_members': 1, 'record_every': 1000, 'read': False} if engine == 'ros' \
+        else {'record_every': 10 ** 9}
     problem = Problem(system, P, alpha, delay, T, history=history, step=step, options=options)
     used = engine if not get_engine(engine).limits(problem) else 'sampled'
     sol = simulate(problem, used)
     conv = np.asarray(sol.converged, dtype=bool)
     prefix = int(np.argmin(conv)) if not conv.all() else c.size
     boundary = [float(c[prefix - 1]), float(c[prefix])] if 0 < prefix < c.size else None
-    return to_jsonable(dict(
-        system=system.name, alpha=float(alpha), delay=float(delay), T=float(T),
-        engine=used, scales=c, converged=conv, boundary=boundary,
-        monotone=bool(np.all(np.diff(conv.astype(int)) <= 0)),
-        final_log_norm_y=np.log(np.maximum(np.linalg.norm(system.y_part(sol.final_state),
-                                                          axis=-1), 1e-300))))
+    return to_jsonable({
+        'system': system.name, 'alpha': float(alpha), 'delay': float(delay), 'T': float(T),
+        'engine': used, 'scales': c, 'converged': conv, 'boundary': boundary,
+        'monotone': bool(np.all(np.diff(conv.astype(int)) <= 0)),
+        'final_log_norm_y': np.log(np.maximum(np.linalg.norm(system.y_part(sol.final_state),
+                                                             axis=-1), 1e-300))})

@@ -1,4 +1,5 @@
-"""Measuring a run: decay rates fitted on a window, convergence by the monitor's rule.
+"""
+Measuring a run: decay rates fitted on a window, convergence by the monitor's rule.
 
 Rates are least-squares slopes of log ||state|| over every sample in the
 window, as the monitor fits them; convergence is the package's one rule
@@ -12,7 +13,8 @@ from ..core.convergence import converged
 
 
 def fit_rates(t, norms, window):
-    """Minus the least-squares slope of log ||state|| on lo <= t <= hi, per member.
+    """
+    Minus the least-squares slope of log ||state|| on lo <= t <= hi, per member.
 
     ``norms`` has shape (batch, n_points).  Returns (rates, rms) of shape
     (batch,), NaN where fewer than two finite points fall in the window.
@@ -42,5 +44,5 @@ def fit_rate(t, norms, window):
 
 
 def monitor_converged(system, initial, final, max_norm=None):
-    """The monitor's convergence rule for a batch (:func:`core.convergence.converged`)."""
+    """Apply the monitor's convergence rule to a batch (:func:`core.convergence.converged`)."""
     return converged(system, initial, final, max_norm)

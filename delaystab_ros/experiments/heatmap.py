@@ -1,4 +1,5 @@
-"""log ||Y(T)|| over an (alpha, tau) grid, for any system of the registry.
+"""
+log ||Y(T)|| over an (alpha, tau) grid, for any system of the registry.
 
 The paper's so(3) heatmap (Figure so_3_heatmap) and its sl(3) counterpart
 are the same experiment: one initial state, one run per tau with the alphas
@@ -14,11 +15,11 @@ import time
 
 import numpy as np
 
+from .rate import reference_options
 from ..core.engines import ENGINES, Problem, simulate
 from ..core.systems import so3, so3_to_state
 from ..graph.ensembles import DEFAULT_STEP, graph_sessions
 from ..record.jsonfile import to_jsonable
-from .rate import reference_options
 
 SO3_X = (0.2, 1.1, 1.1)
 SO3_Y = (3.0, -0.2, 0.1)
@@ -28,21 +29,33 @@ ORDERS = ('consistent', 'printed', 'both')
 def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
             history='constant', step=DEFAULT_STEP, x=SO3_X, y=SO3_Y, png=None,
             max_step=None, system=None, initial_state=None) -> dict:
-    """log ||Y(T)|| over (alpha, tau) from one initial state.
+    """
+    Compute log ||Y(T)|| over (alpha, tau) from one initial state.
 
     Parameters
     ----------
     alphas, delays : sequences
         The grid; alphas are ensemble members of one run per delay.
+    T : float
+        Final time; the heatmap is of log ||Y(T)||.
     order : {'consistent', 'printed', 'both'}
         Law order (docs/ERRATA.md, item 7); 'both' runs the two orders as one
         ensemble (module docstring).
     engine : {'reference', 'sampled', 'ros'}
+        The engine of the cells (where the reference engine cannot run, 'sampled').
     history : str
         'constant' by default: through the graph the alphas are one ensemble
         and the relay's iota slopes use one alpha, so only 'constant' gives
         every member its own history; the other engines use the same history
         so that the heatmaps are the same experiment.
+    step : float
+        Sampling step h of the sampled twin and the graph.
+    x, y : sequences
+        Coordinates of the so(3) example (used when ``system`` is None).
+    png : str, optional
+        Where to write the heatmap(s) (:func:`plot_heatmap`).
+    max_step : float, optional
+        Largest step of the reference engine's grid; default: its own.
     system, initial_state : optional
         Default: the so(3) example of Section VI-A, from the paper's
         coordinates ``x``, ``y`` (y = (Y_23, -Y_13, Y_12)).
@@ -52,6 +65,7 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
     dict with alphas, delays, T, engine, history, step, orders, and per order
     ``log_norm_y[order]`` (rows = delays, columns = alphas), ``converged``
     (the monitor's rule), plus ``stats[order]`` (:func:`heatmap_stats`).
+
     """
     if order not in ORDERS:
         raise ValueError(f"order must be one of {', '.join(ORDERS)}, got {order!r}")
@@ -81,8 +95,8 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
             conv[i] = sol.converged
             with np.errstate(divide='ignore'):
                 L[i] = np.log(np.linalg.norm(system.y_part(sol.final_state), axis=-1))
-    out = dict(alphas=alphas, delays=delays, T=float(T), engine=engine, history=history,
-               step=float(step) if (engine != 'reference' or sampled_delays) else None)
+    out = {'alphas': alphas, 'delays': delays, 'T': float(T), 'engine': engine, 'history': history,
+           'step': float(step) if (engine != 'reference' or sampled_delays) else None}
     if system.name == 'so3':
         out.update(x=list(x), y=list(y))
     else:
@@ -108,12 +122,12 @@ def cell_problem(system, P, gains, tau, T, *, engine, history, order, step, max_
     """One row of the heatmap as a Problem, and the engine that can run it."""
     if engine == 'ros':
         return Problem(system, P, gains, tau, T, history=history, order=order, step=step,
-                       options=dict(record_members=1, record_every=1000, read=False)), engine
+                       options={'record_members': 1, 'record_every': 1000, 'read': False}), engine
     ref = Problem(system, P, gains, tau, T, history=history, order=order, step=step,
                   options=dict(record_every=10 ** 9, **reference_options(tau, max_step)))
     if engine == 'reference' and not ENGINES['reference'].limits(ref):
         return ref, 'reference'
-    return ref.with_options(options=dict(record_every=10 ** 9)), 'sampled'
+    return ref.with_options(options={'record_every': 10 ** 9}), 'sampled'
 
 
 def heatmap_stats(alphas, delays, L, C):
@@ -136,7 +150,7 @@ def heatmap_stats(alphas, delays, L, C):
 
 
 def cell_edges(v):
-    """The edges of pcolormesh cells centred on the grid values ``v``."""
+    """Return the edges of pcolormesh cells centred on the grid values ``v``."""
     v = np.asarray(v, dtype=float)
     if v.size == 1:
         return np.array([v[0] - 0.5, v[0] + 0.5])
@@ -145,7 +159,7 @@ def cell_edges(v):
 
 
 def plot_heatmap(out, png, extra_title='', initial_log_norm=None):
-    """The heatmap(s) of :func:`heatmap` as a PNG, centred on log ||Y(0)||."""
+    """Plot the heatmap(s) of :func:`heatmap` as a PNG, centred on log ||Y(0)||."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt

@@ -1,4 +1,5 @@
-"""The measured decay rate of ||T_t(phi)|| beside the Lambert-W rate of Theorem IV.1.
+"""
+The measured decay rate of ||T_t(phi)|| beside the Lambert-W rate of Theorem IV.1.
 
 :func:`rate` runs one member on any engine of the table, :func:`rate_grid`
 an (alpha, tau) grid with the alphas as one ensemble per tau.  The graph's
@@ -15,12 +16,12 @@ import time
 
 import numpy as np
 
+from .fitting import fit_rates
 from ..core import theory
 from ..core.engines import Problem, simulate
 from ..core.systems import planar
 from ..graph.ensembles import DEFAULT_STEP, graph_sessions
 from ..record.jsonfile import to_jsonable
-from .fitting import fit_rates
 
 
 def reference_options(delay, max_step=None):
@@ -32,7 +33,8 @@ def reference_options(delay, max_step=None):
 
 def rate_problem(system, states, alpha, delay, window, *, engine, history, step, max_step=None,
                  dt=0.01, n_points=None, record=True):
-    """The Problem that measures a rate on ``window`` with ``engine``.
+    """
+    Return the Problem that measures a rate on ``window`` with ``engine``.
 
     The graph fits in flight (its monitor's ``fit_window``) and records every
     ``dt``; the other engines output on a grid of spacing ``dt`` (or
@@ -40,9 +42,9 @@ def rate_problem(system, states, alpha, delay, window, *, engine, history, step,
     """
     t0, t1 = map(float, window)
     if engine == 'ros':
-        options = dict(fit_window=(t0, t1), record_members=1,
-                       record_every=max(1, int(round(dt / step))) if record else 1000,
-                       read=record)
+        options = {'fit_window': (t0, t1), 'record_members': 1,
+                   'record_every': max(1, int(round(dt / step))) if record else 1000,
+                   'read': record}
         return Problem(system, states, alpha, delay, t1, history=history, step=step,
                        options=options)
     n = int(n_points) if n_points else int(round(t1 / dt)) + 1
@@ -62,7 +64,8 @@ def measured_rates(solution, window):
 def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window=(5.0, 20.0),
          engine='ros', step=DEFAULT_STEP, png=None, max_step=None, n_points=None,
          trajectory=False) -> dict:
-    """Measured decay rate of ||T_t(phi)|| on ``window`` beside rho_tau and rho_0.
+    """
+    Measured decay rate of ||T_t(phi)|| on ``window`` beside rho_tau and rho_0.
 
     ``engine='ros'``: one graph run to t = window[1] with the monitor's
     ``fit_window`` = window (its fit over every step in the window).  Other
@@ -77,6 +80,7 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
     speedup_measured (rate > rho_0), speedup_spectral (rho_delay > rho_0),
     engine, step (h of the sampled loop, the engine's step for 'reference'),
     effective_delay, alpha, delay, initial, window, history, wall_time.
+
     """
     system = planar()
     alpha, delay = float(alpha), float(delay)
@@ -90,11 +94,11 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
     rates, rms = measured_rates(sol, window)
     fs = sol.final_state[0]
     norms = None if sol.t is None else np.linalg.norm(sol.y[0], axis=0)
-    out = dict(rate=float(rates[0]), fit_rms=None if rms is None else float(rms[0]),
-               converged=bool(sol.converged[0]), final_state=fs.tolist(),
-               final_norm=float(np.linalg.norm(fs)), n_switches=int(sol.n_switches[0]),
-               step=None if sol.step is None else float(sol.step),
-               effective_delay=effective_delay(sol, delay))
+    out = {'rate': float(rates[0]), 'fit_rms': None if rms is None else float(rms[0]),
+           'converged': bool(sol.converged[0]), 'final_state': fs.tolist(),
+           'final_norm': float(np.linalg.norm(fs)), 'n_switches': int(sol.n_switches[0]),
+           'step': None if sol.step is None else float(sol.step),
+           'effective_delay': effective_delay(sol, delay)}
     rho = float(theory.rho_delay(alpha, delay))
     rho0 = float(theory.rho_0(alpha))
     out.update(alpha=alpha, delay=delay, initial=p.tolist(), window=[t0, t1], history=history,
@@ -111,7 +115,7 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
 
 
 def effective_delay(solution, delay):
-    """The delay the loop applied: a whole number of sampling steps, or tau itself."""
+    """Return the delay the loop applied: a whole number of sampling steps, or tau itself."""
     raw = solution.raw
     value = getattr(raw, 'effective_delay', None)
     if value is None:
@@ -146,7 +150,8 @@ def plot_rate(t, norms, out, png):
 def rate_grid(alphas, delays, initial=(1.0, 0.0, 0.25), window=(5.0, 20.0), *,
               history='iota+', engine='reference', step=DEFAULT_STEP, max_step=None,
               dt=0.02) -> dict:
-    """Measured rates over an (alpha, tau) grid: one run per tau, alphas as an ensemble.
+    """
+    Measured rates over an (alpha, tau) grid: one run per tau, alphas as an ensemble.
 
     The engine table says whether an ensemble of gains fits the history (the
     graph's relay builds iota slopes with one alpha, so there only 'constant'
@@ -171,7 +176,7 @@ def rate_grid(alphas, delays, initial=(1.0, 0.0, 0.25), window=(5.0, 20.0), *,
             R[i] = measured_rates(sol, window)[0]
             C[i] = sol.converged
     rho = theory.rho_delay(alphas[None, :], delays[:, None])
-    return to_jsonable(dict(alphas=alphas, delays=delays, initial=p, window=[t0, t1],
-                            history=history, engine=engine, rate=R, converged=C,
-                            rho_delay=rho, step=step if engine == 'ros' else None,
-                            wall_time=time.perf_counter() - wall0))
+    return to_jsonable({'alphas': alphas, 'delays': delays, 'initial': p, 'window': [t0, t1],
+                        'history': history, 'engine': engine, 'rate': R, 'converged': C,
+                        'rho_delay': rho, 'step': step if engine == 'ros' else None,
+                        'wall_time': time.perf_counter() - wall0})

@@ -5,7 +5,8 @@ import numpy as np
 
 
 def switch_states(t, traj, switch_t, shift):
-    """States of one member at the control switches ``switch_t + shift``.
+    """
+    States of one member at the control switches ``switch_t + shift``.
 
     The monitor logs the state time at which z changed sign; the control
     sees it ``shift`` (the effective delay) later, and the state there is a
@@ -36,7 +37,8 @@ def switch_states(t, traj, switch_t, shift):
 
 def band_at_switches(system, alpha, delay, initial_states, T, *, history='iota', eps=1e-7,
                      **options):
-    """Y at every control switch of the reference engine beside the first-order band.
+    """
+    Y at every control switch of the reference engine beside the first-order band.
 
     The reference engine locates every zero t0 of every entry k of Y; the
     control switches at t0 + tau.  There the first-order construction
@@ -50,6 +52,7 @@ def band_at_switches(system, alpha, delay, initial_states, T, *, history='iota',
     |actual - predicted| / |predicted| with its median and the fraction of
     switches within 10 %, over all switches and over the ``isolated`` ones (no
     other switch of the control in the tau before, the construction's premise).
+
     """
     from ..core import theory
     from ..core.engines import Problem, simulate
@@ -61,7 +64,7 @@ def band_at_switches(system, alpha, delay, initial_states, T, *, history='iota',
         keep = (zt > eps) & (zt + delay < T)
         rows += [(m, float(t0), int(k)) for t0, k in zip(zt[keep], ze[keep])]
     if not rows:
-        return dict(count=0)
+        return {'count': 0}
     member = np.array([r[0] for r in rows])
     t0 = np.array([r[1] for r in rows])
     entry = np.array([r[2] for r in rows])
@@ -88,13 +91,13 @@ def band_at_switches(system, alpha, delay, initial_states, T, *, history='iota',
     isolated = np.array([not np.any((member == member[i]) & (t_switch < t_switch[i])
                                     & (t_switch > t_switch[i] - delay))
                          for i in range(len(rows))])
-    return dict(count=len(rows), member=member.tolist(), entry=entry.tolist(),
-                t_switch=t_switch.tolist(), actual=actual.tolist(),
-                predicted=predicted.tolist(), relative_deviation=dev.tolist(),
-                isolated=isolated.tolist(), isolated_count=int(isolated.sum()),
-                median_relative_deviation=float(np.nanmedian(dev)),
-                median_relative_deviation_isolated=float(np.nanmedian(dev[isolated]))
-                if isolated.any() else None,
-                median_relative_deviation_not_isolated=float(np.nanmedian(dev[~isolated]))
-                if (~isolated).any() else None,
-                within_10_percent=float(np.mean(dev <= 0.1)))
+    return {'count': len(rows), 'member': member.tolist(), 'entry': entry.tolist(),
+            't_switch': t_switch.tolist(), 'actual': actual.tolist(),
+            'predicted': predicted.tolist(), 'relative_deviation': dev.tolist(),
+            'isolated': isolated.tolist(), 'isolated_count': int(isolated.sum()),
+            'median_relative_deviation': float(np.nanmedian(dev)),
+            'median_relative_deviation_isolated': float(np.nanmedian(dev[isolated]))
+            if isolated.any() else None,
+            'median_relative_deviation_not_isolated': float(np.nanmedian(dev[~isolated]))
+            if (~isolated).any() else None,
+            'within_10_percent': float(np.mean(dev <= 0.1))}

@@ -1,4 +1,5 @@
-"""The node graph as an entry of the engine table (``ENGINES['ros']``).
+"""
+The node graph as an entry of the engine table (``ENGINES['ros']``).
 
 One :class:`~delaystab_ros.core.engines.Problem` is one sim-mode run of the
 graph: the members are the plant's batch, per-member gains are the
@@ -11,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.engines import Engine, Solution, history_kind
 from .ensembles import run_ensemble
+from ..core.engines import Engine, history_kind, Solution
 
 
 # What the monitor records (the rest of a run is set by the problem itself).
@@ -33,7 +34,7 @@ class GraphEngine(Engine):
         a = np.asarray(problem.alpha, dtype=float)
         kind = history_kind(problem.history)
         if a.ndim and a.size and np.any(a != a.flat[0]) and kind != 'constant':
-            why.append(f"per-member alphas with history {kind!r}: the relay builds the iota "
+            why.append(f'per-member alphas with history {kind!r}: the relay builds the iota '
                        "slopes with one alpha; use history 'constant'")
         if not isinstance(problem.history, str):
             why.append('a History object: the relay builds its history from a name')

@@ -1,4 +1,5 @@
-"""Ensembles through the node graph: one sim-mode run of a batch, and graph sessions.
+"""
+Ensembles through the node graph: one sim-mode run of a batch, and graph sessions.
 
 Through the graph an ensemble costs about as much as one member (one
 JointState carries the whole batch): initial states are plant batch members,
@@ -10,10 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+from dataclasses import dataclass, field
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -28,7 +29,8 @@ DEFAULT_STEP = 1e-3
 
 @dataclass
 class GraphRun:
-    """One sim-mode graph run of an ensemble, with its summary made per-member.
+    """
+    One sim-mode graph run of an ensemble, with its summary made per-member.
 
     ``summary`` is the monitor's summary with every per-member entry a list
     (the monitor reports scalars for a batch of one).  ``trajectories``
@@ -93,7 +95,8 @@ def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, du
                  system='planar', n=None, history='iota+', order='consistent', record_members=1,
                  record_every=1, fit_window=(), read=True, out_dir=None,
                  executor='events') -> GraphRun:
-    """Run the node graph once (sim mode) on a batch of initial states.
+    """
+    Run the node graph once (sim mode) on a batch of initial states.
 
     Parameters
     ----------
@@ -107,11 +110,27 @@ def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, du
         One controller gain per member (the controller parameter ``alphas``).
         With more than one distinct value only history 'constant' is allowed
         (the relay's iota slopes use the single ``alpha``).
-    record_members, record_every : what the monitor writes in full.
+    step : float
+        Sampling step h of the plant.
+    duration : float
+        Length of the run (the plant's ``duration``).
+    system, n : str, int or None
+        The plant's system by registry name; n for 'son'/'sln'.
+    history : str
+        The relay's history (default 'iota+').
+    order : {'consistent', 'printed'}
+        Order of the controller's law.
+    record_members, record_every : int
+        What the monitor writes in full.
+    fit_window : sequence of float
+        The monitor's ``fit_window`` [t0, t1]; empty: the second half of the run.
     read : bool
         Read trajectory.csv and switches.csv back into the result.
     out_dir : str, optional
         Keep the record there; default: a temporary folder removed afterwards.
+    executor : {'events', 'single'}
+        The rclpy executor the graph spins on.
+
     """
     from ..graph.params import graph_params
     from ..graph.runner import run_graph
@@ -124,8 +143,8 @@ def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, du
             raise ValueError(f'alphas has {len(alphas)} values for {P.shape[0]} members')
         if history != 'constant' and len(set(alphas)) > 1:
             raise ValueError(
-                f"history {history!r} with an alpha ensemble: the relay builds the iota slopes "
-                "with ONE alpha, so members with another alpha would not get their own iota "
+                f'history {history!r} with an alpha ensemble: the relay builds the iota slopes '
+                'with ONE alpha, so members with another alpha would not get their own iota '
                 "history; use history 'constant' for alpha ensembles")
     in_session = out_dir is None and _SESSIONS.get() is not None
     tmp = None
@@ -164,10 +183,14 @@ _SESSION_DIR = '<the session folder>'  # stands in for out_dir until the session
 
 @contextlib.contextmanager
 def graph_sessions():
-    """Within the block, the graph runs of the sweeps share one graph per (system,
+    """
+    Share one graph among the sweeps' graph runs within the block.
+
+    Within the block, the graph runs of the sweeps share one graph per (system,
     n, step, executor): successive runs over the plant's reset service, the delay,
     gains and initial states set as parameters before each reset, instead of a
-    new graph (discovery, matching) per run.  Re-entrant."""
+    new graph (discovery, matching) per run.  Re-entrant.
+    """
     if _SESSIONS.get() is not None:
         yield
         return

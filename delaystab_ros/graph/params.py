@@ -6,11 +6,10 @@ import tempfile
 import numpy as np
 
 
-
 def graph_params(alpha, delay, initial_state, *, step=1e-3, duration=20.0, history='iota+',
                  system='planar', n=2, order='consistent', out_dir=None, record_every=1,
                  fit_window=()):
-    """The ``{node: {parameter: value}}`` of one sim-mode run."""
+    """Return the ``{node: {parameter: value}}`` of one sim-mode run."""
     max_delay = max(1.0, float(delay))
     return {
         'plant': {'system': system, 'n': n, 'initial_state': [float(v) for v in
@@ -26,7 +25,8 @@ def graph_params(alpha, delay, initial_state, *, step=1e-3, duration=20.0, histo
 
 
 def compare_with_reference(directory, summary, alpha, history='iota+', order='consistent'):
-    """The reference engine's prediction at the measured mean effective delay, beside a run.
+    """
+    Return the reference engine's prediction at the measured mean effective delay, beside a run.
 
     Returns the basin verdict, final z and rate of both, and the largest
     deviation of z(t) relative to max |z| of the reference (planar runs).

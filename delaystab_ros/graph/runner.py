@@ -1,4 +1,5 @@
-"""The experiment runner: the whole graph in one process, its runs, their records.
+"""
+The experiment runner: the whole graph in one process, its runs, their records.
 
 ``run_graph`` builds plant, controller, delay relay(s) and monitor in one
 rclpy Context (its own domain id), spins them on the chosen executor until the
@@ -13,9 +14,9 @@ same run bit for bit.
 from __future__ import annotations
 
 import contextlib
+from dataclasses import dataclass, field
 import sys
 import time
-from dataclasses import dataclass, field
 
 import rclpy
 from rclpy.context import Context
@@ -85,13 +86,14 @@ def _overrides(values: dict):
 
 
 def reserve_domain_id(stack):
-    """A DDS domain id no other run on this machine holds, kept until ``stack`` closes."""
+    """Reserve a DDS domain id no other run on this machine holds, kept until ``stack`` closes."""
     return stack.enter_context(reserved_domain_id())
 
 
 @contextlib.contextmanager
 def reserved_domain_id():
-    """domain_coordinator.domain_id(), held for the block.
+    """
+    domain_coordinator.domain_id(), held for the block.
 
     Released without throwing the block's exception into it: domain_id()'s
     generator catches OSError around its ``yield`` (to try the next id), so a
@@ -110,21 +112,33 @@ def reserved_domain_id():
 def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
               schedule=(), domain_id=None, progress=False, timeout=600.0,
               extra_nodes=()) -> RunResult:
-    """Run the graph once.
+    """
+    Run the graph once.
 
     Parameters
     ----------
     params : dict
         ``{node: {parameter: value}}`` for ``plant``, ``controller``,
         ``delay_relay``, ``monitor`` (as from a params file).
+    executor : {'events', 'single'}
+        The rclpy executor the graph spins on.
     placement : {'sensor', 'actuator', 'split'}
         Where the delay sits; ``split`` puts ``split * delay`` on the sensor
         side and the rest on the actuator side.
+    split : float
+        The sensor side's share of the delay with ``placement='split'``.
     schedule : sequence of (time, node, parameter, value)
         Parameter changes applied when the plant reaches ``time`` (rounded to
         a step).
+    domain_id : int, optional
+        DDS domain id; default: one reserved for the run (:func:`reserve_domain_id`).
+    progress : bool
+        Draw a progress bar on stderr.
+    timeout : float
+        Seconds the run may take before a RunError.
     extra_nodes : sequence of callables ``context -> Node``
         More nodes spun with the graph (a parameter client, a recorder).
+
     """
     with GraphSession(params, executor=executor, placement=placement, split=split,
                       domain_id=domain_id, extra_nodes=extra_nodes) as session:
@@ -132,7 +146,8 @@ def run_graph(params: dict, *, executor='events', placement='sensor', split=0.5,
 
 
 class GraphSession:
-    """One graph for successive runs, each started over the plant's reset service.
+    """
+    One graph for successive runs, each started over the plant's reset service.
 
     What changes between runs (a delay, gains, initial states, a fit window)
     is set through the nodes' parameters, validated as any other change, before
@@ -234,7 +249,7 @@ class GraphSession:
         return future.done()
 
     def _check(self, node, values):
-        """RunError with the node's own reason if ``values`` would be refused."""
+        """Raise RunError with the node's own reason if ``values`` would be refused."""
         target = self.by_name.get(node)
         if target is None:
             raise RunError(f'no node {node!r} in the graph; it has {sorted(self.by_name)}')
@@ -250,8 +265,9 @@ class GraphSession:
                 if reason:
                     raise RunError(f'{node}: refused: {reason}')
 
-    def set(self, node, **values):
-        """Set parameters of ``node`` (through its validation); RunError with the reason.
+    def set(self, node, **values):  # noqa: A003
+        """
+        Set parameters of ``node`` (through its validation); RunError with the reason.
 
         Values equal to the current ones are left alone; a read-only one that
         differs cannot change within a session.
@@ -268,8 +284,12 @@ class GraphSession:
             self.params.setdefault(node, {}).update(changed)
 
     def run(self, changes=None, *, schedule=(), progress=False, timeout=600.0) -> RunResult:
-        """One run: apply ``changes`` (``{node: {parameter: value}}``), reset the plant
-        over its service, spin until the monitor has the run's summary."""
+        """
+        Do one run and return its result.
+
+        Apply ``changes`` (``{node: {parameter: value}}``), reset the plant
+        over its service, spin until the monitor has the run's summary.
+        """
         changes = {k: dict(v) for k, v in (changes or {}).items()}
         # The last run's closing state is still going round the loop right after
         # its summary; a change made before its answer is back would be announced

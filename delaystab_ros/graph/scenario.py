@@ -1,4 +1,5 @@
-"""A scenario: the parameters a params file gives the graph's nodes, checked by them.
+"""
+A scenario: the parameters a params file gives the graph's nodes, checked by them.
 
 :mod:`delaystab_ros.ros.params_file` reads a file as rcl reads it; here the
 entries are matched against the nodes ``delaystab run`` starts, and every
@@ -7,8 +8,8 @@ parameter against the specs of the nodes it reaches.
 from __future__ import annotations
 
 from ..nodes import node_classes
-from ..ros.params_file import closest, ParamsFileError, read_params_file
 from ..ros.parameters import node_specs, RCLPY_PARAMETERS
+from ..ros.params_file import closest, ParamsFileError, read_params_file
 
 NODES = ('plant', 'controller', 'delay_relay', 'monitor')   # what `delaystab run` starts
 

@@ -1,4 +1,5 @@
-"""The nodes of the graph, one per module, each with a ``main()`` for ``ros2 run``.
+"""
+The nodes of the graph, one per module, each with a ``main()`` for ``ros2 run``.
 
 :func:`node_classes` is the one list of them.  Importing this package also
 tells :mod:`delaystab_ros.ros.parameters` which parameters the graph's nodes

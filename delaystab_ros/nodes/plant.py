@@ -1,4 +1,5 @@
-"""plant: holds the state of the system (or a batch of members) and integrates it.
+"""
+plant: holds the state of the system (or a batch of members) and integrates it.
 
 Between two samples the plant integrates exactly under the control it applied
 last, held (the core's sampled-data twin).  It owns time: in ``sim`` mode it
@@ -15,8 +16,8 @@ that the next run replaces.
 """
 from __future__ import annotations
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -26,9 +27,9 @@ from std_srvs.srv import Trigger
 from ..core.systems import make_system, N_RANGE, SYSTEMS
 from ..record.jsonfile import to_jsonable
 from ..ros import topics
-from ..ros.common import GraphMember, clock_name, run_node, steady_ns
-from ..ros.conversions import (NS, RUN_ID_MAX, MessageError, RunKey, applied_to_msg, clock_msg,
-                               msg_to_vectors, new_key, outgoing, vectors_to_msg)
+from ..ros.common import clock_name, GraphMember, run_node, steady_ns
+from ..ros.conversions import (applied_to_msg, clock_msg, MessageError, msg_to_vectors, new_key,
+                               NS, outgoing, RUN_ID_MAX, RunKey, vectors_to_msg)
 from ..ros.events import MAX_TEXT, parse_progress
 from ..ros.lockstep import LockstepDriver
 from ..ros.parameters import ParameterSet, Spec
@@ -42,7 +43,8 @@ DRIVERS = {'sim': LockstepDriver, 'wall': WallClockDriver}  # mode -> what moves
 
 
 class Plant(GraphMember, Node):
-    """The plant node; see the module docstring and the README for topics and parameters.
+    """
+    The plant node; see the module docstring and the README for topics and parameters.
 
     Attributes
     ----------
@@ -54,6 +56,7 @@ class Plant(GraphMember, Node):
     hold_at, on_hold, on_finish
         In-process runner hooks: stop before publishing step ``hold_at`` (sim
         mode) and call ``on_hold(k)``; ``on_finish(run_id)`` at a run's end.
+
     """
 
     def __init__(self, **kwargs):
@@ -131,43 +134,43 @@ class Plant(GraphMember, Node):
     # -- the run, as the runner and the tests read it ---------------------------
     @property
     def running(self) -> bool:
-        """True while the newest run is on (started, not ended)."""
+        """Return True while the newest run is on (started, not ended)."""
         return self.run is not None and self.run.running
 
     @property
     def finished(self) -> bool:
-        """True once the newest run has ended."""
+        """Return True once the newest run has ended."""
         return self.run is not None and self.run.finished
 
     @property
     def run_id(self) -> int:
-        """The newest run's id (0 before the first)."""
+        """Return the newest run's id (0 before the first)."""
         return 0 if self.run is None else self.run.run_id
 
     @property
     def run_key(self):
-        """The newest run's RunKey (None before the first)."""
+        """Return the newest run's RunKey (None before the first)."""
         return None if self.run is None else self.run.key
 
     @property
     def k(self) -> int:
-        """The newest run's step (0 before the first)."""
+        """Return the newest run's step (0 before the first)."""
         return 0 if self.run is None else self.run.k
 
     @property
     def n_steps(self) -> int:
-        """Steps of the newest run (0 before the first)."""
+        """Return the newest run's number of steps (0 before the first)."""
         return 0 if self.run is None else self.run.n_steps
 
     @property
     def closing_answered(self) -> bool:
-        """True unless a run's closing state still waits for the loop's answer."""
+        """Return True unless a run's closing state still waits for the loop's answer."""
         return self.run is None or self.run.closing_answered  # no run: nothing in flight
 
     # -- parameters ---------------------------------------------------------
     def _check_initial_state(self, value):
         dim = make_system(self.get_parameter_or_default('system', 'planar'),
-                               self.get_parameter_or_default('n', 2)).dim
+                          self.get_parameter_or_default('n', 2)).dim
         if len(value) == 0 or len(value) % dim:
             return (f'needs a whole number of states of length {dim} '
                     f'(batch x {dim} values), got {len(value)} values')
@@ -357,7 +360,8 @@ class Plant(GraphMember, Node):
             self.driver.watch()
 
     def peers_missing(self, by_name=False):
-        """What the loop needs and cannot see, in loop order.
+        """
+        Return what the loop needs and cannot see, in loop order.
 
         The cheap check (every step) counts matched endpoints; ``by_name``
         (at a start and when an answer is overdue) looks at who they are, since

@@ -1,4 +1,5 @@
-"""``delaystab reproduce --out DIR [--quick]``: every figure of the paper, recomputed.
+"""
+``delaystab reproduce --out DIR [--quick]``: every figure of the paper, recomputed.
 
 Each of the paper's ten figures is regenerated as a PNG through the node
 graph (sim mode, :mod:`delaystab_ros.graph.runner`) and through the continuous

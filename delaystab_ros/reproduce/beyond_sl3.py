@@ -1,4 +1,5 @@
-"""Beyond the paper: sl(3), the system of eq:sl(n), through the same seams.
+"""
+Beyond the paper: sl(3), the system of eq:sl(n), through the same seams.
 
 Does a delay help sl(3) converge as it helps so(3)?  Three experiments from
 documented initial states, the reference engine beside the node graph:
@@ -40,11 +41,11 @@ T = 20.0
 
 
 def settings(cfg):
-    """This figure's grid, coarser in quick mode (derived from the shared config)."""
+    """Return this figure's grid, coarser in quick mode (derived from the shared config)."""
     quick = cfg['h'] > 1e-3
-    return dict(ray_taus=[0.0, 0.05, 0.1, 0.2], ray_graph_tau=0.1,
-                ray_scales=np.geomspace(0.02, 20.0, 16 if quick else 40).tolist(),
-                band_taus=[0.05, 0.1] if quick else [0.02, 0.05, 0.1, 0.2], band_T=10.0)
+    return {'ray_taus': [0.0, 0.05, 0.1, 0.2], 'ray_graph_tau': 0.1,
+            'ray_scales': np.geomspace(0.02, 20.0, 16 if quick else 40).tolist(),
+            'band_taus': [0.05, 0.1] if quick else [0.02, 0.05, 0.1, 0.2], 'band_T': 10.0}
 
 
 def task_ref_heatmap(cfg, taus):
@@ -107,8 +108,8 @@ def _graph_vs_reference(graph, delays, L):
         if i.size:
             diffs.append(np.abs(np.asarray(g['log_norm_y']['consistent'][0]) - L[i[0]]))
     d = np.concatenate(diffs) if diffs else np.full(1, np.nan)
-    return dict(median_abs_diff=float(np.median(d)), fraction_within_0_5=float(np.mean(d < 0.5)),
-                rows=len(diffs))
+    return {'median_abs_diff': float(np.median(d)), 'fraction_within_0_5': float(np.mean(d < 0.5)),
+            'rows': len(diffs)}
 
 
 def make(R, cfg, out):
@@ -175,8 +176,8 @@ def make(R, cfg, out):
     save(fig, os.path.join(out, PNG))
 
     below = stats.get('cells_below_tau0_min') or 0
-    helps_heatmap = bool(stats['converged_cells_positive_tau'] > (stats['converged_cells_tau0'] or 0)
-                         or below > 0)
+    helps_heatmap = bool(stats['converged_cells_positive_tau']
+                         > (stats['converged_cells_tau0'] or 0) or below > 0)
     ray_rows, grows = [], []
     for a in RAY_ALPHAS:
         mine = [r for r in rays if r['alpha'] == a]
@@ -241,11 +242,12 @@ def make(R, cfg, out):
         f"{stats['argmin_positive_tau']['alpha']:g}, tau = "
         f"{stats['argmin_positive_tau']['delay']:g}) and "
         f"{stats['converged_cells_positive_tau']} converge by the monitor's rule. Along the ray "
-        f"the edge of the converged prefix grows with the delay in {grew} of {len(grows)} "
+        f'the edge of the converged prefix grows with the delay in {grew} of {len(grows)} '
         '(alpha, tau > 0) cases where both edges exist'
         + (', unlike the planar basin, which grows with every small tau (Observation 1, '
            'figure 6)' if grew < len(grows) else ', as the planar basin does')
-        + '; the converged set is not always an interval (see the table). The first-order band carries over: at switches with no other switch in the '
+        + '; the converged set is not always an interval (see the table). The first-order band '
+        'carries over: at switches with no other switch in the '
         'tau before (the premise of the Taylor step) it predicts Y_k at the switch to a median '
         + ', '.join(f'{100 * d:.1f}%' for d in iso_dev) + ' at tau = '
         + ', '.join(f"{b['delay']:g}" for b in bands if b.get('count'))
@@ -260,10 +262,10 @@ def make(R, cfg, out):
                    'U = -X - (alpha/2)[sign(Y), X]): the so(3) heatmap experiment, the basin '
                    'along a ray and the first-order switching band, reference engine and node '
                    'graph (`system: sln`, `n: 3`).', numbers, verdict, helps_heatmap,
-                   dict(stats=stats, graph_vs_reference=versus, helps=helps_heatmap,
-                        ray_edges={f"{r['alpha']:g}/{r['delay']:g}": r['boundary'] for r in rays},
-                        ray_graph_matches_reference=bool(ray_match),
-                        band_isolated_median=iso_dev, band_first_order=band_first_order),
+                   {'stats': stats, 'graph_vs_reference': versus, 'helps': helps_heatmap,
+                    'ray_edges': {f"{r['alpha']:g}/{r['delay']:g}": r['boundary'] for r in rays},
+                    'ray_graph_matches_reference': bool(ray_match),
+                    'band_isolated_median': iso_dev, 'band_first_order': band_first_order},
                    note=('delay ' + ('helps in part' if helps_heatmap else 'does not help')
                          + '; first-order band ' + ('carries over' if band_first_order
                                                     else 'does not carry over')

@@ -1,4 +1,5 @@
-"""What every figure module of :mod:`delaystab_ros.reproduce` shares.
+"""
+What every figure module of :mod:`delaystab_ros.reproduce` shares.
 
 The run configurations (:data:`CONFIGS`: ``full`` and ``--quick``), the
 initial states and fit window several figures use, the :class:`Task` record a
@@ -25,42 +26,43 @@ RATE_P = (1.0, 0.0, 0.25)
 RATE_WINDOW = (5.0, 20.0)
 
 CONFIGS = {
-    'full': dict(
-        h=1e-3, ref_max_step=None, tau0_step=1e-3, verify=True,
-        f1_random=300, f1_T=8.0,
-        f35_members=150, f35_T=10.0,
-        basin_taus_ref=[round(v, 4) for v in np.arange(0.0, 0.4001, 0.025)],
-        basin_taus_graph=[0.05, 0.1, 0.2, 0.3], basin_members=41,
-        f7_taus=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1],
-        f7_graph_tau=1.0, f7_z0=[0.0, 0.3, 0.6, 1.0, 2.0],
-        f8_taus_ref=[0.0, 0.05, 0.1, 0.2, 0.3], f8_taus_graph=[0.05, 0.1, 0.2, 0.3],
-        f9_alphas=[round(v, 4) for v in np.linspace(0.3, 2.0, 18)],
-        f9_taus=[round(v, 4) for v in np.linspace(0.0, 0.4, 17)], f9_graph_taus=[0.1, 0.2],
-        f10_alphas=[round(v, 4) for v in np.linspace(0.25, 3.0, 23)],
-        f10_taus=[round(v, 4) for v in np.linspace(0.0, 0.4, 21)],
-        f10_graph_taus=[0.0, 0.16, 0.3],
-        e1_taus=[0.02, 0.05, 0.1, 0.15, 0.2, 0.3],
-    ),
-    'quick': dict(
-        h=1e-2, ref_max_step=0.05, tau0_step=1e-2, verify=False,
-        f1_random=100, f1_T=8.0,
-        f35_members=40, f35_T=10.0,
-        basin_taus_ref=[0.0, 0.05, 0.1, 0.2, 0.3],
-        basin_taus_graph=[0.05, 0.1], basin_members=41,
-        f7_taus=[0.0, 0.3, 0.6, 1.0],
-        f7_graph_tau=1.0, f7_z0=[0.0, 0.3, 1.0],
-        f8_taus_ref=[0.0, 0.05, 0.1, 0.2, 0.3], f8_taus_graph=[0.1, 0.3],
-        f9_alphas=[0.3, 0.6, 0.9, 1.1, 1.5, 2.0],
-        f9_taus=[0.0, 0.05, 0.1, 0.2, 0.3], f9_graph_taus=[0.1],
-        f10_alphas=[0.5, 1.0, 1.5, 2.0, 2.5, 3.0],
-        f10_taus=[0.0, 0.1, 0.2, 0.3], f10_graph_taus=[0.2],
-        e1_taus=[0.05, 0.1, 0.2],
-    ),
+    'full': {
+        'h': 1e-3, 'ref_max_step': None, 'tau0_step': 1e-3, 'verify': True,
+        'f1_random': 300, 'f1_T': 8.0,
+        'f35_members': 150, 'f35_T': 10.0,
+        'basin_taus_ref': [round(v, 4) for v in np.arange(0.0, 0.4001, 0.025)],
+        'basin_taus_graph': [0.05, 0.1, 0.2, 0.3], 'basin_members': 41,
+        'f7_taus': [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1],
+        'f7_graph_tau': 1.0, 'f7_z0': [0.0, 0.3, 0.6, 1.0, 2.0],
+        'f8_taus_ref': [0.0, 0.05, 0.1, 0.2, 0.3], 'f8_taus_graph': [0.05, 0.1, 0.2, 0.3],
+        'f9_alphas': [round(v, 4) for v in np.linspace(0.3, 2.0, 18)],
+        'f9_taus': [round(v, 4) for v in np.linspace(0.0, 0.4, 17)], 'f9_graph_taus': [0.1, 0.2],
+        'f10_alphas': [round(v, 4) for v in np.linspace(0.25, 3.0, 23)],
+        'f10_taus': [round(v, 4) for v in np.linspace(0.0, 0.4, 21)],
+        'f10_graph_taus': [0.0, 0.16, 0.3],
+        'e1_taus': [0.02, 0.05, 0.1, 0.15, 0.2, 0.3],
+    },
+    'quick': {
+        'h': 1e-2, 'ref_max_step': 0.05, 'tau0_step': 1e-2, 'verify': False,
+        'f1_random': 100, 'f1_T': 8.0,
+        'f35_members': 40, 'f35_T': 10.0,
+        'basin_taus_ref': [0.0, 0.05, 0.1, 0.2, 0.3],
+        'basin_taus_graph': [0.05, 0.1], 'basin_members': 41,
+        'f7_taus': [0.0, 0.3, 0.6, 1.0],
+        'f7_graph_tau': 1.0, 'f7_z0': [0.0, 0.3, 1.0],
+        'f8_taus_ref': [0.0, 0.05, 0.1, 0.2, 0.3], 'f8_taus_graph': [0.1, 0.3],
+        'f9_alphas': [0.3, 0.6, 0.9, 1.1, 1.5, 2.0],
+        'f9_taus': [0.0, 0.05, 0.1, 0.2, 0.3], 'f9_graph_taus': [0.1],
+        'f10_alphas': [0.5, 1.0, 1.5, 2.0, 2.5, 3.0],
+        'f10_taus': [0.0, 0.1, 0.2, 0.3], 'f10_graph_taus': [0.2],
+        'e1_taus': [0.05, 0.1, 0.2],
+    },
 }
 
 
 class Task(NamedTuple):
-    """One unit of work for the worker pool.
+    """
+    One unit of work for the worker pool.
 
     ``func(*args)`` must be picklable (a module-level function) and return a
     picklable value, stored under ``name``.  ``cost`` is a rough duration in
@@ -144,7 +146,8 @@ def table(header, rows):
 
 def section(key, png, computed, numbers, verdict, holds, extra=None, note=None, summary=None,
             key_numbers=None):
-    """Build what a figure's ``make`` returns.
+    """
+    Build what a figure's ``make`` returns.
 
     ``computed``, ``numbers``, ``verdict``: its REPORT.md text; ``holds``: the
     caption's claim holds; ``extra``: its numbers under ``figures.<key>`` of
@@ -152,6 +155,6 @@ def section(key, png, computed, numbers, verdict, holds, extra=None, note=None, 
     ``summary``: top-level keys of report.json it owns; ``key_numbers``: its rows of
     the report's key-number table.
     """
-    return dict(key=key, png=png, computed=computed, numbers=numbers, verdict=verdict,
-                holds=holds, json=extra or {}, note=note, summary=summary or {},
-                key_numbers=key_numbers or [])
+    return {'key': key, 'png': png, 'computed': computed, 'numbers': numbers, 'verdict': verdict,
+            'holds': holds, 'json': extra or {}, 'note': note, 'summary': summary or {},
+            'key_numbers': key_numbers or []}

@@ -1,4 +1,5 @@
-"""Compare two report.json files number by number (did a code change change a result).
+"""
+Compare two report.json files number by number (did a code change change a result).
 
 :func:`compare_reports` walks both reports together (dicts by key, lists by
 index) and records every number that changed, with its path (``/``-separated
@@ -21,7 +22,8 @@ EXCLUDED_NAMES = frozenset({'jobs', 'host', 'hostname', 'cpu_count', 'cpus', 'py
 
 
 def is_excluded(name) -> bool:
-    """Tell whether a key is left out: a timing, or a fact about the machine or the run.
+    """
+    Tell whether a key is left out: a timing, or a fact about the machine or the run.
 
     Wall-clock keys (``*wall*``, ``*seconds*``, ``*time*_s``: times in seconds such as
     ``wall_time_s``, ``task_times_s``) and :data:`EXCLUDED_NAMES` (``jobs``, host facts).
@@ -50,11 +52,12 @@ def _change(path, old, new):
         rel = d / abs(old)
     else:
         rel = math.inf
-    return dict(path=path, old=old, new=new, abs_change=d, rel_change=rel)
+    return {'path': path, 'old': old, 'new': new, 'abs_change': d, 'rel_change': rel}
 
 
 def compare_reports(old, new, exclude=is_excluded) -> dict:
-    """Every difference between two reports (parsed report.json, or any JSON-like value).
+    """
+    Every difference between two reports (parsed report.json, or any JSON-like value).
 
     Returns a dict:
 
@@ -71,8 +74,8 @@ def compare_reports(old, new, exclude=is_excluded) -> dict:
 
     Booleans are compared as values (a flip is an ``other_change``), not as numbers.
     """
-    acc = dict(numbers_compared=0, changes=[], only_in_old=[], only_in_new=[],
-               other_changes=[], excluded=set())
+    acc = {'numbers_compared': 0, 'changes': [], 'only_in_old': [], 'only_in_new': [],
+           'other_changes': [], 'excluded': set()}
 
     def walk(a, b, path):
         if isinstance(a, dict) and isinstance(b, dict):
@@ -103,23 +106,23 @@ def compare_reports(old, new, exclude=is_excluded) -> dict:
             if c is not None:
                 acc['changes'].append(c)
         elif type(a) is not type(b) or a != b:
-            acc['other_changes'].append(dict(path=path, old=a, new=b))
+            acc['other_changes'].append({'path': path, 'old': a, 'new': b})
 
     walk(old, new, '')
     changes = sorted(acc['changes'], key=lambda c: -c['abs_change'])
 
     def largest(field):
         if not changes:
-            return dict(path=None, old=None, new=None, value=0.0)
+            return {'path': None, 'old': None, 'new': None, 'value': 0.0}
         c = max(changes, key=lambda c: c[field])
-        return dict(path=c['path'], old=c['old'], new=c['new'], value=c[field])
+        return {'path': c['path'], 'old': c['old'], 'new': c['new'], 'value': c[field]}
 
-    return dict(numbers_compared=acc['numbers_compared'], changes=changes,
-                max_abs_change=largest('abs_change'), max_rel_change=largest('rel_change'),
-                only_in_old=acc['only_in_old'], only_in_new=acc['only_in_new'],
-                other_changes=acc['other_changes'], excluded=sorted(acc['excluded']),
-                identical=not (changes or acc['only_in_old'] or acc['only_in_new']
-                               or acc['other_changes']))
+    return {'numbers_compared': acc['numbers_compared'], 'changes': changes,
+            'max_abs_change': largest('abs_change'), 'max_rel_change': largest('rel_change'),
+            'only_in_old': acc['only_in_old'], 'only_in_new': acc['only_in_new'],
+            'other_changes': acc['other_changes'], 'excluded': sorted(acc['excluded']),
+            'identical': not (changes or acc['only_in_old'] or acc['only_in_new']
+                              or acc['other_changes'])}
 
 
 def _where(m):

@@ -1,4 +1,5 @@
-"""Beyond the paper: the dominant-mode boundary estimate beside the first-order one.
+"""
+Beyond the paper: the dominant-mode boundary estimate beside the first-order one.
 
 Reads figure 6's basin tasks only (:func:`.fig06_basin_boundary.basin_data`).
 """
@@ -44,10 +45,11 @@ def make(R, cfg, out):
     png = PNG
     save(fig, os.path.join(out, png))
     with np.errstate(invalid='ignore', divide='ignore'):
-        tab = table(['tau', 'computed C', 'first order', 'dominant mode', 'growth ratio first/computed',
-                     'growth ratio dominant/computed'],
+        tab = table(['tau', 'computed C', 'first order', 'dominant mode',
+                     'growth ratio first/computed', 'growth ratio dominant/computed'],
                     [[f'{t:g}', c, a, b, (a - 0.5) / (c - 0.5) if t > 0 else '-',
-                      (b - 0.5) / (c - 0.5) if t > 0 else '-'] for t, c, a, b in zip(taus, C, fo, dm)])
+                      (b - 0.5) / (c - 0.5) if t > 0 else '-']
+                     for t, c, a, b in zip(taus, C, fo, dm)])
     pos = taus > 0
     better = bool(np.all(np.abs(dm[pos] - C[pos]) <= np.abs(fo[pos] - C[pos])))
     verdict = ('The dominant-mode estimate |Im s|/(2|Re s|) (s = W0(lambda tau)/tau, the '
@@ -60,7 +62,7 @@ def make(R, cfg, out):
                    'Basin growth C - alpha/2 of the computed boundary (reference engine) against '
                    'the first-order coefficient and the dominant-mode coefficient '
                    '(theory.dominant_mode_coefficient).', tab, verdict, better,
-                   dict(dominant_closer_everywhere=better),
+                   {'dominant_closer_everywhere': better},
                    note=('dominant-mode estimate ' + ('closer than' if better else
                                                       'not always closer than')
                          + ' the first-order one at every tau > 0'))

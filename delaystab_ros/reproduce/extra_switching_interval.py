@@ -1,4 +1,5 @@
-"""Beyond the paper: switching interval of the hybrid model vs the DDE (ERRATA 6).
+"""
+Beyond the paper: switching interval of the hybrid model vs the DDE (ERRATA 6).
 
 Owns ``ref_e1`` (DDE and hybrid-model switch intervals over a tau grid); also reads
 figure 3's graph batch and figure 6's graph bisections for their switch times.
@@ -30,7 +31,8 @@ def task_ref_e1(cfg):
         sw = np.asarray(res.zero_times[0])
         sw = sw[sw >= 0]
         H = theory.HybridModel(1.0, tau).simulate((1.0, 0.0, 0.3), t_final=10.0)
-        rows.append(dict(delay=tau, dde_intervals=np.diff(sw), hybrid_intervals=H.switch_intervals))
+        rows.append({'delay': tau, 'dde_intervals': np.diff(sw),
+                     'hybrid_intervals': H.switch_intervals})
     return rows
 
 
@@ -69,7 +71,8 @@ def make(R, cfg, out):
     tt = np.linspace(0.005, max(taus.max(), 0.3), 300)
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.8))
-    ax.plot(tt, theory.switching_time(1.0, tt), 'C0-', label='hybrid model: K ln((K+tau)/(K-tau)) (ERRATA 6)')
+    ax.plot(tt, theory.switching_time(1.0, tt), 'C0-',
+            label='hybrid model: K ln((K+tau)/(K-tau)) (ERRATA 6)')
     ax.plot(tt, theory.printed_switching_time(1.0, tt), 'C3--', label='printed t_switch formula')
     ax.plot(taus, hyb, 'C0o', mfc='none', label='HybridModel.simulate intervals')
     ax.plot(taus, dde_iv, 'ks', label='DDE (reference): median interval between switches')
@@ -103,9 +106,9 @@ def make(R, cfg, out):
                    'Intervals between consecutive switches (after the transient) of the DDE from '
                    '(1, 0, 0.3), of the hybrid model H, and of the graph runs, against '
                    'theory.switching_time and the printed formula.', tab, verdict, True,
-                   dict(taus=taus.tolist(), theory=ts.tolist(), printed=pr.tolist(),
-                        hybrid=hyb.tolist(), dde=dde_iv.tolist(), dde_spread=spread.tolist(),
-                        graph={f'{k:g}': v for k, v in g_iv.items()}),
+                   {'taus': taus.tolist(), 'theory': ts.tolist(), 'printed': pr.tolist(),
+                    'hybrid': hyb.tolist(), 'dde': dde_iv.tolist(), 'dde_spread': spread.tolist(),
+                    'graph': {f'{k:g}': v for k, v in g_iv.items()}},
                    note=(f'ERRATA 6: corrected switching time {ts[i01]:.4f} s = hybrid model; '
                          f'printed formula {pr[i01]:.3f} s (negative); the DDE switches every '
                          f'{dde_iv[i01]:.4f} s (alpha = 1, tau = 0.1).'))

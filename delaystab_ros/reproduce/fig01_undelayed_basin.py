@@ -1,4 +1,5 @@
-"""Figure 1: the undelayed basin R_1, between the two paraboloids (ERRATA 1).
+"""
+Figure 1: the undelayed basin R_1, between the two paraboloids (ERRATA 1).
 
 One graph run at tau = 0 (``graph_undelayed``, shared with figure 2: members 0-1 are
 figure 2's trajectories, the rest random states) classified against the corrected and
@@ -30,16 +31,20 @@ def _fig1_states(cfg):
 
 
 def task_graph_undelayed(cfg):
-    """Figs 1-2 through the graph: tau = 0, members 0-1 the two trajectories, then random points."""
+    """
+    Figs 1-2 through the graph.
+
+    tau = 0, members 0-1 the two trajectories, then random points.
+    """
     P = _fig1_states(cfg)
     h = cfg['h']
     run = run_ensemble(P, delay=0.0, alpha=1.0, step=h, duration=cfg['f1_T'],
-                              history='constant', record_members=2,
-                              record_every=every(h, 0.01))
+                       history='constant', record_members=2,
+                       record_every=every(h, 0.01))
     s = run.summary
-    return dict(states=P, converged=np.asarray(s['converged']),
-                z_final=np.asarray(s['z_final']), final_state=np.asarray(s['final_state']),
-                t=run.t, traj=run.trajectories, wall_time=run.wall_time, steps=run.steps)
+    return {'states': P, 'converged': np.asarray(s['converged']),
+            'z_final': np.asarray(s['z_final']), 'final_state': np.asarray(s['final_state']),
+            't': run.t, 'traj': run.trajectories, 'wall_time': run.wall_time, 'steps': run.steps}
 
 
 def undelayed_tasks(cfg):
@@ -114,7 +119,8 @@ def make(R, cfg, out):
         ['graph converged', int(conv.sum())],
         ['graph agrees with corrected rule |z0| < (alpha/2) V0 (ERRATA 1)', agree],
         ['graph agrees with printed rule (alpha/2) V0 < |z0|', agree_printed],
-        ['reference (closed form) agrees with corrected rule', float(np.mean(ref_conv == corrected))],
+        ['reference (closed form) agrees with corrected rule',
+         float(np.mean(ref_conv == corrected))],
         ['disagreements graph vs corrected rule', int(mism.sum())],
         ['largest | |z0|/V0 - 1/2 | among disagreements', max_margin],
         ['points on the z-axis (V0 = 0) that converge', 'none: |z0| < 0 is impossible'],
@@ -129,5 +135,5 @@ def make(R, cfg, out):
                 f'so no alpha puts it inside.') if holds else
                f'**Does not hold as computed**: graph agreement {agree:.3f}.')
     return section(1, png, computed, numbers, verdict, holds,
-                   dict(agreement_corrected=agree, agreement_printed=agree_printed,
-                        disagreements=int(mism.sum()), max_margin=max_margin))
+                   {'agreement_corrected': agree, 'agreement_printed': agree_printed,
+                    'disagreements': int(mism.sum()), 'max_margin': max_margin})

@@ -1,4 +1,5 @@
-"""Figure 2: one undelayed trajectory inside R_1 and one outside; sliding on z = 0.
+"""
+Figure 2: one undelayed trajectory inside R_1 and one outside; sliding on z = 0.
 
 Closed-form Filippov solutions beside the graph run of figure 1's task.
 """
@@ -103,5 +104,5 @@ def make(R, cfg, out):
                f'stops at z* = z0 - (alpha/2) V0 = {zstar:.3g} (graph: {gz_final[1]:.4g}).'
                if holds else '**Does not hold as computed** (see numbers).')
     return section(2, png, computed, numbers, verdict, holds,
-                   dict(t_hit_inside=float(t_hit[0]), z_star_outside=float(zstar),
-                        graph_z_final=gz_final.tolist(), slide_ratio=slide_ratio))
+                   {'t_hit_inside': float(t_hit[0]), 'z_star_outside': float(zstar),
+                    'graph_z_final': gz_final.tolist(), 'slide_ratio': slide_ratio})

@@ -1,4 +1,5 @@
-"""Figure 3: two delayed trajectories, the P+- switching curves and the hysteresis band.
+"""
+Figure 3: two delayed trajectories, the P+- switching curves and the hysteresis band.
 
 Owns the batch alpha = 1, tau = 0.1, iota+ (``graph_f35``, ``ref_f35``): members 0-1
 are this figure's trajectories, the rest figure 5's random states; figures 4, 5 and
@@ -17,9 +18,9 @@ from .common import (dominant_switch_ratio, every, FIG3_IN, FIG3_OUT, graph_cost
 from .fig06_basin_boundary import basin_data
 from ..core import theory
 from ..core.systems import planar
-from ..graph.ensembles import run_ensemble
 from ..experiments.fitting import monitor_converged
 from ..experiments.switching import switch_states
+from ..graph.ensembles import run_ensemble
 
 KEY = 3
 PNG = 'fig03_delayed_trajectories.png'
@@ -42,13 +43,13 @@ def task_graph_f35(cfg):
     P = np.vstack([FIG3_IN, FIG3_OUT, _fig5_states(cfg)])
     h = cfg['h']
     run = run_ensemble(P, delay=0.1, alpha=1.0, step=h, duration=cfg['f35_T'],
-                              history='iota+', record_members=P.shape[0],
-                              record_every=every(h, 0.02))
+                       history='iota+', record_members=P.shape[0],
+                       record_every=every(h, 0.02))
     s = run.summary
-    return dict(states=P, converged=np.asarray(s['converged']),
-                switches=np.asarray(s['switches']), t=run.t, traj=run.trajectories,
-                switch_rows=run.switch_rows, effective_delay=run.effective_delay,
-                wall_time=run.wall_time, steps=run.steps)
+    return {'states': P, 'converged': np.asarray(s['converged']),
+            'switches': np.asarray(s['switches']), 't': run.t, 'traj': run.trajectories,
+            'switch_rows': run.switch_rows, 'effective_delay': run.effective_delay,
+            'wall_time': run.wall_time, 'steps': run.steps}
 
 
 def task_ref_f35(cfg):
@@ -68,9 +69,9 @@ def task_ref_f35(cfg):
         for t_zero, t_s, x in zip(zt, ts, st):
             after = np.interp(min(t_zero + 0.01, T), t, res.y[m, 2])
             pts.append([m, t_s, x[0], x[1], x[2], np.sign(after)])
-    return dict(states=P, converged=conv, t=t, traj=np.moveaxis(res.y[:2], 1, 2),
-                switch_times=[np.asarray(s) for s in res.switch_times[:2]],
-                points=np.asarray(pts).reshape(-1, 6), wall_time=res.wall_time)
+    return {'states': P, 'converged': conv, 't': t, 'traj': np.moveaxis(res.y[:2], 1, 2),
+            'switch_times': [np.asarray(s) for s in res.switch_times[:2]],
+            'points': np.asarray(pts).reshape(-1, 6), 'wall_time': res.wall_time}
 
 
 def graph_f35_task(cfg):
@@ -166,5 +167,5 @@ def make(R, cfg, out):
                 'dominant DDE mode: the first-order curves are right to about 10%).')
                if holds else '**Does not hold as computed** (see numbers).')
     return section(3, png, computed, numbers, verdict, holds,
-                   dict(band=band, late_ratio_outside=list(ratios[1]),
-                        converged_reference=conv_r.tolist(), converged_graph=conv_g.tolist()))
+                   {'band': band, 'late_ratio_outside': list(ratios[1]),
+                    'converged_reference': conv_r.tolist(), 'converged_graph': conv_g.tolist()})

@@ -1,4 +1,5 @@
-"""Figure 4: the hybrid-system schematic, from the computed switching curves.
+"""
+Figure 4: the hybrid-system schematic, from the computed switching curves.
 
 Closed-form hybrid model H beside the DDE trajectory of figure 3's ``ref_f35``.
 """
@@ -31,7 +32,7 @@ def make(R, cfg, out):
     k = guard_coefficient(alpha, tau)
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.3),
-                             gridspec_kw=dict(width_ratios=[1, 1, 1.4], wspace=0.45))
+                             gridspec_kw={'width_ratios': [1, 1, 1.4], 'wspace': 0.45})
     x = np.linspace(-1.5, 1.5, 200)
     top = 0.5
     a0, a1 = axes[0], axes[1]
@@ -55,11 +56,11 @@ def make(R, cfg, out):
         a.set_title(f'mode q = {q:+d} (alpha = 1, tau = 0.1, computed curves)', fontsize=9)
     # the jumps between the modes, drawn between the two panels as in the paper's schematic
     a0.annotate('', xy=(-1.75, 0.25), xycoords=a1.transData, xytext=(1.55, 0.25),
-                textcoords=a0.transData, arrowprops=dict(arrowstyle='->', color='b', lw=2))
+                textcoords=a0.transData, arrowprops={'arrowstyle': '->', 'color': 'b', 'lw': 2})
     a0.annotate(r'$\Delta_-^+$', xy=(1.62, 0.29), xycoords=a0.transData, color='b',
                 fontsize=11, annotation_clip=False)
     a0.annotate('', xy=(1.55, -0.25), xycoords=a0.transData, xytext=(-1.75, -0.25),
-                textcoords=a1.transData, arrowprops=dict(arrowstyle='->', color='r', lw=2))
+                textcoords=a1.transData, arrowprops={'arrowstyle': '->', 'color': 'r', 'lw': 2})
     a0.annotate(r'$\Delta_+^-$', xy=(1.62, -0.36), xycoords=a0.transData, color='r',
                 fontsize=11, annotation_clip=False)
     H = theory.HybridModel(alpha, tau)
@@ -95,9 +96,11 @@ def make(R, cfg, out):
     numbers = table(['quantity', 'value'], [
         ['guard coefficient alpha tau / kappa', k],
         ['H: number of jumps in [0, 10]', len(res.switch_times)],
-        ['H: guard-to-guard interval (all after the first)', float(np.median(iv[1:])) if len(iv) > 1 else None],
+        ['H: guard-to-guard interval (all after the first)',
+         float(np.median(iv[1:])) if len(iv) > 1 else None],
         ['theory.switching_time (ERRATA 6)', ts],
-        ['DDE: median switching interval', float(np.median(dde_iv[2:])) if len(dde_iv) > 2 else None],
+        ['DDE: median switching interval',
+         float(np.median(dde_iv[2:])) if len(dde_iv) > 2 else None],
     ])
     verdict = ('**Holds (schematic).** The flow sets overlap in the band between the two guards, '
                'H switches exactly when the state reaches a guard, and after the first jump every '
@@ -106,5 +109,5 @@ def make(R, cfg, out):
                'extra figure on switching intervals).' if holds else
                '**Does not hold as computed** (see numbers).')
     return section(4, png, computed, numbers, verdict, holds,
-                   dict(hybrid_interval=float(np.median(iv[1:])) if len(iv) > 1 else None,
-                        switching_time=ts))
+                   {'hybrid_interval': float(np.median(iv[1:])) if len(iv) > 1 else None,
+                    'switching_time': ts})

@@ -1,4 +1,5 @@
-"""Figure 5: predicted switching curve vs the switching points of the DDE and the graph.
+"""
+Figure 5: predicted switching curve vs the switching points of the DDE and the graph.
 
 Uses figure 3's batch (members 2 on: x0, z0 uniform in (0, 1)).
 """
@@ -95,7 +96,8 @@ def make(R, cfg, out):
                 'tau = 0.1, iota+, T = 10 s). A switch is the instant the control changes sign, '
                 'i.e. z(t - tau) = 0 (for the graph: the step at which the sample the controller '
                 'gets, d steps old, has changed sign); z has a kink there, so the state is '
-                'extrapolated from the samples just before it (experiments.switching.switch_states). The '
+                'extrapolated from the samples just before it '
+                '(experiments.switching.switch_states). The '
                 'curves are z = -+alpha tau V/kappa; the dotted one is the level a pure dominant '
                 'mode of the linear DDE would switch at.')
     numbers = table(['quantity', 'reference', 'graph'], [
@@ -114,6 +116,6 @@ def make(R, cfg, out):
                f'error at tau = 0.1; the dominant DDE mode predicts {dm / k:.3f}.'
                if holds else '**Does not hold as computed** (see numbers).')
     return section(5, png, computed, numbers, verdict, holds,
-                   dict(median_ratio_reference=med_r, median_ratio_graph=med_g,
-                        sign_agreement_reference=sr, dominant_ratio=dm / k,
-                        points_reference=int(len(rr_)), points_graph=int(len(rg_))))
+                   {'median_ratio_reference': med_r, 'median_ratio_graph': med_g,
+                    'sign_agreement_reference': sr, 'dominant_ratio': dm / k,
+                    'points_reference': int(len(rr_)), 'points_graph': int(len(rg_))})

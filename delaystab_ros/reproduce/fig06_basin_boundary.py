@@ -1,4 +1,5 @@
-"""Figure 6: the computed basin boundary C(tau) of R^{iota+}_{1,tau} vs the first-order one.
+"""
+Figure 6: the computed basin boundary C(tau) of R^{iota+}_{1,tau} vs the first-order one.
 
 Owns the basin tasks (graph bisection and reference checks at the graph taus, the
 reference coefficient over the tau grid) that figures 3, 7 and both extras reuse
@@ -32,11 +33,11 @@ def task_ref_basin(cfg, taus):
     for tau in taus:
         t0 = time.perf_counter()
         if tau == 0.0:
-            out.append(dict(delay=0.0, C=0.5, wall=0.0))
+            out.append({'delay': 0.0, 'C': 0.5, 'wall': 0.0})
             continue
         r = basin_boundary(1.0, tau, verify=False, **ref_opts(cfg, tau))
-        out.append(dict(delay=tau, C=r['boundary_coefficient'], wall=time.perf_counter() - t0,
-                        z_kept_sign=r['z_kept_sign']))
+        out.append({'delay': tau, 'C': r['boundary_coefficient'], 'wall': time.perf_counter() - t0,
+                    'z_kept_sign': r['z_kept_sign']})
     return out
 
 
@@ -47,11 +48,11 @@ def task_ref_basin_check(cfg, tau, dtau=0.005):
     dn = basin_boundary(1.0, tau - dtau, verify=False, **ref_opts(cfg, tau - dtau))
     h = cfg['h']
     half = basin_boundary(1.0, tau + h / 2, verify=False,
-                                      **ref_opts(cfg, tau + h / 2))
-    return dict(delay=tau, C=r['boundary_coefficient'], verified=r.get('verified'),
-                bracket=r['bracket'],
-                dCdtau=(up['boundary_coefficient'] - dn['boundary_coefficient']) / (2 * dtau),
-                C_half_step=half['boundary_coefficient'])
+                          **ref_opts(cfg, tau + h / 2))
+    return {'delay': tau, 'C': r['boundary_coefficient'], 'verified': r.get('verified'),
+            'bracket': r['bracket'],
+            'dCdtau': (up['boundary_coefficient'] - dn['boundary_coefficient']) / (2 * dtau),
+            'C_half_step': half['boundary_coefficient']}
 
 
 def graph_basin_task(cfg, tau):
@@ -70,7 +71,7 @@ def basin_tasks(cfg):
     for tau in cfg['basin_taus_graph']:
         tasks.append(graph_basin_task(cfg, tau))
         tasks.append(Task(f'ref_basin_check_{tau:g}', task_ref_basin_check, (cfg, tau), 6.0))
-    taus = [t for t in cfg['basin_taus_ref']]
+    taus = list(cfg['basin_taus_ref'])
     for k in range(0, len(taus), 4):
         chunk = taus[k:k + 4]
         tasks.append(Task(f'ref_basin_{k // 4}', task_ref_basin, (cfg, chunk), 1.5 * len(chunk)))
@@ -131,11 +132,11 @@ def make(R, cfg, out):
     rows = []
     agree_all = True
     # the top-level keys of report.json this figure owns (order as in report.json)
-    own = dict(engine_boundary={}, engine_boundary_verified={}, engine_boundary_derivative={},
-               engine_boundary_half_step={}, graph_boundary={}, graph_bracket={},
-               graph_bracket_halfwidth={}, graph_boundary_direct={}, graph_monotone={},
-               sampled_data_error_bound={}, predicted_sampled_offset={},
-               basin_contains_undelayed={}, boundaries_agree_within_bound=None)
+    own = {'engine_boundary': {}, 'engine_boundary_verified': {}, 'engine_boundary_derivative': {},
+           'engine_boundary_half_step': {}, 'graph_boundary': {}, 'graph_bracket': {},
+           'graph_bracket_halfwidth': {}, 'graph_boundary_direct': {}, 'graph_monotone': {},
+           'sampled_data_error_bound': {}, 'predicted_sampled_offset': {},
+           'basin_contains_undelayed': {}, 'boundaries_agree_within_bound': None}
     for t in gt:
         gr, ck = graph[t], checks[t]
         bound = h * abs(ck['dCdtau'])
@@ -159,24 +160,24 @@ def make(R, cfg, out):
         own['graph_monotone'][key] = bool(gr['monotone'])
         own['sampled_data_error_bound'][key] = bound
         own['predicted_sampled_offset'][key] = offset
-        own['basin_contains_undelayed'][key] = dict(
-            graph=bool(gr['bracket'][0] > 0.5), engine=bool(ck['C'] > 0.5))
+        own['basin_contains_undelayed'][key] = {
+            'graph': bool(gr['bracket'][0] > 0.5), 'engine': bool(ck['C'] > 0.5)}
     own['boundaries_agree_within_bound'] = bool(agree_all)
     small = taus[(taus > 0) & (taus <= 0.1)]
     e_small = float(np.max(np.abs(e1[(taus > 0) & (taus <= 0.1)]))) if small.size else math.nan
     computed = ('C(tau) of R^{iota+}_{1,tau} by the reference engine '
                 '(experiments.basin.basin_boundary: one run far above the boundary, '
                 'C = z0 - z(T)) on a tau grid, and through the node graph by ensemble bisection '
-                f'(experiments.basin.basin_bracket: {cfg["basin_members"]} members (1, 0, z0_i) in one '
-                'run, boundary between the last converging and the first non-converging member, '
-                'refined by a second run over that bracket). Theory: first-order coefficient '
-                '(corrected direction, ERRATA 3) and the dominant-mode estimate.\n\n'
-                '**Sampled-data error.** The graph is a zero-order-hold loop with step h: the held '
-                'control is on average h/2 older than the continuous one, so to leading order the '
-                'graph computes the DDE with delay tau + h/2, i.e. C_graph - C_ref = (h/2) dC/dtau '
-                '+ O(h^2) (column "C_ref(tau + h/2)" checks this). The stated bound is '
-                '**h |dC/dtau|** (twice the leading term), dC/dtau by central differences of the '
-                'reference engine (tau +- 0.005); graph and engine must agree within bound + '
+                f'(experiments.basin.basin_bracket: {cfg["basin_members"]} members (1, 0, z0_i) '
+                'in one run, boundary between the last converging and the first non-converging '
+                'member, refined by a second run over that bracket). Theory: first-order '
+                'coefficient (corrected direction, ERRATA 3) and the dominant-mode estimate.\n\n'
+                '**Sampled-data error.** The graph is a zero-order-hold loop with step h: the '
+                'held control is on average h/2 older than the continuous one, so to leading '
+                'order the graph computes the DDE with delay tau + h/2, i.e. C_graph - C_ref = '
+                '(h/2) dC/dtau + O(h^2) (column "C_ref(tau + h/2)" checks this). The stated bound '
+                'is **h |dC/dtau|** (twice the leading term), dC/dtau by central differences of '
+                'the reference engine (tau +- 0.005); graph and engine must agree within bound + '
                 'bracket half-width.')
     numbers = table(['tau', 'C reference', 'C graph (bracket mid)', 'bracket half-width',
                      'graph z0 - z(T)', 'graph - ref', '(h/2) dC/dtau', 'bound h|dC/dtau|',
@@ -190,9 +191,9 @@ def make(R, cfg, out):
     holds = bool(agree_all and e_small < 0.05)
     verdict = (f'**Holds for small tau, as a first-order statement (with ERRATA 3).** The '
                f'prediction alpha/(2(1 - tau - alpha^2 tau)) matches the computed boundary to '
-               f'{100 * e_small:.1f}% for tau <= 0.1 and always under-estimates it; the error grows '
-               f'like tau^2 (about {100 * abs(e1[np.argmin(np.abs(taus - 0.3))]):.0f}% at tau = '
-               f'{taus[np.argmin(np.abs(taus - 0.3))]:g}). The printed inequality of '
+               f'{100 * e_small:.1f}% for tau <= 0.1 and always under-estimates it; the error '
+               f'grows like tau^2 (about {100 * abs(e1[np.argmin(np.abs(taus - 0.3))]):.0f}% at '
+               f'tau = {taus[np.argmin(np.abs(taus - 0.3))]:g}). The printed inequality of '
                '(eq:predicted_boundary) is reversed (ERRATA 3): it would put the basin OUTSIDE '
                'the curve. Graph and reference agree within the stated sampled-data bound at '
                'every graph tau' + ('' if agree_all else ' -- NOT: see the table') + '. '
@@ -211,5 +212,5 @@ def make(R, cfg, out):
          own['boundaries_agree_within_bound']],
     ]
     return section(6, png, computed, numbers, verdict, holds,
-                   dict(max_rel_err_first_order_small_tau=e_small), summary=own,
+                   {'max_rel_err_first_order_small_tau': e_small}, summary=own,
                    key_numbers=key_numbers)

@@ -1,4 +1,5 @@
-"""Figure 7: basin boundaries for several tau; convergence fails for large tau.
+"""
+Figure 7: basin boundaries for several tau; convergence fails for large tau.
 
 Draws figure 6's boundaries (:func:`.fig06_basin_boundary.basin_data`) with the rates
 from (1, 0, 0.3) over tau (``ref_f7``) and the failing runs at a large tau (``graph_f7``).
@@ -14,9 +15,9 @@ from .common import every, graph_cost, pyplot, RATE_WINDOW, ref_opts, save, sect
 from .fig06_basin_boundary import basin_data
 from ..core import theory
 from ..core.systems import planar
-from ..graph.ensembles import run_ensemble
 from ..experiments.fitting import fit_rates, monitor_converged
 from ..experiments.rate import rate
+from ..graph.ensembles import run_ensemble
 
 KEY = 7
 PNG = 'fig07_boundaries_vs_tau.png'
@@ -33,18 +34,19 @@ def task_graph_f7(cfg):
     P = np.stack([np.ones_like(z0), np.zeros_like(z0), z0], axis=1)
     h = cfg['h']
     run = run_ensemble(P, delay=tau, alpha=1.0, step=h, duration=20.0, history='iota+',
-                              fit_window=RATE_WINDOW, record_members=P.shape[0],
-                              record_every=every(h, 0.02))
+                       fit_window=RATE_WINDOW, record_members=P.shape[0],
+                       record_every=every(h, 0.02))
     s = run.summary
-    return dict(z0=z0, t=run.t, traj=run.trajectories, converged=np.asarray(s['converged']),
-                rate=np.array([np.nan if v is None else v for v in s['rate']], dtype=float),
-                wall_time=run.wall_time, steps=run.steps)
+    return {'z0': z0, 't': run.t, 'traj': run.trajectories,
+            'converged': np.asarray(s['converged']),
+            'rate': np.array([np.nan if v is None else v for v in s['rate']], dtype=float),
+            'wall_time': run.wall_time, 'steps': run.steps}
 
 
 def task_ref_f7(cfg):
     from ..core.dde import solve_dde
     rates = [rate(alpha=1.0, delay=tau, initial=(1.0, 0.0, 0.3), engine='reference',
-                         max_step=cfg['ref_max_step']) for tau in cfg['f7_taus']]
+                  max_step=cfg['ref_max_step']) for tau in cfg['f7_taus']]
     tau = cfg['f7_graph_tau']
     z0 = np.asarray(cfg['f7_z0'], dtype=float)
     P = np.stack([np.ones_like(z0), np.zeros_like(z0), z0], axis=1)
@@ -52,10 +54,10 @@ def task_ref_f7(cfg):
     res = solve_dde(planar(), 1.0, tau, P, 20.0, history='iota+', t_eval=t,
                     **ref_opts(cfg, tau))
     norms = np.linalg.norm(res.y, axis=1)
-    return dict(rates=rates, t=t, norms=norms,
-                large_rates=fit_rates(t, norms, RATE_WINDOW)[0],
-                large_converged=monitor_converged(planar(), P, res.final_state,
-                                                         norms.max(axis=1)))
+    return {'rates': rates, 't': t, 'norms': norms,
+            'large_rates': fit_rates(t, norms, RATE_WINDOW)[0],
+            'large_converged': monitor_converged(planar(), P, res.final_state,
+                                                 norms.max(axis=1))}
 
 
 def tasks(cfg):
@@ -156,5 +158,5 @@ def make(R, cfg, out):
                f'**Partly holds.** Nested regions: {nested}; failure at tau = '
                f'{cfg["f7_graph_tau"]:g} for every z0 tried: {large_fail}.')
     return section(7, png, computed, numbers, verdict, holds,
-                   dict(nested=nested, first_failing_tau=first_fail, first_slow_tau=first_slow,
-                        large_tau_fails=large_fail))
+                   {'nested': nested, 'first_failing_tau': first_fail,
+                    'first_slow_tau': first_slow, 'large_tau_fails': large_fail})

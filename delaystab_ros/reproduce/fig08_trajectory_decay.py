@@ -1,4 +1,5 @@
-"""Figure 8: log ||state|| against t for alpha = 0.5 from (1, 0, 0.25), several tau.
+"""
+Figure 8: log ||state|| against t for alpha = 0.5 from (1, 0, 0.25), several tau.
 
 Owns the top-level report.json keys ``rate_alpha05_tau01`` and ``rho_0``.
 """
@@ -25,13 +26,13 @@ CAPTION = ('A log plot of ||T_t(iota+(p))|| versus time. As |alpha| < 1, the rat
 
 def task_graph_f8(cfg, tau):
     return rate(alpha=0.5, delay=tau, initial=RATE_P, window=RATE_WINDOW, engine='ros',
-                       step=cfg['h'], trajectory=True)
+                step=cfg['h'], trajectory=True)
 
 
 def task_ref_f8(cfg):
     from ..core.sampled import simulate_sampled
     out = [rate(alpha=0.5, delay=tau, initial=RATE_P, window=RATE_WINDOW,
-                       engine='reference', trajectory=True, max_step=cfg['ref_max_step'])
+                engine='reference', trajectory=True, max_step=cfg['ref_max_step'])
            for tau in cfg['f8_taus_ref']]
     # The sampled-data twin at tau = 0.1 with the graph's step: what the graph must equal.
     h = cfg['h']
@@ -39,7 +40,7 @@ def task_ref_f8(cfg):
                           history='iota+')
     norms = np.linalg.norm(tw.y[0], axis=0)
     twin_rate = fit_rate(tw.t, norms, RATE_WINDOW)[0]
-    return dict(rates=out, twin_rate=twin_rate, twin_final=tw.final_state[0])
+    return {'rates': out, 'twin_rate': twin_rate, 'twin_final': tw.final_state[0]}
 
 
 def tasks(cfg):
@@ -56,7 +57,7 @@ def make(R, cfg, out):
     ref = {float(d['delay']): d for d in rf['rates']}
     graph = {float(R[n]['delay']): R[n] for n in R if n.startswith('graph_f8')}
     plt = pyplot()
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.8), gridspec_kw=dict(width_ratios=[1.6, 1]))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.8), gridspec_kw={'width_ratios': [1.6, 1]})
     for i, t in enumerate(sorted(ref)):
         d = ref[t]
         ax.semilogy(d['t'], d['norm'], color=f'C{i}', lw=1.5,
@@ -91,12 +92,12 @@ def make(R, cfg, out):
     save(fig, os.path.join(out, png))
     r01 = ref.get(0.1)
     g01 = graph.get(0.1)
-    rate01 = dict(
-        engine=r01['rate'] if r01 else None, graph=g01['rate'] if g01 else None,
-        twin=rf['twin_rate'], rho_delay=float(theory.rho_delay(0.5, 0.1)),
-        graph_minus_twin=(g01['rate'] - rf['twin_rate']) if g01 else None,
-        graph_final_minus_twin=float(np.max(np.abs(np.asarray(g01['final_state'])
-                                                   - rf['twin_final']))) if g01 else None)
+    rate01 = {
+        'engine': r01['rate'] if r01 else None, 'graph': g01['rate'] if g01 else None,
+        'twin': rf['twin_rate'], 'rho_delay': float(theory.rho_delay(0.5, 0.1)),
+        'graph_minus_twin': (g01['rate'] - rf['twin_rate']) if g01 else None,
+        'graph_final_minus_twin': float(np.max(np.abs(np.asarray(g01['final_state'])
+                                                      - rf['twin_final']))) if g01 else None}
     rho_0 = float(theory.rho_0(0.5))
     small = [t for t in taus if 0 < t <= 0.2]
     speed = all(ref[t]['converged'] and ref[t]['rate'] > 1.0 for t in small)
@@ -123,9 +124,9 @@ def make(R, cfg, out):
                f'tau = {fails[0] if fails else "-"} convergence fails altogether (z stops at a '
                'nonzero value). Measured and spectral rates are close but not equal (ERRATA 8): '
                'the nonlinear loop converges slightly faster than rho_tau at tau = 0.1 '
-               f'({ref[0.1]["rate"]:.4f} vs {ref[0.1]["rho_delay"]:.4f}). At tau = 0 the state lies '
-               'exactly on the boundary of R_0.5 (z0 = alpha/2), the marginal case: z -> 0 only '
-               'asymptotically, rate 1.' if holds else '**Partly holds** (see numbers).')
+               f'({ref[0.1]["rate"]:.4f} vs {ref[0.1]["rho_delay"]:.4f}). At tau = 0 the state '
+               'lies exactly on the boundary of R_0.5 (z0 = alpha/2), the marginal case: z -> 0 '
+               'only asymptotically, rate 1.' if holds else '**Partly holds** (see numbers).')
     key_numbers = [
         ['fitted rate, alpha = 0.5, tau = 0.1: reference / graph',
          f"{fmt(rate01['engine'], 6)} / {fmt(rate01['graph'], 6)}"],
@@ -133,5 +134,5 @@ def make(R, cfg, out):
          f"{fmt(rho_0)} / {fmt(rate01['rho_delay'], 6)}"],
     ]
     return section(8, png, computed, numbers, verdict, holds,
-                   summary=dict(rate_alpha05_tau01=rate01, rho_0=rho_0),
+                   summary={'rate_alpha05_tau01': rate01, 'rho_0': rho_0},
                    key_numbers=key_numbers)

@@ -1,4 +1,5 @@
-"""Figure 9: contour of the measured convergence rate over (tau, alpha) from (1, 0, 0.25).
+"""
+Figure 9: contour of the measured convergence rate over (tau, alpha) from (1, 0, 0.25).
 
 Reference engine over the grid (iota+ history), and the graph at a few tau beside the
 reference engine under the same (constant) history.
@@ -23,12 +24,12 @@ CAPTION = ('A contour plot of the convergence rate as a function of tau and alph
 
 def task_graph_f9(cfg, tau):
     return rate_grid(cfg['f9_alphas'], [tau], RATE_P, RATE_WINDOW, history='constant',
-                            engine='ros', step=cfg['h'])
+                     engine='ros', step=cfg['h'])
 
 
 def task_ref_f9(cfg, taus, history):
     return rate_grid(cfg['f9_alphas'], taus, RATE_P, RATE_WINDOW, history=history,
-                            engine='reference', max_step=cfg['ref_max_step'])
+                     engine='reference', max_step=cfg['ref_max_step'])
 
 
 def tasks(cfg):
@@ -100,8 +101,8 @@ def make(R, cfg, out):
             ax.plot(alphas, np.where(conv[ii[0]], rate[ii[0]], np.nan), ':', color=f'C{k}',
                     label=f'tau = {t:g} reference, iota+')
         both = cc & gc
-        diffs.append(dict(delay=t, max_abs_diff=float(np.max(np.abs(gr[both] - rr[both])))
-                          if both.any() else None, agree_converged=float(np.mean(cc == gc))))
+        diffs.append({'delay': t, 'max_abs_diff': float(np.max(np.abs(gr[both] - rr[both])))
+                      if both.any() else None, 'agree_converged': float(np.mean(cc == gc))})
     ax.axhline(1.0, color='k', lw=0.6, ls=':')
     ax.set_xlabel('alpha')
     ax.set_ylabel('measured rate')
@@ -118,7 +119,7 @@ def make(R, cfg, out):
     rate0 = rate[i0]
     gain = conv[small_tau][:, big] & (rate[small_tau][:, big] > rate0[big][None, :] + 1e-6)
     some_big_gain = bool(gain.any())
-    alphas_gain = sorted(set(float(a) for a in alphas[big][np.any(gain, axis=0)]))
+    alphas_gain = sorted({float(a) for a in alphas[big][np.any(gain, axis=0)]})
     holds = bool(no_conv_small_alpha and conv_large_alpha and some_big_gain)
     computed = ('Measured rate over the (tau, alpha) grid, one reference-engine call per tau with '
                 'all alphas as one batch (iota+ history, per-member alpha), non-converged cells '
@@ -137,16 +138,16 @@ def make(R, cfg, out):
         [[f'{d["delay"]:g}', d['max_abs_diff'], d['agree_converged']] for d in diffs])
     verdict = ('**Holds.** At tau = 0 the cells with alpha < 0.5 do not converge and those with '
                'alpha > 0.5 do (eq:region_no_delay corrected, ERRATA 1: z0 = 0.25 needs '
-               'alpha/2 > 0.25); alpha = 0.5 is the marginal case. For alpha > 1 the measured rate '
-               f'still rises above its tau = 0 value (1) at small delays (alpha = '
-               f'{", ".join(f"{a:g}" for a in alphas_gain)}), although Theorem IV.1 does not apply '
-               'there (|alpha| >= 1 violates eq:argument_bound) and rho_tau < 1 for alpha >= 1: '
-               'the speed-up for alpha > 1 is a nonlinear (switching) effect, not the spectral '
-               'one (ERRATA 8). Large tau makes convergence fail (hatched).'
+               'alpha/2 > 0.25); alpha = 0.5 is the marginal case. For alpha > 1 the measured '
+               f'rate still rises above its tau = 0 value (1) at small delays (alpha = '
+               f'{", ".join(f"{a:g}" for a in alphas_gain)}), although Theorem IV.1 does not '
+               'apply there (|alpha| >= 1 violates eq:argument_bound) and rho_tau < 1 for alpha '
+               '>= 1: the speed-up for alpha > 1 is a nonlinear (switching) effect, not the '
+               'spectral one (ERRATA 8). Large tau makes convergence fail (hatched).'
                if holds else
                '**Partly holds.** '
                f'Non-convergence for alpha < 0.5 at tau = 0: {no_conv_small_alpha}; convergence '
                f'for alpha > 0.5 at tau = 0: {conv_large_alpha}; some alpha > 1 whose rate rises '
                f'above its tau = 0 value at 0 < tau <= 0.1 on this grid: {some_big_gain}.')
     return section(9, png, computed, numbers, verdict, holds,
-                   dict(graph_vs_reference=diffs, alphas_with_speedup_above_1=alphas_gain))
+                   {'graph_vs_reference': diffs, 'alphas_with_speedup_above_1': alphas_gain})

@@ -1,4 +1,5 @@
-"""Figure 10: heatmap of log ||y(20)|| over (alpha, tau), so(3) example, both law orders.
+"""
+Figure 10: heatmap of log ||y(20)|| over (alpha, tau), so(3) example, both law orders.
 
 Reference engine over the grid (both orders as one batch per tau chunk), the node graph
 at a few tau.
@@ -26,7 +27,7 @@ def task_graph_f10(cfg, tau):
 
 def task_ref_f10(cfg, taus):
     return heatmap(cfg['f10_alphas'], taus, order='both', engine='reference',
-                          step=cfg['tau0_step'], max_step=cfg['ref_max_step'])
+                   step=cfg['tau0_step'], max_step=cfg['ref_max_step'])
 
 
 def tasks(cfg):
@@ -58,7 +59,7 @@ def make(R, cfg, out):
     from matplotlib.colors import TwoSlopeNorm
     n_g = max(1, len(graph))
     fig, axes = plt.subplots(2, 2, figsize=(13, 8.5 + 0.0 * n_g),
-                             gridspec_kw=dict(height_ratios=[3, 0.6 + 0.35 * n_g]))
+                             gridspec_kw={'height_ratios': [3, 0.6 + 0.35 * n_g]})
     center = float(np.log(np.linalg.norm(SO3_Y)))
     lim = 8.0
     norm = TwoSlopeNorm(vcenter=center, vmin=-lim, vmax=lim)
@@ -72,7 +73,8 @@ def make(R, cfg, out):
             ax.plot(alphas[jj], delays[ii], 'k*', ms=6, label='converged (monitor rule)')
             ax.legend(fontsize=7, loc='upper right')
         fig.colorbar(im, ax=ax, extend='both',
-                     label=f'log ||y(20)||  (colour clipped to +-{lim:g}; log||y(0)|| = {center:.2f})')
+                     label=f'log ||y(20)||  (colour clipped to +-{lim:g}; '
+                           f'log||y(0)|| = {center:.2f})')
         ax.set_xlabel('alpha')
         ax.set_ylabel('tau')
         ttl = ('consistent order u = -x + alpha x cross sign(y) (ERRATA 7)' if o == 'consistent'
@@ -93,8 +95,8 @@ def make(R, cfg, out):
                 if abs(delays[i] - t) < 1e-9:       # compare only rows both engines have
                     dd.append(np.abs(Lg[k] - L[o][i]))
             dd = np.concatenate(dd) if dd else np.full(1, np.nan)
-            diffs[o] = dict(median_abs_diff=float(np.median(dd)),
-                            fraction_within_0_5=float(np.mean(dd < 0.5)))
+            diffs[o] = {'median_abs_diff': float(np.median(dd)),
+                        'fraction_within_0_5': float(np.mean(dd < 0.5))}
         ax.set_xlabel('alpha')
         ax.set_ylabel('tau')
         ax.set_title(f'node graph (h = {cfg["h"]:g}): one run per tau, the alphas as one '
@@ -114,8 +116,8 @@ def make(R, cfg, out):
                 'engine has no tau = 0 solver for so(3)); bottom: the node graph, one run per tau '
                 'with the alphas (and -alphas) as ensemble members. History "constant" because '
                 "the relay's iota slopes use one alpha (graph engine limits). A cell is "
-                "'converged' by the monitor's rule (||x(T)|| <= 0.01 ||x0||, ||y|| <= 100 ||x||^2: "
-                'with ||x(20)|| ~ 1e-8 that means log||y(20)|| below about -30).')
+                "'converged' by the monitor's rule (||x(T)|| <= 0.01 ||x0||, ||y|| <= 100 "
+                '||x||^2: with ||x(20)|| ~ 1e-8 that means log||y(20)|| below about -30).')
     numbers = table(['quantity', 'consistent order', 'printed order'], [
         ['min over alpha of log||y(20)|| at tau = 0', sc['min_at_tau0'], sp['min_at_tau0']],
         ['converged cells at tau = 0', sc['converged_cells_tau0'], sp['converged_cells_tau0']],
@@ -132,23 +134,23 @@ def make(R, cfg, out):
          diffs.get('printed', {}).get('median_abs_diff')],
     ])
     printed_txt = ('Printed order: dy/dt = +alpha(V sign(y) - <x, sign(y)> x) pushes y away, no '
-                   f"cell converges and y never gets below its tau = 0 values (min log||y(20)|| "
+                   f'cell converges and y never gets below its tau = 0 values (min log||y(20)|| '
                    f"= {sp['min_positive_tau']:.2f} at tau > 0), so the caption cannot hold for "
                    'the law as printed (ERRATA 7).')
     dc = diffs.get('consistent')
     irregular = ('The map is irregular: where y shrinks depends sensitively on (alpha, tau).'
-                 + (f" On its rows the graph (the sampled loop, an extra mean delay h/2) gives "
+                 + (f' On its rows the graph (the sampled loop, an extra mean delay h/2) gives '
                     f"log||y(20)|| within a median {dc['median_abs_diff']:.2g} of the reference, "
                     f"{100 * dc['fraction_within_0_5']:.0f}% of the cells within 0.5."
                     if dc else ''))
     if full:
         verdict = (f'**Holds in the consistent order only (ERRATA 7).** Consistent order: at '
-                   f"tau = 0 y does not go to 0 for any alpha (min log||y(20)|| = "
-                   f"{sc['min_at_tau0']:.2f}), while {conv_c} cells with tau > 0 converge (down to "
-                   f"log||y(20)|| = {sc['min_positive_tau']:.1f}). {irregular} {printed_txt}")
+                   f'tau = 0 y does not go to 0 for any alpha (min log||y(20)|| = '
+                   f"{sc['min_at_tau0']:.2f}), while {conv_c} cells with tau > 0 converge (down "
+                   f"to log||y(20)|| = {sc['min_positive_tau']:.1f}). {irregular} {printed_txt}")
     elif partial:
         verdict = (f'**Partly holds, in the consistent order only (ERRATA 7).** Consistent order: '
-                   f"at tau = 0 y does not go to 0 for any alpha (min log||y(20)|| = "
+                   f'at tau = 0 y does not go to 0 for any alpha (min log||y(20)|| = '
                    f"{sc['min_at_tau0']:.2f}); for tau > 0, {below_c} cells end with a smaller "
                    f"y than any tau = 0 cell (down to log||y(20)|| = {sc['min_positive_tau']:.1f} "
                    f"at alpha = {sc['argmin_positive_tau']['alpha']:g}, tau = "
@@ -159,5 +161,5 @@ def make(R, cfg, out):
         verdict = ('**Does not hold as computed**: no cell with tau > 0 ends with a smaller y '
                    f'than the tau = 0 row. {printed_txt}')
     return section(10, png, computed, numbers, verdict, full,
-                   dict(stats=stats, graph_vs_reference=diffs, printed_fails=printed_fails,
-                        partial=partial))
+                   {'stats': stats, 'graph_vs_reference': diffs, 'printed_fails': printed_fails,
+                    'partial': partial})

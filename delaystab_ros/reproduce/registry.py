@@ -1,4 +1,5 @@
-"""The figures, in report order: the one list of them.
+"""
+The figures, in report order: the one list of them.
 
 A figure is a module with
 

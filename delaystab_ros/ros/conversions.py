@@ -44,7 +44,7 @@ import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from ..core.systems import N_RANGE, make_system
+from ..core.systems import make_system, N_RANGE
 
 NS = 1_000_000_000
 
@@ -270,7 +270,8 @@ def msg_to_applied(msg: JointState, names, members: int):
 
 
 def system_of(names):
-    """The system whose state components are ``names`` (a state message's names).
+    """
+    Return the system whose state components are ``names`` (a state message's names).
 
     The names tell the systems apart (planar x, y, z; so(n) x1.., Y..; sl(n)
     d1.., X.., Y..), so a state message says what it is a state of.

@@ -1,4 +1,5 @@
-"""The sim-mode plant's driver: a lockstep handshake on the data path.
+"""
+The sim-mode plant's driver: a lockstep handshake on the data path.
 
 The plant publishes state k and waits for the control to apply over
 [t_k, t_k+1]; its answer advances the run one step.  Sim time is k h, so the
@@ -27,7 +28,8 @@ RETRY_S = 0.25  # re-offer a state whose answer has not come back after this lon
 
 @dataclass(eq=False)
 class LockstepRun:
-    """What the handshake and the flow control keep for one run.
+    """
+    What the handshake and the flow control keep for one run.
 
     Attributes
     ----------
@@ -41,6 +43,7 @@ class LockstepRun:
         The stall has been said as a WARN / on run_event.
     flow_behind : list of str
         The observers the loop waits for.
+
     """
 
     waiting: bool = False
@@ -52,7 +55,8 @@ class LockstepRun:
 
 
 class LockstepDriver:
-    """Steps the plant's run one control at a time (``mode: sim``).
+    """
+    Steps the plant's run one control at a time (``mode: sim``).
 
     Parameters
     ----------
@@ -66,6 +70,7 @@ class LockstepDriver:
     ``holding`` and ``offered_ns`` are the driver's, not a run's: the hold is
     the runner's (``plant.hold_at``, set before a run begins) and lasts until
     the next state goes out, across a reset too.
+
     """
 
     settle_ns = AUTOSTART_SETTLE_NS  # autostart: the run-event history of the peers arrives
@@ -205,7 +210,8 @@ class LockstepDriver:
             self.advance()
 
     def observers_keep_up(self) -> bool:
-        """Tell whether every observer has taken the states up to FLOW_WINDOW steps back.
+        """
+        Tell whether every observer has taken the states up to FLOW_WINDOW steps back.
 
         A reliable writer keeps only DATA_QOS.depth messages for a reader that
         does not take them (a monitor stopped by SIGSTOP, a disk that is full):

@@ -1,4 +1,5 @@
-"""One run of the plant: what a reset starts afresh and the run's end event reports.
+"""
+One run of the plant: what a reset starts afresh and the run's end event reports.
 
 The plant node keeps what lives as long as the node (its parameters, topics,
 the graph's run ids, the peer it last reported missing); everything that
@@ -19,7 +20,8 @@ from .conversions import RunKey
 
 @dataclass(eq=False)
 class PlantRun:
-    """The state and the counts of one plant run.
+    """
+    The state and the counts of one plant run.
 
     Attributes
     ----------
@@ -39,6 +41,7 @@ class PlantRun:
     sent_ns : int
         Steady time the last state went out (the run start until then): how
         long the loop has been silent.
+
     """
 
     key: RunKey
@@ -71,7 +74,8 @@ class PlantRun:
     @classmethod
     def after(cls, previous: Optional['PlantRun'], key: RunKey, initial: np.ndarray,
               **values) -> 'PlantRun':
-        """Make the run that follows ``previous`` (None for the node's first).
+        """
+        Make the run that follows ``previous`` (None for the node's first).
 
         Parameters
         ----------
@@ -83,6 +87,7 @@ class PlantRun:
             The initial state (copied into ``state``).
         **values
             The other fields (``n_steps``, ``applied_members``, ``sent_ns``).
+
         """
         earlier = frozenset() if previous is None else \
             previous.earlier_keys | {previous.key.key}
@@ -91,11 +96,12 @@ class PlantRun:
 
     @property
     def run_id(self) -> int:
-        """The run's id (``key.run``)."""
+        """Return the run's id (``key.run``)."""
         return self.key.run
 
     def hold_applied(self, record, control: np.ndarray, now_ns: Optional[int] = None):
-        """Keep the applied record ``(t_applied, t_source, t_arrival)`` [s] of step ``k``.
+        """
+        Keep the applied record ``(t_applied, t_source, t_arrival)`` [s] of step ``k``.
 
         Only the first ``applied_members`` members of ``control`` are repeated:
         the whole batch again would double the control traffic of a large
@@ -109,7 +115,8 @@ class PlantRun:
         self.applied_step = self.k
 
     def flush_applied(self, send):
-        """Give the records held to ``send(times, controls, step)``, then let them go.
+        """
+        Give the records held to ``send(times, controls, step)``, then let them go.
 
         ``controls`` is stacked, (records, members, n); ``step`` is that of the
         newest record.  Once ``send`` has returned they count as sent (the end

@@ -1,4 +1,5 @@
-"""The wall-mode plant's driver: ticks of the steady clock, on real latencies.
+"""
+The wall-mode plant's driver: ticks of the steady clock, on real latencies.
 
 At every tick the plant integrates exactly over the real time elapsed since
 the last one, under the control it held, and publishes the state; a control
@@ -31,7 +32,8 @@ def _no_counts() -> dict:
 
 @dataclass(eq=False)
 class WallRun:
-    """What the ticks keep for one run.
+    """
+    What the ticks keep for one run.
 
     Attributes
     ----------
@@ -47,6 +49,7 @@ class WallRun:
     counts : dict
         missed_ticks, late_ticks, stale_ticks, out_of_order_controls: the end
         event carries them.
+
     """
 
     control: np.ndarray
@@ -65,7 +68,8 @@ class WallRun:
 
 
 class WallClockDriver:
-    """Ticks the plant's run on the steady clock (``mode: wall``).
+    """
+    Ticks the plant's run on the steady clock (``mode: wall``).
 
     Parameters
     ----------
@@ -79,6 +83,7 @@ class WallClockDriver:
     ValueError
         If the plant runs on sim time: sim time only moves when a sim-mode
         plant steps.
+
     """
 
     # Autostart: let DDS finish matching the other endpoints (parameter services,
