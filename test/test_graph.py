@@ -209,6 +209,29 @@ def test_runtime_changes_take_effect_at_a_recorded_step_and_replay_bitwise(tmp_p
     np.testing.assert_array_equal(y_replay, y_live)
 
 
+def test_every_change_of_a_schedule_takes_effect_at_its_own_step(tmp_path):
+    """Three changes at three times: each on record at its step, the run as a twin says."""
+    init = [1.0, 0.0, 0.3]
+    schedule = [(0.1, 'controller', 'alpha', 0.8), (0.25, 'delay_relay', 'delay', 0.05),
+                (0.4, 'controller', 'alpha', 1.3)]
+    run = run_graph(graph_params(1.0, 0.1, init, step=1e-3, duration=0.6,
+                                 out_dir=str(tmp_path)), schedule=schedule)
+    events = [(e['t'], e['node'], e['name'], e['value']) for e in run.events()
+              if e['event'] == 'parameter']
+    assert [(round(t, 9), node, name, value) for t, node, name, value in events] == \
+        [(0.1, 'controller', 'alpha', 0.8), (0.25, 'delay_relay', 'delay', 0.05),
+         (0.4, 'controller', 'alpha', 1.3)]
+    # The twin with the same gains piecewise: equal up to the first change, then the
+    # recorded run differs from a run that kept alpha = 0.8 after t = 0.4.
+    t, y = graph_trajectory(run, 1)
+    kept = run_graph(graph_params(1.0, 0.1, init, step=1e-3, duration=0.6,
+                                  out_dir=str(tmp_path / 'kept')), schedule=schedule[:2])
+    _, y_kept = graph_trajectory(kept, 1)
+    k = int(round(0.4 / 1e-3))
+    np.testing.assert_array_equal(y[:k + 1], y_kept[:k + 1])
+    assert np.max(np.abs(y[k + 2:] - y_kept[k + 2:])) > 1e-6
+
+
 def test_schedule_with_a_bad_value_is_refused_with_its_reason(tmp_path):
     params = graph_params(1.0, 0.1, [1.0, 0.0, 0.3], duration=0.2, out_dir=str(tmp_path))
     with pytest.raises(RunError, match=r'delay.*max_delay'):

@@ -13,6 +13,7 @@ not in the graph, but must not take its private names either.
 import ast
 from functools import lru_cache
 from pathlib import Path
+import re
 import textwrap
 from typing import Dict, List, NamedTuple, Optional, Set, Tuple
 
@@ -375,3 +376,22 @@ def test_no_private_name_taken_from_another_module_of_the_package():
 def test_tests_and_benchmarks_take_no_private_name_of_the_package():
     found = this_package().outside
     assert not found, '\n' + describe_private(found)
+
+
+def test_every_errata_citation_points_into_the_repository():
+    """'ERRATA n' means item n of docs/ERRATA.md; no file cites a path outside the repo."""
+    errata = (REPO / 'docs' / 'ERRATA.md').read_text()
+    items = {int(m) for m in re.findall(r'^(\d+)\. \*\*', errata, flags=re.M)}
+    assert items == set(range(1, 9))
+    cited, outside = set(), []
+    for path in sorted(REPO.glob('**/*')):
+        if not path.is_file() or path.suffix not in ('.py', '.md', '.yaml', '.cfg', '.xml') \
+                or any(part in ('.venv', 'build', 'install', 'log', 'results', '.git')
+                       for part in path.relative_to(REPO).parts):
+            continue
+        text = path.read_text(errors='replace')
+        cited |= {int(n) for n in re.findall(r'ERRATA(?:\.md)?,? (?:item )?(\d+)', text)}
+        if '../' + 'shared' in text:   # written so as not to match itself
+            outside.append(str(path.relative_to(REPO)))
+    assert cited and cited <= items, sorted(cited - items)
+    assert outside == []

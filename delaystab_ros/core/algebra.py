@@ -85,6 +85,26 @@ class CartanPair:
     m_basis: np.ndarray
     h_basis: np.ndarray
 
+    def __post_init__(self):
+        bracket = _slots({k: [(a, b, c) for c, a, b in terms]
+                          for k, terms in enumerate(self.bracket_terms)})
+        pm = None
+        if all(len(t) == 2 and t[0][0] == 1 and t[1][0] == -1 for t in self.bracket_terms) \
+                and self.bracket_terms:
+            pm = tuple((np.array([t[s][1] for t in self.bracket_terms]),
+                        np.array([t[s][2] for t in self.bracket_terms])) for s in (0, 1))
+        slots = tuple((np.array([t[0] for t in slot]), np.array([t[3] for t in slot]),
+                       np.array([t[1] for t in slot]), np.array([t[2] for t in slot]))
+                      for slot in bracket)
+        object.__setattr__(self, '_bracket_slots', (slots, pm))
+        by_output = {}
+        for o, k, b, c in self.action_terms:
+            by_output.setdefault(o, []).append((k, b, c))
+        action = tuple((np.array([t[0] for t in slot]), np.array([t[1] for t in slot]),
+                        np.array([t[2] for t in slot]), np.array([t[3] for t in slot]))
+                       for slot in _slots(by_output))
+        object.__setattr__(self, '_action_slots', action)
+
     @property
     def dim_m(self) -> int:
         return len(self.m_names)
@@ -108,24 +128,22 @@ class CartanPair:
 
         """
         x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
-        ix, iu = _component(axis)
+        at = _at(axis)
         if out is None:
             shape = list(np.broadcast_shapes(x.shape, u.shape))
             shape[axis] = self.dim_h
             out = np.empty(shape)
-        for k, terms in enumerate(self.bracket_terms):
-            acc = None
-            for c, a, b in terms:
-                p = x[ix(a)] * u[iu(b)]
-                if acc is None:
-                    acc = p if c == 1 else (-p if c == -1 else c * p)
-                elif c == 1:
-                    acc = acc + p
-                elif c == -1:
-                    acc = acc - p
-                else:
-                    acc = acc + c * p
-            out[ix(k)] = 0.0 if acc is None else acc
+        slots, pm = self._bracket_slots
+        if pm is not None:
+            # x_a u_b - x_a' u_b' for every component at once: the so(n) form.
+            (a1, b1), (a2, b2) = pm
+            np.subtract(x[at(a1)] * u[at(b1)], x[at(a2)] * u[at(b2)], out=out)
+            return out
+        out[...] = 0.0
+        for k, c, a, b in slots:
+            # Slot s holds the s-th term of every component: adding slot by slot
+            # is each component's own sum in its term order.
+            out[at(k)] += _shape_like(c, axis) * (x[at(a)] * u[at(b)])
         return out
 
     def add_action(self, out, Y, x, axis=-1):
@@ -134,19 +152,16 @@ class CartanPair:
 
         Accumulating into ``out`` (instead of returning [Y, x]) lets the law
         u = -x + g [S, x] be one pass over the terms, in the same floating
-        point order in every engine.
+        point order in every engine.  The terms are grouped in slots with
+        distinct output components, each output's terms in their order, so a
+        slot is one vectorised update and the sums are those of a loop over
+        the terms.
         """
         Y = np.asarray(Y, dtype=float)
-        ix, _ = _component(axis)
+        at = _at(axis)
         tail = (None,) * (-1 - axis)
-        for o, k, b, c in self.action_terms:
-            Yk = Y[(Ellipsis, k) + tail]
-            if c == 1:
-                out[ix(o)] += Yk * x[ix(b)]
-            elif c == -1:
-                out[ix(o)] -= Yk * x[ix(b)]
-            else:
-                out[ix(o)] += (c * Yk) * x[ix(b)]
+        for o, k, b, c in self._action_slots:
+            out[at(o)] += (_shape_like(c, axis) * Y[(Ellipsis, k) + tail]) * x[at(b)]
         return out
 
     def action(self, Y, x, axis=-1):
@@ -173,13 +188,28 @@ class CartanPair:
         return np.tensordot(np.asarray(Y, dtype=float), self.h_basis, axes=(-1, 0))
 
 
-def _component(axis):
-    """Index builders for component ``i`` along ``axis`` (-1 or -2)."""
+def _at(axis):
+    """Index builder for the components ``i`` (an int array) along ``axis`` (-1 or -2)."""
     if axis == -1:
-        return (lambda i: (Ellipsis, i)), (lambda i: (Ellipsis, i))
+        return lambda i: (Ellipsis, i)
     if axis == -2:
-        return (lambda i: (Ellipsis, i, slice(None))), (lambda i: (Ellipsis, i, slice(None)))
+        return lambda i: (Ellipsis, i, slice(None))
     raise ValueError(f'component axis must be -1 or -2, got {axis}')
+
+
+def _shape_like(c, axis):
+    return c if axis == -1 else c[:, None]
+
+
+def _slots(terms_by_output):
+    """Group ``{output: [term, ..]}`` so that a slot holds at most one term per output."""
+    slots = []
+    for out, terms in terms_by_output.items():
+        for s, term in enumerate(terms):
+            if s == len(slots):
+                slots.append([])
+            slots[s].append((out,) + tuple(term))
+    return slots
 
 
 def _as_m_shape(batch, x, axis):

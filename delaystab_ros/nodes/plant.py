@@ -232,8 +232,13 @@ class Plant(GraphMember, Node):
         return response
 
     def release(self):
-        """Runner hook: continue after a hold."""
-        self.hold_at = None
+        """
+        Runner hook: continue after a hold.
+
+        ``hold_at`` is the runner's: it has moved it to the next change (or to
+        None) before releasing; clearing it here lost every change after the
+        first.
+        """
         self.driver.release()
 
     def t_now(self):

@@ -251,7 +251,8 @@ def make(R, cfg, out):
         'tau before (the premise of the Taylor step) it predicts Y_k at the switch to a median '
         + ', '.join(f'{100 * d:.1f}%' for d in iso_dev) + ' at tau = '
         + ', '.join(f"{b['delay']:g}" for b in bands if b.get('count'))
-        + ' (O(tau), as in the plane), while switches that follow another within tau -- '
+        + " (errors of the size of the planar band's first-order error), while switches "
+        'that follow another within tau -- '
         'impossible with the one entry of the planar z -- break it. '
         f"The graph reproduces the reference rows to a median {versus['median_abs_diff']:.2g} "
         '(it is the sampled loop, delay tau + h/2 on average)'
