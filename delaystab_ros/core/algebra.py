@@ -86,24 +86,7 @@ class CartanPair:
     h_basis: np.ndarray
 
     def __post_init__(self):
-        bracket = _slots({k: [(a, b, c) for c, a, b in terms]
-                          for k, terms in enumerate(self.bracket_terms)})
-        pm = None
-        if all(len(t) == 2 and t[0][0] == 1 and t[1][0] == -1 for t in self.bracket_terms) \
-                and self.bracket_terms:
-            pm = tuple((np.array([t[s][1] for t in self.bracket_terms]),
-                        np.array([t[s][2] for t in self.bracket_terms])) for s in (0, 1))
-        slots = tuple((np.array([t[0] for t in slot]), np.array([t[3] for t in slot]),
-                       np.array([t[1] for t in slot]), np.array([t[2] for t in slot]))
-                      for slot in bracket)
-        object.__setattr__(self, '_bracket_slots', (slots, pm))
-        by_output = {}
-        for o, k, b, c in self.action_terms:
-            by_output.setdefault(o, []).append((k, b, c))
-        action = tuple((np.array([t[0] for t in slot]), np.array([t[1] for t in slot]),
-                        np.array([t[2] for t in slot]), np.array([t[3] for t in slot]))
-                       for slot in _slots(by_output))
-        object.__setattr__(self, '_action_slots', action)
+        object.__setattr__(self, '_kernels', {})
 
     @property
     def dim_m(self) -> int:
@@ -127,24 +110,8 @@ class CartanPair:
             Written in place (components along ``axis``).
 
         """
-        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
-        at = _at(axis)
-        if out is None:
-            shape = list(np.broadcast_shapes(x.shape, u.shape))
-            shape[axis] = self.dim_h
-            out = np.empty(shape)
-        slots, pm = self._bracket_slots
-        if pm is not None:
-            # x_a u_b - x_a' u_b' for every component at once: the so(n) form.
-            (a1, b1), (a2, b2) = pm
-            np.subtract(x[at(a1)] * u[at(b1)], x[at(a2)] * u[at(b2)], out=out)
-            return out
-        out[...] = 0.0
-        for k, c, a, b in slots:
-            # Slot s holds the s-th term of every component: adding slot by slot
-            # is each component's own sum in its term order.
-            out[at(k)] += _shape_like(c, axis) * (x[at(a)] * u[at(b)])
-        return out
+        return self._kernel('bracket', axis)(np.asarray(u, dtype=float),
+                                             np.asarray(x, dtype=float), out)
 
     def add_action(self, out, Y, x, axis=-1):
         """
@@ -152,17 +119,18 @@ class CartanPair:
 
         Accumulating into ``out`` (instead of returning [Y, x]) lets the law
         u = -x + g [S, x] be one pass over the terms, in the same floating
-        point order in every engine.  The terms are grouped in slots with
-        distinct output components, each output's terms in their order, so a
-        slot is one vectorised update and the sums are those of a loop over
-        the terms.
+        point order in every engine.
         """
-        Y = np.asarray(Y, dtype=float)
-        at = _at(axis)
-        tail = (None,) * (-1 - axis)
-        for o, k, b, c in self._action_slots:
-            out[at(o)] += (_shape_like(c, axis) * Y[(Ellipsis, k) + tail]) * x[at(b)]
+        self._kernel('action', axis)(out, np.asarray(Y, dtype=float), x)
         return out
+
+    def _kernel(self, which, axis):
+        """The compiled loop over the terms (:func:`_compile`), built once per axis."""
+        key = (which, axis)
+        kernel = self._kernels.get(key)
+        if kernel is None:
+            kernel = self._kernels[key] = _compile(self, which, axis)
+        return kernel
 
     def action(self, Y, x, axis=-1):
         """[Y, x] in m (components of ``Y`` last, of ``x`` along ``axis``)."""
@@ -188,28 +156,51 @@ class CartanPair:
         return np.tensordot(np.asarray(Y, dtype=float), self.h_basis, axes=(-1, 0))
 
 
-def _at(axis):
-    """Index builder for the components ``i`` (an int array) along ``axis`` (-1 or -2)."""
-    if axis == -1:
-        return lambda i: (Ellipsis, i)
-    if axis == -2:
-        return lambda i: (Ellipsis, i, slice(None))
-    raise ValueError(f'component axis must be -1 or -2, got {axis}')
+def _compile(pair, which, axis):
+    """
+    Write the loop over the structure constants out as straight-line numpy code.
 
-
-def _shape_like(c, axis):
-    return c if axis == -1 else c[:, None]
-
-
-def _slots(terms_by_output):
-    """Group ``{output: [term, ..]}`` so that a slot holds at most one term per output."""
-    slots = []
-    for out, terms in terms_by_output.items():
-        for s, term in enumerate(terms):
-            if s == len(slots):
-                slots.append([])
-            slots[s].append((out,) + tuple(term))
-    return slots
+    One statement per term, with plain integer indices: the same floating point
+    operations, in the same order, as a loop over the terms, without a Python
+    loop or a fancy-indexed gather per call (the plant and the controller call
+    these once per step).
+    """
+    if axis not in (-1, -2):
+        raise ValueError(f'component axis must be -1 or -2, got {axis}')
+    tail = '' if axis == -1 else ', :'
+    col = '' if axis == -1 else ', None'
+    lines = []
+    if which == 'bracket':
+        lines.append('def kernel(u, x, out):')
+        for k, terms in enumerate(pair.bracket_terms):
+            expr = ''
+            for c, a, b in terms:
+                p = f'(x[..., {a}{tail}] * u[..., {b}{tail}])'
+                if not expr:
+                    expr = p if c == 1 else (f'-{p}' if c == -1 else f'{c!r} * {p}')
+                else:
+                    expr += f' + {p}' if c == 1 else (f' - {p}' if c == -1 else f' + {c!r} * {p}')
+            lines.append(f'    e{k} = {expr or "0.0 * x[..., 0" + tail + "]"}')
+        shape = ('e0.shape + (%d,)' if axis == -1 else 'e0.shape[:-1] + (%d, e0.shape[-1])')
+        lines.append('    if out is None:')
+        lines.append(f'        out = empty({shape % pair.dim_h})')
+        lines += [f'    out[..., {k}{tail}] = e{k}' for k in range(pair.dim_h)]
+        lines.append('    return out')
+    else:
+        lines.append('def kernel(out, Y, x):')
+        for o, k, b, c in pair.action_terms:
+            y = f'Y[..., {k}{col}]'
+            if c == 1:
+                lines.append(f'    out[..., {o}{tail}] += {y} * x[..., {b}{tail}]')
+            elif c == -1:
+                lines.append(f'    out[..., {o}{tail}] -= {y} * x[..., {b}{tail}]')
+            else:
+                lines.append(f'    out[..., {o}{tail}] += ({c!r} * {y}) * x[..., {b}{tail}]')
+        lines.append('    return out')
+    namespace = {'empty': np.empty}
+    exec(compile('\n'.join(lines) + '\n', f'<{pair.name} {which} axis {axis}>', 'exec'),
+         namespace)
+    return namespace['kernel']
 
 
 def _as_m_shape(batch, x, axis):

@@ -88,10 +88,10 @@ def feedback(system, state, alpha, order: str = 'consistent'):
 
     """
     state = np.asarray(state, dtype=float)
-    gain = law_gain(system, alpha, order)
-    signs = sign_pattern(system, state)
-    return switching_law(system, state[..., :system.n_x], signs,
-                         np.broadcast_to(gain, signs.shape[:-1]))
+    n = system.n_x
+    # gain[..., None] broadcasts a scalar or a per-member alpha over the signs.
+    return switching_law(system, state[..., :n], np.sign(state[..., n:]),
+                         law_gain(system, alpha, order))
 
 
 def law_matrix(system, signs, gain):
