@@ -173,9 +173,16 @@ def test_wall_plant_has_the_wall_driver_and_its_counts_in_the_end_event():
         assert start['mode'] == 'wall' and start['t0_ns'] == first.t0_ns > 0
 
 
-def test_a_wall_plant_on_sim_time_is_refused():
+def test_a_wall_plant_on_sim_time_is_refused_and_leaves_no_publisher_behind():
     with contextlib.ExitStack() as stack:
         ctx = new_context(stack)
-        with pytest.raises(ValueError, match='use_sim_time must be false'):
+        with pytest.raises(ValueError, match='use_sim_time must be false') as refused:
             Plant(context=ctx, parameter_overrides=[Parameter('mode', value='wall'),
                                                     Parameter('use_sim_time', value=True)])
+        # The half-built node is destroyed though the traceback still references it: its
+        # state publisher would be a ghost second plant to the next graph on this domain.
+        assert refused.traceback
+        watcher = Node('watcher', context=ctx)
+        stack.callback(watcher.destroy_node)
+        assert watcher.count_publishers(topics.STATE) == 0
+        assert watcher.count_subscribers(topics.CONTROL) == 0

@@ -125,7 +125,7 @@ class CartanPair:
         return out
 
     def _kernel(self, which, axis):
-        """The compiled loop over the terms (:func:`_compile`), built once per axis."""
+        """Return the compiled loop over the terms (:func:`_compile`), built once per axis."""
         key = (which, axis)
         kernel = self._kernels.get(key)
         if kernel is None:

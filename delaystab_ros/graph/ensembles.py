@@ -12,13 +12,13 @@ from __future__ import annotations
 import contextlib
 import contextvars
 from dataclasses import dataclass, field
-import os
 import shutil
 import tempfile
 
 import numpy as np
 
 from ..core.systems import make_system
+from ..record import folder
 
 DEFAULT_STEP = 1e-3
 
@@ -74,21 +74,16 @@ def _per_member_summary(summary):
 
 
 def read_records(directory):
-    """(t, trajectories (members, samples, dim), switch rows (k, 4)) of a monitor record."""
-    path = os.path.join(directory, 'trajectory.csv')
-    data = np.loadtxt(path, delimiter=',', skiprows=1, ndmin=2)
+    """Return (t, trajectories (members, samples, dim), switch rows (k, 4)) of a run folder."""
+    _, data = folder.read_trajectory(directory)
     if data.size:
         members = np.unique(data[:, 1]).astype(int)
         t = data[data[:, 1] == members[0], 0]
         traj = np.stack([data[data[:, 1] == m, 2:] for m in members])
     else:
         t, traj = np.zeros(0), np.zeros((0, 0, 0))
-    sw_path = os.path.join(directory, 'switches.csv')
-    if os.path.getsize(sw_path) > len('t,member,entry,sign\n'):
-        sw = np.loadtxt(sw_path, delimiter=',', skiprows=1, ndmin=2)
-    else:
-        sw = np.zeros((0, 4))
-    return t, traj, sw
+    switches = folder.read_switches(directory)
+    return t, traj, switches if switches.size else np.zeros((0, 4))
 
 
 def run_ensemble(states, *, delay, alpha=1.0, alphas=None, step=DEFAULT_STEP, duration=20.0,

@@ -59,7 +59,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..ros import topics
-from ..ros.common import Announcements, EarlyBuffer, GraphMember, run_node, steady_ns
+from ..ros.common import (Announcements, destroyed_on_error, EarlyBuffer, GraphMember, run_node,
+                          steady_ns)
 from ..ros.conversions import MessageError, NS, parse_tag, RunKey, time_to_ns
 from ..ros.events import parse_event, progress_msg
 from ..ros.parameters import ParameterSet, Spec
@@ -186,52 +187,53 @@ class BagRecorder(GraphMember, Node):
 
     def __init__(self, **kwargs):
         super().__init__('bag_recorder', **kwargs)
-        self._init_member()
-        self.params = ParameterSet(self, [
-            Spec('out_dir', 'string', 'results/bags',
-                 'folder the bags go to, one run<id>_bag/ per run', read_only=True),
-            Spec('topics', 'string_array', DEFAULT_TOPICS,
-                 'topics to record (a subset of the graph topics)', read_only=True,
-                 check=_check_topics),
-            Spec('storage', 'string', 'mcap', 'rosbag2 storage plugin (MCAP only)',
-                 choices=('mcap',), read_only=True),
-            Spec('max_early_bytes', 'integer', 64 << 20,
-                 'most bytes of messages held for a run not (yet) started (more are dropped '
-                 'with a WARN)', range=(0, 1 << 36), read_only=True),
-        ])
-        self.topic_names = list(dict.fromkeys(self.params['topics']))
-        self.out_dir = self.params['out_dir']
-        self.specs = connection_specs(self.topic_names)
-        self.subs = []
-        for name in self.topic_names:
-            cls, qos, _ = TOPICS[name]
-            self.subs.append(self.subscribe(cls, name, self._callback(name), qos, raw=True))
-        self.watch_types()
-        self.run = None             # start event of the latest run
-        self.key = None             # its RunKey
-        self.announced = Announcements()  # RunKey -> (start event, raw, recv_ns), unconfirmed
-        self.taken = None           # (RunKey, step) of the latest state taken off the wire
-        self.state_seen_ns = 0      # steady ns of the current run's latest state
-        self.paused = False         # the plant said it waits for an observer
-        self.next_step = 0          # the state step the bag expects next
-        self.gaps = []              # [first, last] state steps the bag never got
-        self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
-        self.end_seen_ns = None     # steady ns the current run's end event came
-        self.wall_timer(0.25, self._watch)
-        self.end = None             # its end event, once seen
-        self.h = 0.0
-        self.t0_ns = 0
-        self.last_state_ns = None   # stamp of the run's latest state
-        self.bag = None             # RunBag of self.run, once it has data
-        self.pending = []           # (topic, raw, recv_ns) of self.run before its bag opens
-        self.early = EarlyBuffer(MAX_EARLY, self.params['max_early_bytes'])  # overtook a start
-        self.idle_clock = deque(maxlen=MAX_IDLE_CLOCK)
-        self.finished_runs = set()
-        self.late = {}              # run -> messages that came after its bag closed
-        self.bags = {}              # run -> {'path', 'status', 'messages'} of closed bags
-        self.on_bag_closed = None   # in-process hook: called with that dict
-        self._draining = False
-        self._closed = False
+        with destroyed_on_error(self):
+            self._init_member()
+            self.params = ParameterSet(self, [
+                Spec('out_dir', 'string', 'results/bags',
+                     'folder the bags go to, one run<id>_bag/ per run', read_only=True),
+                Spec('topics', 'string_array', DEFAULT_TOPICS,
+                     'topics to record (a subset of the graph topics)', read_only=True,
+                     check=_check_topics),
+                Spec('storage', 'string', 'mcap', 'rosbag2 storage plugin (MCAP only)',
+                     choices=('mcap',), read_only=True),
+                Spec('max_early_bytes', 'integer', 64 << 20,
+                     'most bytes of messages held for a run not (yet) started (more are dropped '
+                     'with a WARN)', range=(0, 1 << 36), read_only=True),
+            ])
+            self.topic_names = list(dict.fromkeys(self.params['topics']))
+            self.out_dir = self.params['out_dir']
+            self.specs = connection_specs(self.topic_names)
+            self.subs = []
+            for name in self.topic_names:
+                cls, qos, _ = TOPICS[name]
+                self.subs.append(self.subscribe(cls, name, self._callback(name), qos, raw=True))
+            self.watch_types()
+            self.run = None             # start event of the latest run
+            self.key = None             # its RunKey
+            self.announced = Announcements()  # RunKey -> (start event, raw, recv_ns), unconfirmed
+            self.taken = None           # (RunKey, step) of the latest state taken off the wire
+            self.state_seen_ns = 0      # steady ns of the current run's latest state
+            self.paused = False         # the plant said it waits for an observer
+            self.next_step = 0          # the state step the bag expects next
+            self.gaps = []              # [first, last] state steps the bag never got
+            self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
+            self.end_seen_ns = None     # steady ns the current run's end event came
+            self.wall_timer(0.25, self._watch)
+            self.end = None             # its end event, once seen
+            self.h = 0.0
+            self.t0_ns = 0
+            self.last_state_ns = None   # stamp of the run's latest state
+            self.bag = None             # RunBag of self.run, once it has data
+            self.pending = []           # (topic, raw, recv_ns) of self.run before its bag opens
+            self.early = EarlyBuffer(MAX_EARLY, self.params['max_early_bytes'])  # overtook a start
+            self.idle_clock = deque(maxlen=MAX_IDLE_CLOCK)
+            self.finished_runs = set()
+            self.late = {}              # run -> messages that came after its bag closed
+            self.bags = {}              # run -> {'path', 'status', 'messages'} of closed bags
+            self.on_bag_closed = None   # in-process hook: called with that dict
+            self._draining = False
+            self._closed = False
 
     # -- receiving --------------------------------------------------------------
     def _callback(self, topic):

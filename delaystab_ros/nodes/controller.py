@@ -17,7 +17,7 @@ from std_msgs.msg import String
 
 from ..core.feedback import feedback, ORDERS
 from ..ros import topics
-from ..ros.common import Announcements, GraphMember, run_node
+from ..ros.common import Announcements, destroyed_on_error, GraphMember, run_node
 from ..ros.conversions import (MessageError, msg_to_vectors, NS, outgoing, RunKey, system_of,
                                vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
@@ -28,29 +28,30 @@ class Controller(GraphMember, Node):
 
     def __init__(self, **kwargs):
         super().__init__('controller', **kwargs)
-        self._init_member()
-        self.batch = None        # members of the current run (its start event), once known
-        self.run = None
-        self.params = ParameterSet(self, [
-            Spec('alpha', 'double', 1.0, 'gain alpha of the switching term',
-                 range=(-100.0, 100.0)),
-            Spec('alphas', 'double_array', [],
-                 'one alpha per batch member (an ensemble sweep); empty: alpha for all',
-                 range=(-100.0, 100.0), max_len=1_000_000, check=self._check_alphas_batch),
-            Spec('order', 'string', 'consistent',
-                 'consistent: u = -x + alpha x cross sign(y) for so(3) (the planar law); '
-                 'printed: the order printed in eq:so3_control', choices=ORDERS),
-        ], on_change=self._on_param)
-        self.announced = Announcements()
-        self.sub = self.subscribe(JointState, topics.DELAYED_STATE, self._on_state,
-                                  topics.DATA_QOS, sole_source=True)
-        self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
-        self.pub = self.data_publisher(JointState, topics.CONTROL)
-        self.control_msg = outgoing()
-        self.watch_types()
-        self.systems = {}
-        self.changed = []        # parameter changes waiting for their first use
-        self.computed = 0
+        with destroyed_on_error(self):
+            self._init_member()
+            self.batch = None        # members of the current run (its start event), once known
+            self.run = None
+            self.params = ParameterSet(self, [
+                Spec('alpha', 'double', 1.0, 'gain alpha of the switching term',
+                     range=(-100.0, 100.0)),
+                Spec('alphas', 'double_array', [],
+                     'one alpha per batch member (an ensemble sweep); empty: alpha for all',
+                     range=(-100.0, 100.0), max_len=1_000_000, check=self._check_alphas_batch),
+                Spec('order', 'string', 'consistent',
+                     'consistent: u = -x + alpha x cross sign(y) for so(3) (the planar law); '
+                     'printed: the order printed in eq:so3_control', choices=ORDERS),
+            ], on_change=self._on_param)
+            self.announced = Announcements()
+            self.sub = self.subscribe(JointState, topics.DELAYED_STATE, self._on_state,
+                                      topics.DATA_QOS, sole_source=True)
+            self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
+            self.pub = self.data_publisher(JointState, topics.CONTROL)
+            self.control_msg = outgoing()
+            self.watch_types()
+            self.systems = {}
+            self.changed = []        # parameter changes waiting for their first use
+            self.computed = 0
 
     def _check_alphas_batch(self, value):
         if len(value) and self.batch is not None and len(value) != self.batch:

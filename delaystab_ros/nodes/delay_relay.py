@@ -31,7 +31,8 @@ from ..core.history import KINDS, make_history
 from ..core.sampled import delay_steps
 from ..core.systems import system_from_config
 from ..ros import topics
-from ..ros.common import Announcements, clock_name, EarlyBuffer, GraphMember, run_node, steady_ns
+from ..ros.common import (Announcements, clock_name, destroyed_on_error, EarlyBuffer, GraphMember,
+                          run_node, steady_ns)
 from ..ros.conversions import (MessageError, msg_to_vectors, NS, outgoing, parse_tag, PRIME, retag,
                                RunKey, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
@@ -45,75 +46,78 @@ class DelayRelay(GraphMember, Node):
 
     def __init__(self, **kwargs):
         super().__init__('delay_relay', **kwargs)
-        self._init_member()
-        self.params = ParameterSet(self, [
-            Spec('max_delay', 'double', 1.0, 'largest delay the relay keeps history for [s]',
-                 range=(0.0, 100.0), read_only=True),
-            Spec('delay', 'double', 0.1, 'delay tau this relay adds [s], at most max_delay',
-                 range=(0.0, 'max_delay'), check=self._check_delay),
-            Spec('side', 'string', 'sensor', 'sensor: delays states; actuator: delays controls',
-                 choices=('sensor', 'actuator'), read_only=True),
-            Spec('history', 'string', 'iota+', 'pre-history phi on [-tau, 0]',
-                 choices=KINDS),
-            Spec('history_delay', 'double', 0.0,
-                 "the loop's total delay the history is built for (0: this relay's delay); "
-                 'set it when the delay is split between two relays', range=(0.0, 100.0)),
-            Spec('alpha', 'double', 1.0,
-                 'alpha the iota slopes (and an actuator-side pre-history) are built with; '
-                 "must match the controller's", range=(-100.0, 100.0)),
-            Spec('order', 'string', 'consistent', 'law order for an actuator-side pre-history',
-                 choices=ORDERS),
-            Spec('mode', 'string', 'sim', 'sim: release on the step that is delay later; '
-                 'wall: release delay (+ jitter) after the source stamp on the steady clock',
-                 choices=('sim', 'wall'), read_only=True),
-            Spec('jitter', 'string', 'none',
-                 'wall mode: extra hold drawn per message: none, uniform [0, jitter_scale], '
-                 'normal (|N(0, jitter_scale)|), exponential (mean jitter_scale)',
-                 choices=JITTERS),
-            Spec('jitter_scale', 'double', 0.0, 'wall mode: jitter scale [s]',
-                 range=(0.0, 10.0)),
-            Spec('drop_rate', 'double', 0.0, 'wall mode: fraction of messages lost',
-                 range=(0.0, 1.0)),
-            Spec('seed', 'integer', 0, 'wall mode: seed of jitter and drops (per run: seed + run)',
-                 range=(0, 2 ** 31 - 1)),
-            Spec('release_period', 'double', 5e-4,
-                 'wall mode: how often due messages are checked for release [s] (each input '
-                 'also releases what is due)', range=(1e-5, 0.1), read_only=True),
-            Spec('max_buffer_bytes', 'integer', 1 << 30,
-                 'most bytes of messages held for the delay (history, wall-mode queue); a run '
-                 'that needs more is refused, a wall-mode message beyond it is dropped',
-                 range=(1 << 16, 1 << 40), read_only=True),
-            Spec('max_early_bytes', 'integer', 64 << 20,
-                 'most bytes of inputs held for a run whose start event has not arrived '
-                 '(more are dropped with a WARN)', range=(0, 1 << 36), read_only=True),
-        ], on_change=self._on_param)
-        self.mode = self.params['mode']
-        if self.mode == 'wall' and self.uses_sim_time():
-            raise ValueError('mode: wall holds messages on real time: use_sim_time must be '
-                             'false')
-        self.queue = []          # wall mode: (due steady ns, sequence, message)
-        self.sequence = 0
-        self.stats = {'released': 0, 'dropped': 0, 'prehistory': 0}
-        if self.mode == 'wall':
-            self.wall_timer(self.params['release_period'], self._release_due)
-            self.wall_timer(1.0, self._publish_stats)
-        self.side = self.params['side']
-        in_topic, out_topic = ((topics.STATE, topics.DELAYED_STATE) if self.side == 'sensor'
-                               else (topics.CONTROL, topics.DELAYED_CONTROL))
-        self.pub = self.data_publisher(JointState, out_topic)
-        self.out_msg = outgoing()
-        self.sub = self.subscribe(JointState, in_topic, self._on_input, topics.DATA_QOS,
-                                  sole_source=True)
-        self.events_sub = self.subscribe(String, topics.RUN_EVENT, self._on_event,
-                                         topics.EVENT_QOS)
-        self.watch_types()
-        self.runs = Announcements()   # RunKey -> start event no input has confirmed yet
-        self.run = None          # config of the run being relayed
-        self.pending = EarlyBuffer(MAX_PENDING, self.params['max_early_bytes'])
-        self.late_inputs = 0
-        self.buffer = deque()
-        self.last = None         # (k, outgoing message): a repeated input is answered again
-        self.changed = []
+        with destroyed_on_error(self):
+            self._init_member()
+            self.params = ParameterSet(self, [
+                Spec('max_delay', 'double', 1.0, 'largest delay the relay keeps history for [s]',
+                     range=(0.0, 100.0), read_only=True),
+                Spec('delay', 'double', 0.1, 'delay tau this relay adds [s], at most max_delay',
+                     range=(0.0, 'max_delay'), check=self._check_delay),
+                Spec('side', 'string', 'sensor',
+                     'sensor: delays states; actuator: delays controls',
+                     choices=('sensor', 'actuator'), read_only=True),
+                Spec('history', 'string', 'iota+', 'pre-history phi on [-tau, 0]',
+                     choices=KINDS),
+                Spec('history_delay', 'double', 0.0,
+                     "the loop's total delay the history is built for (0: this relay's delay); "
+                     'set it when the delay is split between two relays', range=(0.0, 100.0)),
+                Spec('alpha', 'double', 1.0,
+                     'alpha the iota slopes (and an actuator-side pre-history) are built with; '
+                     "must match the controller's", range=(-100.0, 100.0)),
+                Spec('order', 'string', 'consistent', 'law order for an actuator-side pre-history',
+                     choices=ORDERS),
+                Spec('mode', 'string', 'sim', 'sim: release on the step that is delay later; '
+                     'wall: release delay (+ jitter) after the source stamp on the steady clock',
+                     choices=('sim', 'wall'), read_only=True),
+                Spec('jitter', 'string', 'none',
+                     'wall mode: extra hold drawn per message: none, uniform [0, jitter_scale], '
+                     'normal (|N(0, jitter_scale)|), exponential (mean jitter_scale)',
+                     choices=JITTERS),
+                Spec('jitter_scale', 'double', 0.0, 'wall mode: jitter scale [s]',
+                     range=(0.0, 10.0)),
+                Spec('drop_rate', 'double', 0.0, 'wall mode: fraction of messages lost',
+                     range=(0.0, 1.0)),
+                Spec('seed', 'integer', 0,
+                     'wall mode: seed of jitter and drops (per run: seed + run)',
+                     range=(0, 2 ** 31 - 1)),
+                Spec('release_period', 'double', 5e-4,
+                     'wall mode: how often due messages are checked for release [s] (each input '
+                     'also releases what is due)', range=(1e-5, 0.1), read_only=True),
+                Spec('max_buffer_bytes', 'integer', 1 << 30,
+                     'most bytes of messages held for the delay (history, wall-mode queue); a run '
+                     'that needs more is refused, a wall-mode message beyond it is dropped',
+                     range=(1 << 16, 1 << 40), read_only=True),
+                Spec('max_early_bytes', 'integer', 64 << 20,
+                     'most bytes of inputs held for a run whose start event has not arrived '
+                     '(more are dropped with a WARN)', range=(0, 1 << 36), read_only=True),
+            ], on_change=self._on_param)
+            self.mode = self.params['mode']
+            if self.mode == 'wall' and self.uses_sim_time():
+                raise ValueError('mode: wall holds messages on real time: use_sim_time must be '
+                                 'false')
+            self.queue = []          # wall mode: (due steady ns, sequence, message)
+            self.sequence = 0
+            self.stats = {'released': 0, 'dropped': 0, 'prehistory': 0}
+            if self.mode == 'wall':
+                self.wall_timer(self.params['release_period'], self._release_due)
+                self.wall_timer(1.0, self._publish_stats)
+            self.side = self.params['side']
+            in_topic, out_topic = ((topics.STATE, topics.DELAYED_STATE) if self.side == 'sensor'
+                                   else (topics.CONTROL, topics.DELAYED_CONTROL))
+            self.pub = self.data_publisher(JointState, out_topic)
+            self.out_msg = outgoing()
+            self.sub = self.subscribe(JointState, in_topic, self._on_input, topics.DATA_QOS,
+                                      sole_source=True)
+            self.events_sub = self.subscribe(String, topics.RUN_EVENT, self._on_event,
+                                             topics.EVENT_QOS)
+            self.watch_types()
+            self.runs = Announcements()   # RunKey -> start event no input has confirmed yet
+            self.run = None          # config of the run being relayed
+            self.pending = EarlyBuffer(MAX_PENDING, self.params['max_early_bytes'])
+            self.late_inputs = 0
+            self.buffer = deque()
+            self.last = None         # (k, outgoing message): a repeated input is answered again
+            self.changed = []
 
     # -- parameters ---------------------------------------------------------
     def _check_delay(self, value):

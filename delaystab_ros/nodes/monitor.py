@@ -28,8 +28,8 @@ from std_msgs.msg import String
 from ..record.folder import new_run_dir, RunRecord
 from ..record.ingest import CONFLICT, REFUSED, RunIngest
 from ..ros import topics
-from ..ros.common import (Announcements, EarlyBuffer, GraphMember, publisher_names, run_node,
-                          steady_ns)
+from ..ros.common import (Announcements, destroyed_on_error, EarlyBuffer, GraphMember,
+                          publisher_names, run_node, steady_ns)
 from ..ros.conversions import (MessageError, msg_to_applied, msg_to_vectors, NS, parse_tag, PRIME,
                                RunKey)
 from ..ros.events import progress_msg
@@ -47,49 +47,50 @@ class Monitor(GraphMember, Node):
 
     def __init__(self, **kwargs):
         super().__init__('monitor', **kwargs)
-        self._init_member()
-        self.params = ParameterSet(self, [
-            Spec('out_dir', 'string', 'results/monitor', 'folder the run records go to',
-                 read_only=True),
-            Spec('record_every', 'integer', 1, 'keep every k-th state and control on disk',
-                 range=(1, 1_000_000)),
-            Spec('record_members', 'integer', 16,
-                 'members of an ensemble whose trajectory is written in full',
-                 range=(1, 1_000_000)),
-            Spec('fit_window', 'double_array', [],
-                 '[t0, t1] of the fit of log||state||; empty: the second half of the run',
-                 range=(0.0, float('inf')), check=_check_window),
-            Spec('peer_timeout', 'double', 2.0,
-                 'wall seconds without a state during a run before the plant is reported lost',
-                 range=(0.05, 3600.0)),
-            Spec('diverge_factor', 'double', 10.0,
-                 '||state|| above this times its initial value is reported as diverging',
-                 range=(1.0, 1e12)),
-            Spec('max_early_bytes', 'integer', 64 << 20,
-                 'most bytes of messages held for a run not (yet) started (more are dropped '
-                 'with a WARN)', range=(0, 1 << 36), read_only=True),
-        ])
-        self.state_sub = self.subscribe(JointState, topics.STATE, self._on_state,
-                                        topics.DATA_QOS)
-        self.applied_sub = self.subscribe(JointState, topics.APPLIED, self._on_applied,
-                                          topics.DATA_QOS)
-        self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
-        self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
-        self.run = None          # start event of the run being recorded
-        self.key = None          # its RunKey
-        self.record = None       # its RunRecord (the run folder)
-        self.ingest = None       # its RunIngest
-        self.announced = Announcements(MAX_ANNOUNCED)  # starts no state has confirmed yet
-        self.summaries = {}      # run id -> summary, for the in-process runner
-        self.ended = {}          # RunKey -> end event waiting for its last state
-        self.early = EarlyBuffer(MAX_EARLY, self.params['max_early_bytes'])  # (handler, msg)
-        self.taken = None        # (RunKey, step) of the latest state taken off the wire
-        self.finished = set()    # RunKeys recorded and closed
-        self.last_seen_ns = self.last_watch_ns = steady_ns()
-        self.lost = False
-        self.on_finish = None  # in-process runner hook
-        self.wall_timer(HEARTBEAT_S, self._watch)
-        self.watch_types()
+        with destroyed_on_error(self):
+            self._init_member()
+            self.params = ParameterSet(self, [
+                Spec('out_dir', 'string', 'results/monitor', 'folder the run records go to',
+                     read_only=True),
+                Spec('record_every', 'integer', 1, 'keep every k-th state and control on disk',
+                     range=(1, 1_000_000)),
+                Spec('record_members', 'integer', 16,
+                     'members of an ensemble whose trajectory is written in full',
+                     range=(1, 1_000_000)),
+                Spec('fit_window', 'double_array', [],
+                     '[t0, t1] of the fit of log||state||; empty: the second half of the run',
+                     range=(0.0, float('inf')), check=_check_window),
+                Spec('peer_timeout', 'double', 2.0,
+                     'wall seconds without a state during a run before the plant is reported lost',
+                     range=(0.05, 3600.0)),
+                Spec('diverge_factor', 'double', 10.0,
+                     '||state|| above this times its initial value is reported as diverging',
+                     range=(1.0, 1e12)),
+                Spec('max_early_bytes', 'integer', 64 << 20,
+                     'most bytes of messages held for a run not (yet) started (more are dropped '
+                     'with a WARN)', range=(0, 1 << 36), read_only=True),
+            ])
+            self.state_sub = self.subscribe(JointState, topics.STATE, self._on_state,
+                                            topics.DATA_QOS)
+            self.applied_sub = self.subscribe(JointState, topics.APPLIED, self._on_applied,
+                                              topics.DATA_QOS)
+            self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
+            self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
+            self.run = None          # start event of the run being recorded
+            self.key = None          # its RunKey
+            self.record = None       # its RunRecord (the run folder)
+            self.ingest = None       # its RunIngest
+            self.announced = Announcements(MAX_ANNOUNCED)  # starts no state has confirmed yet
+            self.summaries = {}      # run id -> summary, for the in-process runner
+            self.ended = {}          # RunKey -> end event waiting for its last state
+            self.early = EarlyBuffer(MAX_EARLY, self.params['max_early_bytes'])  # (handler, msg)
+            self.taken = None        # (RunKey, step) of the latest state taken off the wire
+            self.finished = set()    # RunKeys recorded and closed
+            self.last_seen_ns = self.last_watch_ns = steady_ns()
+            self.lost = False
+            self.on_finish = None  # in-process runner hook
+            self.wall_timer(HEARTBEAT_S, self._watch)
+            self.watch_types()
 
     # -- run lifecycle ----------------------------------------------------------
     def _on_event(self, msg):

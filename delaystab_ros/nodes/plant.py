@@ -27,7 +27,7 @@ from std_srvs.srv import Trigger
 from ..core.systems import make_system, N_RANGE, SYSTEMS
 from ..record.jsonfile import to_jsonable
 from ..ros import topics
-from ..ros.common import clock_name, GraphMember, run_node, steady_ns
+from ..ros.common import clock_name, destroyed_on_error, GraphMember, run_node, steady_ns
 from ..ros.conversions import (applied_to_msg, clock_msg, MessageError, msg_to_vectors, new_key,
                                NS, outgoing, RUN_ID_MAX, RunKey, vectors_to_msg)
 from ..ros.events import MAX_TEXT, parse_progress
@@ -61,75 +61,78 @@ class Plant(GraphMember, Node):
 
     def __init__(self, **kwargs):
         super().__init__('plant', **kwargs)
-        self._init_member()
-        self.params = ParameterSet(self, [
-            Spec('system', 'string', 'planar', 'planar (x, y, z), so3, son or sln (with n)',
-                 choices=tuple(SYSTEMS), read_only=True),
-            Spec('n', 'integer', 2, 'n of so(n) or sl(n) for system son or sln',
-                 range=N_RANGE,
-                 read_only=True),
-            Spec('initial_state', 'double_array', [1.0, 0.0, 0.3],
-                 'initial state(s), batch x dim row-major; used from the next reset',
-                 check=self._check_initial_state),
-            Spec('step', 'double', 1e-3, 'sample/integration step h [s]', range=(1e-6, 1.0),
-                 read_only=True, check=_whole_nanoseconds),
-            Spec('duration', 'double', 20.0, 'length of a run [s]', range=(0.0, 1e6)),
-            Spec('mode', 'string', 'sim', 'sim: lockstep on sim time; wall: steady-clock ticks',
-                 choices=('sim', 'wall'), read_only=True),
-            Spec('peer_timeout', 'double', 2.0,
-                 'wall seconds without an answer before a peer is reported missing',
-                 range=(0.05, 3600.0)),
-            Spec('require_monitor', 'bool', True,
-                 'wait for a subscriber on /delaystab/applied (the monitor) before stepping'),
-            Spec('autostart', 'bool', True, 'start run 1 as soon as the peers are matched'),
-            Spec('peer_wait', 'double', 10.0,
-                 'wall mode: wall seconds to wait for the peers at a run start before the run '
-                 'is ended with an error', range=(0.0, 3600.0)),
-            Spec('stale_control', 'string', 'hold',
-                 'wall mode, when no fresh control has arrived: hold the last one, or zero',
-                 choices=('hold', 'zero')),
-            Spec('applied_members', 'integer', 16,
-                 'members whose control /delaystab/applied repeats (the monitor writes at most '
-                 'these to controls.csv; /delaystab/control carries all); used from the next run',
-                 range=(1, 1_000_000)),
-            Spec('applied_every', 'integer', 50,
-                 'applied-control records sent together on /delaystab/applied (1: a message '
-                 'per step; the rest of a run, a hold or a reset flushes them; wall mode also '
-                 'flushes records 50 ms old)', range=(1, 100_000)),
-            Spec('stale_after', 'double', 0.01,
-                 'wall mode: a control older than this (since its arrival) is stale [s]',
-                 range=(0.0, 3600.0)),
-        ], on_change=self._on_param)
-        self.mode = self.params['mode']
-        self.system = make_system(self.params['system'], self.params['n'])
-        self.h = float(self.params['step'])
-        self.h_ns = int(round(self.h * NS))
-        self.state_pub = self.data_publisher(JointState, topics.STATE)
-        self.state_msg = outgoing()
-        self.applied_pub = self.data_publisher(JointState, topics.APPLIED)
-        self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
-        self.control_sub = self.subscribe(JointState, topics.CONTROL, self._on_control,
-                                          topics.DATA_QOS, sole_source=True)
-        self.serve(Trigger, '~/reset', self._on_reset)
-        self.subscribe(String, topics.PROGRESS, self._on_progress, topics.PROGRESS_QOS)
-        self.watch_types()
-        self.run = None
-        self.missing = None       # name of the peer reported missing, if any
-        self.clock_sent_ns = 0
-        self.hold_at = None
-        self.on_hold = self.on_finish = None
-        self.watchdog = self.wall_timer(0.02, self._watchdog)
-        # The one place the mode is looked at (a wall driver refuses sim time).
-        self.driver = DRIVERS[self.mode](self)
-        # Run ids continue those the graph has seen (a restarted plant must not
-        # reuse one), so run 1 starts from the watchdog once the peers are there.
-        self.seen_run = 0
-        self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
-        self.autostart_at = None
-        self.pending_autostart = bool(self.params['autostart'])
-        self.monitor_seen_ns = None
-        self.subscribe(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
-                       topics.DIAGNOSTICS_QOS)
+        with destroyed_on_error(self):
+            self._init_member()
+            self.params = ParameterSet(self, [
+                Spec('system', 'string', 'planar', 'planar (x, y, z), so3, son or sln (with n)',
+                     choices=tuple(SYSTEMS), read_only=True),
+                Spec('n', 'integer', 2, 'n of so(n) or sl(n) for system son or sln',
+                     range=N_RANGE,
+                     read_only=True),
+                Spec('initial_state', 'double_array', [1.0, 0.0, 0.3],
+                     'initial state(s), batch x dim row-major; used from the next reset',
+                     check=self._check_initial_state),
+                Spec('step', 'double', 1e-3, 'sample/integration step h [s]', range=(1e-6, 1.0),
+                     read_only=True, check=_whole_nanoseconds),
+                Spec('duration', 'double', 20.0, 'length of a run [s]', range=(0.0, 1e6)),
+                Spec('mode', 'string', 'sim',
+                     'sim: lockstep on sim time; wall: steady-clock ticks',
+                     choices=('sim', 'wall'), read_only=True),
+                Spec('peer_timeout', 'double', 2.0,
+                     'wall seconds without an answer before a peer is reported missing',
+                     range=(0.05, 3600.0)),
+                Spec('require_monitor', 'bool', True,
+                     'wait for a subscriber on /delaystab/applied (the monitor) before stepping'),
+                Spec('autostart', 'bool', True, 'start run 1 as soon as the peers are matched'),
+                Spec('peer_wait', 'double', 10.0,
+                     'wall mode: wall seconds to wait for the peers at a run start before the run '
+                     'is ended with an error', range=(0.0, 3600.0)),
+                Spec('stale_control', 'string', 'hold',
+                     'wall mode, when no fresh control has arrived: hold the last one, or zero',
+                     choices=('hold', 'zero')),
+                Spec('applied_members', 'integer', 16,
+                     'members whose control /delaystab/applied repeats (the monitor writes at '
+                     'most these to controls.csv; /delaystab/control carries all); used from '
+                     'the next run',
+                     range=(1, 1_000_000)),
+                Spec('applied_every', 'integer', 50,
+                     'applied-control records sent together on /delaystab/applied (1: a message '
+                     'per step; the rest of a run, a hold or a reset flushes them; wall mode also '
+                     'flushes records 50 ms old)', range=(1, 100_000)),
+                Spec('stale_after', 'double', 0.01,
+                     'wall mode: a control older than this (since its arrival) is stale [s]',
+                     range=(0.0, 3600.0)),
+            ], on_change=self._on_param)
+            self.mode = self.params['mode']
+            self.system = make_system(self.params['system'], self.params['n'])
+            self.h = float(self.params['step'])
+            self.h_ns = int(round(self.h * NS))
+            self.state_pub = self.data_publisher(JointState, topics.STATE)
+            self.state_msg = outgoing()
+            self.applied_pub = self.data_publisher(JointState, topics.APPLIED)
+            self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
+            self.control_sub = self.subscribe(JointState, topics.CONTROL, self._on_control,
+                                              topics.DATA_QOS, sole_source=True)
+            self.serve(Trigger, '~/reset', self._on_reset)
+            self.subscribe(String, topics.PROGRESS, self._on_progress, topics.PROGRESS_QOS)
+            self.watch_types()
+            self.run = None
+            self.missing = None       # name of the peer reported missing, if any
+            self.clock_sent_ns = 0
+            self.hold_at = None
+            self.on_hold = self.on_finish = None
+            self.watchdog = self.wall_timer(0.02, self._watchdog)
+            # The one place the mode is looked at (a wall driver refuses sim time).
+            self.driver = DRIVERS[self.mode](self)
+            # Run ids continue those the graph has seen (a restarted plant must not
+            # reuse one), so run 1 starts from the watchdog once the peers are there.
+            self.seen_run = 0
+            self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
+            self.autostart_at = None
+            self.pending_autostart = bool(self.params['autostart'])
+            self.monitor_seen_ns = None
+            self.subscribe(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
+                           topics.DIAGNOSTICS_QOS)
 
     # -- the run, as the runner and the tests read it ---------------------------
     @property

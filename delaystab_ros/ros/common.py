@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from collections import deque
+import contextlib
 import gc
 import os
 import re
@@ -27,6 +28,23 @@ LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
 SPIN_POLL_S = 0.1   # run_node: longest wait before a Ctrl-C/SIGTERM is acted on
 MAX_REASON = 500    # characters of a reason in a log line or a diagnostic
 _DIGITS = re.compile(r'[0-9a-f]{16}|[-+0-9.e]+')
+
+
+@contextlib.contextmanager
+def destroyed_on_error(node):
+    """
+    Destroy ``node`` if the block building it raises, then re-raise.
+
+    A node that refuses its parameters half-way through ``__init__`` would
+    otherwise keep its publishers on the domain for as long as anything
+    references it (a traceback does), after its context is shut down and its
+    domain id handed to the next graph: a ghost second publisher there.
+    """
+    try:
+        yield node
+    except BaseException:
+        node.destroy_node()
+        raise
 
 
 def steady_ns() -> int:
