@@ -42,7 +42,8 @@ def destroyed_on_error(node):
     """
     try:
         yield node
-    except BaseException:
+    except Exception:
+        # (Not BaseException: reading a node's specs stops its __init__ with one.)
         node.destroy_node()
         raise
 

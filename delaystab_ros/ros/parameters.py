@@ -236,7 +236,7 @@ def as_parameter(name, value):
         return None, f'{name}: {type(value).__name__} {show(value)} is not a parameter value'
 
 
-class _Captured(Exception):
+class _Captured(BaseException):
     def __init__(self, specs):
         super().__init__('parameter specs captured')
         self.specs = specs
