@@ -187,6 +187,7 @@ class BagRecorder(GraphMember, Node):
 
     def __init__(self, **kwargs):
         super().__init__('bag_recorder', **kwargs)
+        self._closed = True   # until the bag state below exists, destroy_node has nothing to close
         with destroyed_on_error(self):
             self._init_member()
             self.params = ParameterSet(self, [
