@@ -189,6 +189,19 @@ def test_compare_finds_a_changed_nested_number_with_its_path_and_size():
     assert 'DIFFERENT' in line
 
 
+def test_compare_calls_a_report_the_same_only_within_1e_12_and_with_nothing_lost():
+    old, new = _report(), _report()
+    new['graph_bracket']['0.1'][0] = old['graph_bracket']['0.1'][0] * (1 + 1e-15)
+    new['figures']['beyond'] = {'a': 1.0}                                   # an addition
+    line = rp.compare.format_comparison(rp.compare_reports(old, new))
+    assert 'SAME NUMBERS to 1e-12 (only additions)' in line
+    new['graph_bracket']['0.1'][0] = old['graph_bracket']['0.1'][0] * (1 + 1e-11)
+    assert 'DIFFERENT' in rp.compare.format_comparison(rp.compare_reports(old, new))
+    del new['figures']['9']
+    new['graph_bracket']['0.1'][0] = old['graph_bracket']['0.1'][0]
+    assert 'DIFFERENT' in rp.compare.format_comparison(rp.compare_reports(old, new))
+
+
 def test_compare_ignores_timing_keys_and_says_which():
     old, new = _report(), _report()
     new['wall_time_s'] = 400.0

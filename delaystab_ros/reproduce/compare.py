@@ -136,6 +136,17 @@ def _paths(paths, limit):
     return shown + (f', ... ({len(paths) - limit} more)' if len(paths) > limit else '')
 
 
+def same_numbers(result, rtol=1e-12) -> bool:
+    """
+    Tell whether every number of the old report is in the new one, within ``rtol``.
+
+    Keys only in the new report (a new figure) are additions, not changes.
+    """
+    m = result['max_rel_change']
+    return (not result['only_in_old'] and not result['other_changes']
+            and (m['path'] is None or m['value'] <= rtol))
+
+
 def format_comparison(result, old_name='old report', limit=10) -> str:
     """Format what ``reproduce`` prints: one summary line, then what is missing or changed."""
     c = result
@@ -146,7 +157,9 @@ def format_comparison(result, old_name='old report', limit=10) -> str:
              f'{len(c["only_in_old"])} keys only in the old report, '
              f'{len(c["only_in_new"])} only in the new, '
              f'{len(c["other_changes"])} other values changed'
-             + ('' if c['identical'] else ' -- DIFFERENT'),
+             + (' -- IDENTICAL' if c['identical'] else
+                ' -- SAME NUMBERS to 1e-12 (only additions)' if same_numbers(c) else
+                ' -- DIFFERENT'),
              '  excluded (timings, run facts): ' + (_paths(c['excluded'], limit) or 'none')]
     if c['only_in_old']:
         lines.append('  only in the old report: ' + _paths(c['only_in_old'], limit))
