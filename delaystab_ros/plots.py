@@ -7,6 +7,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .core.systems import system_from_config  # noqa: E402
 from .record import folder  # noqa: E402
 
 
@@ -29,7 +30,7 @@ def plot_run(directory, png, title=None, member=0, reference=None):
     ``reference``: optional ``(t, states)`` of the continuous engine, drawn dashed.
     """
     names, t, states, switches = load_run(directory, member)
-    n_x = {3: 2}.get(len(names), int(round((np.sqrt(8 * len(names) + 1) - 1) / 2)))
+    n_x = system_from_config(folder.read_config(directory)).n_x
     fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
     for i, name in enumerate(names):
         axes[0].plot(t, states[:, i], label=name)

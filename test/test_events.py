@@ -51,6 +51,9 @@ def test_malformed_events_are_refused_naming_the_field(text, why):
     ({'names': ['x', 'z', 'y']}, 'are not those of planar'),
     ({'system': 'sl3', 'n': 3}, 'are not those of sl3'),
     ({'system': 'rk4'}, 'unknown system'),
+    ({'system': 'sl12'}, 'has n = 12, not 2'),          # a name's n must agree with n
+    ({'system': 'sln', 'n': 64}, 'from 2 to 16'),        # n the schema allows, no system has
+    ({'system': 'so100000', 'n': 100000}, "'n' must be"),
     ({'step_ns': 2_000_000}, 'step and step_ns disagree'),
     ({'applied_members': 3}, 'applied_members'),
     ({'mode': 'fast'}, "'mode' must be one of"),
@@ -94,3 +97,16 @@ def test_announcements_keep_the_newest():
     for run in (5, 1, 9):
         seen.announce(RunKey(run, KEY), run)
     assert list(seen) == [RunKey(1, KEY), RunKey(9, KEY)]
+
+
+def test_hostile_system_names_are_refused_without_building_anything():
+    """An event or a state naming a huge system costs a name check, not a Lie algebra."""
+    import time
+    from delaystab_ros.ros.conversions import system_of
+    t0 = time.perf_counter()
+    for system, n in (('sl12', 2), ('sln', 64), ('so100000', 3), ('sl16', 15)):
+        with pytest.raises(MessageError):
+            check_event(dict(START, system=system, n=n))
+    with pytest.raises(MessageError, match='not the state of any system'):
+        system_of([f'q{i}' for i in range(255)])           # sl(16)'s size, not its names
+    assert time.perf_counter() - t0 < 0.5

@@ -41,7 +41,6 @@ With it, sl(2) gives the paper's planar controls exactly (test_algebra.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from fractions import Fraction
 from functools import lru_cache
 
 import numpy as np
@@ -213,41 +212,37 @@ def _as_m_shape(batch, x, axis):
 # Structure constants from basis matrices
 # --------------------------------------------------------------------------
 
+# Every structure constant of these bases is +-sqrt(q / L) with q an integer: the
+# normalisations are 1/sqrt 2 and 1/sqrt(k (k + 1)), k < N_MAX.
+_SNAP_DENOMINATOR = int(np.lcm.reduce([4] + [2 * k * (k + 1) for k in range(1, 32)]))
+
+
 def _snap(c):
     """
-    Remove the basis' rounding from a structure constant, which is +-sqrt(rational).
+    Remove the basis' rounding from structure constants, which are +-sqrt(rational).
 
     The sl(2) constants come out as 0.9999999999999998 from the 1/sqrt 2
     normalisations; snapped, sl(2) in the paper's coordinates is the planar
-    integrator to the last bit.
+    integrator to the last bit.  A value is replaced only by a snapped one
+    within 1e-12 of it, so the snap can never change a constant.
     """
-    if abs(c) < 1e-12:
-        return 0.0
-    r = Fraction(c * c).limit_denominator(720)
-    return float(np.sign(c) * np.sqrt(float(r)))
+    c = np.asarray(c, dtype=float)
+    snapped = np.sign(c) * np.sqrt(np.round(c * c * _SNAP_DENOMINATOR) / _SNAP_DENOMINATOR)
+    out = np.where(np.abs(snapped - c) <= 1e-12 * np.abs(c), snapped, c)
+    return np.where(np.abs(c) < 1e-12, 0.0, out)
 
 
-def _terms_from_bases(m_basis, h_basis, h_coord, m_coord, commutator):
+def _terms_from_bases(m_basis, h_basis, h_coord, m_coord):
     """Bracket and action terms: [B_b, B_a] in h and [H_k, B_b] in m, as term lists."""
-    dim_m, dim_h = len(m_basis), len(h_basis)
-    bracket = []
-    for k in range(dim_h):
-        terms = []
-        for a in range(dim_m):          # x_a
-            for b in range(dim_m):      # u_b: [u, x] = sum u_b x_a [B_b, B_a]
-                c = _snap(h_coord(commutator(m_basis[b], m_basis[a]))[k])
-                if c:
-                    terms.append((c, a, b))
-        bracket.append(tuple(terms))
-    action = []
-    for k in range(dim_h):
-        for b in range(dim_m):
-            coords = m_coord(commutator(h_basis[k], m_basis[b]))
-            for o in range(dim_m):
-                c = _snap(coords[o])
-                if c:
-                    action.append((o, k, b, c))
-    return tuple(bracket), tuple(action)
+    def commutators(A, B):           # [A_i, B_j] for every i, j: (i, j, N, N)
+        return np.einsum('ail,bld->abid', A, B) - np.einsum('bil,ald->abid', B, A)
+    C = _snap(h_coord(commutators(m_basis, m_basis)))     # C[b, a, k]: [B_b, B_a]_k
+    bracket = tuple(tuple((float(C[b, a, k]), a, b) for a in range(len(m_basis))
+                          for b in range(len(m_basis)) if C[b, a, k])
+                    for k in range(len(h_basis)))
+    D = _snap(m_coord(commutators(h_basis, m_basis)))     # D[k, b, o]: [H_k, B_b]_o
+    action = tuple((o, k, b, float(D[k, b, o])) for k, b, o in zip(*np.nonzero(D)))
+    return bracket, action
 
 
 def _upper(n):
@@ -270,13 +265,8 @@ def so_pair(n: int) -> CartanPair:
     h_basis = np.zeros((len(up), N, N))
     for k, (i, j) in enumerate(up):         # [[0, 0], [0, Y]]
         h_basis[k, i + 1, j + 1], h_basis[k, j + 1, i + 1] = 1.0, -1.0
-    if n == 2:
-        names = (('x', 'y'), ('z',), ('u', 'v'))
-    else:
-        names = (tuple(f'x{i + 1}' for i in range(n)),
-                 tuple(f'Y{i + 1}{j + 1}' for i, j in up),
-                 tuple(f'u{i + 1}' for i in range(n)))
-    return CartanPair(f'so{n}', n, *names, bracket, action, 1.0, m_basis, h_basis)
+    return CartanPair(f'so{n}', n, *pair_names('so', n), bracket, action, 1.0, m_basis,
+                      h_basis)
 
 
 @lru_cache(maxsize=None)
@@ -300,23 +290,42 @@ def sl_pair(n: int) -> CartanPair:
     iu = tuple(np.array(up).T) if up else ((), ())
 
     def h_coord(M):
-        return M[iu[0], iu[1]]
+        return M[..., iu[0], iu[1]]
 
     def m_coord(M):
-        return np.einsum('kij,ij->k', m_basis, M)
+        return np.einsum('kij,...ij->...k', m_basis, M)
 
-    bracket, action = _terms_from_bases(m_basis, h_basis, h_coord, m_coord,
-                                        lambda A, B: A @ B - B @ A)
+    bracket, action = _terms_from_bases(m_basis, h_basis, h_coord, m_coord)
+    return CartanPair(f'sl{n}', n, *pair_names('sl', n), bracket, action, -0.5, m_basis,
+                      h_basis)
+
+
+def pair_names(family, n):
+    """
+    Return the names of x, Y and u for ``family`` 'so' or 'sl' and n, without building the pair.
+
+    The planar names for n = 2 (sl(2) is the planar integrator); the nodes tell
+    the systems apart by these names, so they are cheap to make for any n.
+    """
+    n = _check_n(n, 2)
+    up = _upper(n)
     if n == 2:
-        names = (('x', 'y'), ('z',), ('u', 'v'))
-    else:
-        m_names = tuple(f'd{k}' for k in range(1, n)) + tuple(f'X{i + 1}{j + 1}' for i, j in up)
-        names = (m_names, tuple(f'Y{i + 1}{j + 1}' for i, j in up),
-                 tuple('U' + s[1:] if s.startswith('X') else 'u' + s for s in m_names))
-    return CartanPair(f'sl{n}', n, *names, bracket, action, -0.5, m_basis, h_basis)
+        return ('x', 'y'), ('z',), ('u', 'v')
+    h_names = tuple(f'Y{i + 1}{j + 1}' for i, j in up)
+    if family == 'so':
+        return (tuple(f'x{i + 1}' for i in range(n)), h_names,
+                tuple(f'u{i + 1}' for i in range(n)))
+    if family != 'sl':
+        raise ValueError(f"family must be 'so' or 'sl', got {family!r}")
+    m_names = tuple(f'd{k}' for k in range(1, n)) + tuple(f'X{i + 1}{j + 1}' for i, j in up)
+    return m_names, h_names, tuple('U' + s[1:] if s.startswith('X') else 'u' + s
+                                   for s in m_names)
+
+
+N_MAX = 16   # so(n) and sl(n) for n up to this (sl(16): 255 components)
 
 
 def _check_n(n, low):
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < low:
-        raise ValueError(f'n must be an integer >= {low}, got {n!r}')
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not low <= n <= N_MAX:
+        raise ValueError(f'n must be an integer from {low} to {N_MAX}, got {n!r}')
     return int(n)

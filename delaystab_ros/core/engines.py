@@ -100,9 +100,13 @@ class Solution:
     y : ndarray (batch, dim, n_points)
     final_state : ndarray (batch, dim)
     n_switches : ndarray of int (batch,)
-        Control switches in [0, t_final].
-    switch_times : list of ndarray
-        Per member, the times the control switched.
+        Control switches in [0, t_final] ('ros': the monitor's count of sign
+        changes of Y in the recorded states, every member).
+    switch_times : list of ndarray or None
+        Per member, the times in [0, t_final] the control switched ('ros': the
+        monitor's sign changes plus the effective delay, for the members it
+        records, empty for the others; None when the record was not read).
+    y : for 'ros' only the members the monitor records (``record_members``).
     step : float or None
         The engine's step (sampling step, or the reference grid's).
     engine : str

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .algebra import CartanPair, sl_pair, so_pair
+from .algebra import CartanPair, pair_names, sl_pair, so_pair
 
 
 class CartanSystem:
@@ -151,25 +151,50 @@ SYSTEMS = {
 N_RANGE = (2, 16)
 
 
+def system_key(name: str, n: int | None = None):
+    """
+    Return ``(family, n)`` of a system name, checked but not built (cheap for any input).
+
+    ``family`` is 'so' or 'sl'.  The names systems report (``'so4'``, ``'sl3'``)
+    carry their n, which must then agree with ``n`` when that is given too;
+    ValueError otherwise, and for an n outside :data:`N_RANGE`.
+    """
+    key = str(name).strip().lower()[:16]
+    if key == 'so2':
+        key = 'planar'
+    if key[:2] in ('so', 'sl') and key[2:].isdigit():
+        named = int(key[2:])
+        if n is not None and int(n) != named:
+            raise ValueError(f'system {name!r} has n = {named}, not {n!r}')
+        n, key = named, key[:2] + 'n'
+    if key not in SYSTEMS:
+        raise ValueError(f"unknown system {name!r}: expected one of {', '.join(SYSTEMS)}")
+    build, fixed, _ = SYSTEMS[key]
+    if fixed is not None:
+        return 'so', fixed
+    if n is None:
+        raise ValueError(f'system {key!r} needs the dimension n')
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or \
+            not N_RANGE[0] <= n <= N_RANGE[1]:
+        raise ValueError(f'system {key!r}: n must be an integer from {N_RANGE[0]} to '
+                         f'{N_RANGE[1]}, got {n!r}')
+    return key[:2], int(n)
+
+
 def make_system(name: str, n: int | None = None) -> CartanSystem:
     """
     Return a system by its registry name (:data:`SYSTEMS`) and, for 'son'/'sln', n.
 
     Also accepted: the names systems report (``'so4'``, ``'sl3'``) and 'so2'.
     """
-    key = str(name).strip().lower()
-    if key == 'so2':
-        key = 'planar'
-    if key[:2] in ('so', 'sl') and key[2:].isdigit():
-        n, key = int(key[2:]), key[:2] + 'n'
-    if key not in SYSTEMS:
-        raise ValueError(f"unknown system {name!r}: expected one of {', '.join(SYSTEMS)}")
-    build, fixed, _ = SYSTEMS[key]
-    if fixed is not None:
-        return CartanSystem(build(fixed))
-    if n is None:
-        raise ValueError(f'system {key!r} needs the dimension n')
-    return CartanSystem(build(int(n)))
+    family, n = system_key(name, n)
+    return CartanSystem(so_pair(n) if family == 'so' else sl_pair(n))
+
+
+def component_names(name: str, n: int | None = None) -> list:
+    """Return the state's component names of a system without building it (cheap)."""
+    m_names, h_names, _ = pair_names(*system_key(name, n))
+    return list(m_names + h_names)
 
 
 def system_from_config(cfg) -> CartanSystem:

@@ -74,12 +74,16 @@ def basin_boundary(alpha, delay, history='iota+', engine='reference', *, eps=1e-
                    exceeds_undelayed=False, step=step, message='linear part not decaying')
         return out
     T = math.log(1.0 / tail) / (2.0 * rho)
+    # Through the graph z's path is read every 100 steps, the check only by the monitor.
+    record = {'record_members': 1, 'record_every': 100} if engine == 'ros' else {}
+    verify_record = {'record_members': 1, 'record_every': 1000, 'read': False} \
+        if engine == 'ros' else {}
     guess = max(alpha / 2.0, c1 if math.isfinite(c1) else 0.0)
     z_start = 2.0 * guess + 1.0 if z0 is None else float(z0)
     for _ in range(6):
         run = simulate(Problem(system, [1.0, 0.0, z_start], alpha, tau, T, history=history,
                                order=order, step=step, t_eval=np.linspace(0.0, T, 2001),
-                               options=options), engine)
+                               options={**record, **options}), engine)
         z = run.y[0, 2]
         kept = bool(np.all(z > 0) and run.n_switches[0] == 0)
         if kept:
@@ -94,8 +98,8 @@ def basin_boundary(alpha, delay, history='iota+', engine='reference', *, eps=1e-
     out['bracket'] = [lo, hi]
     if verify:
         pair = simulate(Problem(system, [[1.0, 0.0, lo], [1.0, 0.0, hi]], alpha, tau, 2 * T,
-                                history=history, order=order, step=step, options=options),
-                        engine)
+                                history=history, order=order, step=step,
+                                options={**verify_record, **options}), engine)
         zf = pair.final_state[:, 2]
         converged = pair.converged
         out.update(lo_converged=bool(converged[0]), hi_converged=bool(converged[1]),

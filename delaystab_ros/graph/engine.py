@@ -66,10 +66,16 @@ class GraphEngine(Engine):
         if opts.get('fit_window'):
             rates = np.array([np.nan if r is None else float(r) for r in s['rate']])
         complete = bool(s.get('complete', True))
+        switches = None
+        if read:
+            # The monitor logs when an entry of Y changed sign in the state; the
+            # control switches one effective delay later (as the other engines count).
+            d, t_final = run.effective_delay, float(problem.t_final)
+            switches = [s[s <= t_final + 1e-9] for s in
+                        (run.member_switch_times(m) + d for m in range(problem.batch))]
         return Solution(t=run.t if read else None, y=y, final_state=final,
                         n_switches=np.asarray(s['switches'], dtype=int).reshape(-1),
-                        switch_times=[run.member_switch_times(m) for m in range(problem.batch)]
-                        if read else None,
+                        switch_times=switches,
                         step=run.step, engine=self.name,
                         converged=np.asarray(s['converged'], dtype=bool).reshape(-1),
                         fitted_rate=rates, status=0 if complete else -1,

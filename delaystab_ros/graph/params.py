@@ -34,9 +34,9 @@ def compare_with_reference(directory, summary, alpha, history='iota+', order='co
     from ..core.dde import solve_dde
     from ..core.convergence import ConvergenceTracker
     from ..core.systems import system_from_config
-    from ..record.replay import read_run_config
+    from ..record.folder import read_config
     from .runner import read_trajectory
-    cfg = read_run_config(directory)
+    cfg = read_config(directory)
     system = system_from_config(cfg)
     t, y = read_trajectory(directory, 0)
     delay = float(summary['carried_delay']['mean'])

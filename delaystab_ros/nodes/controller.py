@@ -2,10 +2,11 @@
 controller: the sign-switching feedback law on every state it receives.
 
 It knows nothing of the delay: the delay lives in the relay (sensor side,
-actuator side, or both).  The law is the core's
-``u = -x + alpha sign(Y) x`` (the paper's planar law for n = 2, the consistent
-so(3) order for n = 3; ``order: printed`` flips the so(3) product as printed
-in eq:so3_control, ERRATA 7).  The system is read off the message (its
+actuator side, or both).  The law is the core's one
+``u = -x + alpha g [sign(Y), x]`` (:func:`core.feedback.switching_law`; g = 1
+for so(n): the paper's planar law, and the consistent so(3) order;
+g = -1/2 for sl(n); ``order: printed`` flips the sign of alpha, the so(3)
+product as printed in eq:so3_control, ERRATA 7).  The system is read off the message (its
 component names), so one controller serves every system.
 """
 from __future__ import annotations

@@ -29,7 +29,8 @@ of rules:
 
 The drivers keep what is theirs: converting messages, routing them by run
 key, logging and diagnosing the reasons returned here, and (the monitor)
-liveness and when to close the record.  Plain Python: no rclpy.
+liveness and when to close the record.  No node and no executor: it reads
+only the run tags of :mod:`delaystab_ros.ros.conversions`.
 """
 from __future__ import annotations
 

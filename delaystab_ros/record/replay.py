@@ -14,13 +14,9 @@ import os
 
 import numpy as np
 
-from .folder import read_config, read_rows, read_summary, read_trajectory
+from .folder import read_config, read_summary, read_trajectory
 from ..core.convergence import ConvergenceTracker
 from ..core.systems import system_from_config
-
-# The names this module had before the run folder's readers moved to .folder.
-read_run_config = read_config
-read_csv_rows = read_rows
 
 
 def derive_gaps(times, step=None):

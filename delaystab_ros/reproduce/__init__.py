@@ -5,9 +5,9 @@ Each of the paper's ten figures is regenerated as a PNG through the node
 graph (sim mode, :mod:`delaystab_ros.graph.runner`) and through the continuous
 reference DDE engine (:mod:`delaystab_ros.core.dde`) where that makes sense,
 with the first-order theory (:mod:`delaystab_ros.core.theory`) drawn where the
-paper has one.  Two more figures go beyond the paper: the switching interval
-of the hybrid model against the DDE's (ERRATA 6), and the dominant-mode
-boundary estimate beside the first-order one.
+paper has one.  Three more sections go beyond the paper: the switching
+interval of the hybrid model against the DDE's (ERRATA 6), the dominant-mode
+boundary estimate beside the first-order one, and sl(3) (``beyond_sl3``).
 
 ``DIR/REPORT.md`` has one section per figure: the picture, the paper's
 caption, the numbers we get, and whether the caption's claim holds (naming

@@ -44,7 +44,7 @@ import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from ..core.systems import make_system, N_RANGE
+from ..core.systems import component_names, make_system, N_RANGE
 
 NS = 1_000_000_000
 
@@ -286,9 +286,8 @@ def system_of(names):
     if n >= 3 and n * n - 1 == dim:
         candidates.append(('sln', n))
     for name, n in candidates:
-        if n <= N_RANGE[1]:
-            system = make_system(name, n)
-            if tuple(system.component_names) == names:
-                return system
+        # Compared by name first: a hostile message builds nothing.
+        if n <= N_RANGE[1] and component_names(name, n) == list(names):
+            return make_system(name, n)
     raise MessageError(f'{dim} state components named {", ".join(names[:12])} are not the state '
                        'of any system this package knows (planar, so3, son, sln)')

@@ -36,7 +36,7 @@ import math
 from std_msgs.msg import String
 
 from .conversions import KEY_DIGITS, MessageError, RUN_ID_MAX
-from ..core.systems import make_system
+from ..core.systems import component_names
 
 MAX_EVENT_BYTES = 64 << 20   # a start event of a 1,000,000-member ensemble is ~60 MB
 MAX_TEXT = 2000
@@ -208,13 +208,14 @@ def check_event(event: dict) -> dict:
     if kind == 'start':
         n, dim, batch = event['n'], event['dim'], event['batch']
         try:
-            system = make_system(event['system'], n)
+            # Names only: nothing is built for what an untrusted event names.
+            names = component_names(event['system'], n)
         except ValueError as exc:
             raise MessageError(f'start event: {exc}') from None
-        if dim != system.dim or list(event['names']) != system.component_names:
+        if dim != len(names) or list(event['names']) != names:
             raise MessageError(f'start event: dim {dim} and names {event["names"][:10]} are not '
-                               f'those of {system.name} (dim {system.dim}: '
-                               f'{", ".join(system.component_names)})')
+                               f'those of {event["system"]} (dim {len(names)}: '
+                               f'{", ".join(names[:12])})')
         if len(event['initial_state']) != batch * dim:
             raise MessageError(f'start event: initial_state has {len(event["initial_state"])} '
                                f'values, expected batch {batch} x dim {dim}')
