@@ -104,7 +104,7 @@ def test_hostile_system_names_are_refused_without_building_anything():
     import time
     from delaystab_ros.ros.conversions import system_of
     t0 = time.perf_counter()
-    for system, n in (('sl12', 2), ('sln', 64), ('so100000', 3), ('sl16', 15)):
+    for system, n in (('sl12', 2), ('sln', 64), ('so100000', 3), ('sl16', 15), ('so7', 4)):
         with pytest.raises(MessageError):
             check_event(dict(START, system=system, n=n))
     with pytest.raises(MessageError, match='not the state of any system'):

@@ -157,12 +157,13 @@ def system_key(name: str, n: int | None = None):
 
     ``family`` is 'so' or 'sl'.  The names systems report (``'so4'``, ``'sl3'``)
     carry their n, which must then agree with ``n`` when that is given too;
-    ValueError otherwise, and for an n outside :data:`N_RANGE`.
+    ValueError otherwise, and for an n outside :data:`N_RANGE`.  A registry
+    name with its own n ('planar', 'so3') ignores ``n``, as the plant does.
     """
     key = str(name).strip().lower()[:16]
     if key == 'so2':
         key = 'planar'
-    if key[:2] in ('so', 'sl') and key[2:].isdigit():
+    if key not in SYSTEMS and key[:2] in ('so', 'sl') and key[2:].isdigit():
         named = int(key[2:])
         if n is not None and int(n) != named:
             raise ValueError(f'system {name!r} has n = {named}, not {n!r}')
