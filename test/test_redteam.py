@@ -165,6 +165,39 @@ def test_forged_end_relay_and_start_events_change_nothing(tmp_path, clean_run):
     assert not (tmp_path / 'out' / 'run7').exists()
 
 
+# -- 2b. start events and states naming systems too large to build -----------------
+HUGE_SYSTEMS = """
+pub = node.create_publisher(String, '/delaystab/run_event', EVENTS)
+starts = []
+node.create_subscription(String, '/delaystab/run_event',
+                         lambda m: starts.append(json.loads(m.data))
+                         if '"start"' in m.data else None, EVENTS)
+while not starts:
+    spin(0.01)
+start = starts[0]
+state = node.create_publisher(JointState, '/delaystab/state', DATA)
+# a name's n that disagrees, n beyond any system, a name worth 5e9 index pairs
+for system, n in (('sl12', 2), ('sln', 64), ('so100000', 3)):
+    pub.publish(String(data=json.dumps(dict(start, run=9, system=system, n=n))))
+m = JointState(name=[f'q{i}' for i in range(255)], position=[0.0] * 255)
+m.header.frame_id = 'run1'
+for _ in range(20):
+    state.publish(m)
+    spin(0.05)
+spin(2.0)
+"""
+
+
+def test_start_events_and_states_naming_huge_systems_cost_nothing_and_change_nothing(
+        tmp_path, clean_run):
+    """Each is refused by its names (n 2-16, agreeing with the name); nothing is built."""
+    summary, g = attacked_run(tmp_path, clean_run, HUGE_SYSTEMS)
+    assert summary['rejected'].get('run event', 0) >= 3, summary['rejected']
+    monitor = g.log('monitor')
+    assert 'has n = 12, not 2' in monitor and 'from 2 to 16' in monitor, monitor
+    assert not (tmp_path / 'out' / 'run9').exists()
+
+
 # -- 3. a state with a huge stamp --------------------------------------------------
 HUGE_STAMP = """
 tags = []

@@ -149,13 +149,13 @@ def test_basin_bracket_through_the_graph_brackets_the_twin_boundary():
 
 
 def test_monitor_rule_in_numpy_matches_the_tracker():
-    from delaystab_ros.core.convergence import ConvergenceTracker
+    from delaystab_ros.core.convergence import converged, ConvergenceTracker
     s = so3()
     init = np.array([[0.2, 1.1, 1.1, 0.1, 0.2, 3.0], [1.0, 0.0, 0.0, 0.0, 0.0, 0.5]])
     final = np.array([[1e-3, 0, 0, 1e-5, 0, 0], [1e-3, 0, 0, 0, 0, 0.4]])
     tr = ConvergenceTracker(s, init, (0, 1))
     tr.update(1.0, final)
-    assert fitting.monitor_converged(s, init, final).tolist() == tr.converged().tolist()
+    assert converged(s, init, final).tolist() == tr.converged().tolist()
 
 
 def test_cli_subcommands(capsys, tmp_path):

@@ -1,15 +1,13 @@
 """
-Measuring a run: decay rates fitted on a window, convergence by the monitor's rule.
+Measuring a run: decay rates fitted on a window, as the monitor fits them.
 
 Rates are least-squares slopes of log ||state|| over every sample in the
-window, as the monitor fits them; convergence is the package's one rule
-(:func:`delaystab_ros.core.convergence.converged`).
+window, as the monitor fits them.  Convergence is the package's one rule,
+:func:`delaystab_ros.core.convergence.converged`, called directly.
 """
 from __future__ import annotations
 
 import numpy as np
-
-from ..core.convergence import converged
 
 
 def fit_rates(t, norms, window):
@@ -41,8 +39,3 @@ def fit_rate(t, norms, window):
     """:func:`fit_rates` for one member: (rate, rms)."""
     r, s = fit_rates(t, np.atleast_2d(norms), window)
     return float(r[0]), float(s[0])
-
-
-def monitor_converged(system, initial, final, max_norm=None):
-    """Apply the monitor's convergence rule to a batch (:func:`core.convergence.converged`)."""
-    return converged(system, initial, final, max_norm)

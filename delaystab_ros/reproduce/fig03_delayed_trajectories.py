@@ -17,8 +17,8 @@ from .common import (dominant_switch_ratio, every, FIG3_IN, FIG3_OUT, graph_cost
                      guard_coefficient, pyplot, ref_opts, save, section, table, Task)
 from .fig06_basin_boundary import basin_data
 from ..core import theory
+from ..core.convergence import converged
 from ..core.systems import planar
-from ..experiments.fitting import monitor_converged
 from ..experiments.switching import switch_states
 from ..graph.ensembles import run_ensemble
 
@@ -60,7 +60,7 @@ def task_ref_f35(cfg):
     t = np.linspace(0.0, T, int(round(T / 0.002)) + 1)
     res = solve_dde(planar(), 1.0, 0.1, P, T, history='iota+', t_eval=t, **ref_opts(cfg, 0.1))
     norms = np.linalg.norm(res.y, axis=1)
-    conv = monitor_converged(planar(), P, res.final_state, norms.max(axis=1))
+    conv = converged(planar(), P, res.final_state, norms.max(axis=1))
     pts = []
     for m in range(2, P.shape[0]):
         zt = res.zero_times[m]

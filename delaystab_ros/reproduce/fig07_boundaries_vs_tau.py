@@ -14,8 +14,9 @@ from . import fig06_basin_boundary
 from .common import every, graph_cost, pyplot, RATE_WINDOW, ref_opts, save, section, table, Task
 from .fig06_basin_boundary import basin_data
 from ..core import theory
+from ..core.convergence import converged
 from ..core.systems import planar
-from ..experiments.fitting import fit_rates, monitor_converged
+from ..experiments.fitting import fit_rates
 from ..experiments.rate import rate
 from ..graph.ensembles import run_ensemble
 
@@ -56,8 +57,8 @@ def task_ref_f7(cfg):
     norms = np.linalg.norm(res.y, axis=1)
     return {'rates': rates, 't': t, 'norms': norms,
             'large_rates': fit_rates(t, norms, RATE_WINDOW)[0],
-            'large_converged': monitor_converged(planar(), P, res.final_state,
-                                                 norms.max(axis=1))}
+            'large_converged': converged(planar(), P, res.final_state,
+                                         norms.max(axis=1))}
 
 
 def tasks(cfg):
