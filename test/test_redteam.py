@@ -203,9 +203,10 @@ HUGE_STAMP = """
 tags = []
 node.create_subscription(JointState, '/delaystab/state',
                          lambda m: tags.append(m.header.frame_id), DATA)
-while len(tags) < 5:
+# Up before the run, so the run cannot end before the relay has seen this publisher.
+pub = node.create_publisher(JointState, '/delaystab/state', DATA)
+while not tags:
     spin(0.001)
-pub = node.create_publisher(JointState, '/delaystab/state', DATA)   # once the run is on
 end = time.monotonic() + 1.0
 while time.monotonic() < end:
     for tag in ('run1', tags[-1]):   # keyless, and the run's own tag copied
@@ -218,7 +219,7 @@ while time.monotonic() < end:
 
 
 def test_a_state_stamped_2_31_is_refused_and_the_record_is_whole(tmp_path, clean_run):
-    summary, g = attacked_run(tmp_path, clean_run, HUGE_STAMP,
+    summary, g = attacked_run(tmp_path, clean_run, HUGE_STAMP, before=True,
                               expect=('delay_relay', 'live publishers'))
     assert '/intruder' in g.log('delay_relay') + g.log('monitor')
     assert summary['t_end'] == pytest.approx(DURATION)
@@ -360,7 +361,7 @@ for i in range(40):
     m = JointState(name=['x', 'y', 'z'], position=values)
     m.header.frame_id = 'run99.00000000000000ff@%d' % i
     pub.publish(m)
-    spin(0.02)
+    spin(0.1)   # paced at what a reader takes: the node's own hold is measured, not DDS's queue
 spin(2.0)
 print('flood sent', flush=True)
 """
@@ -388,7 +389,9 @@ def test_a_flood_of_unknown_run_states_stays_bounded_in_memory(tmp_path, clean_r
         g.stop()
         assert_clean_logs(g, (*NODES, 'bag_recorder'))
     # 40 x 8 MB (320 MB) arrived; each node holds at most max_early_bytes (64 MB) of
-    # them, plus a message or two in flight and DDS's own buffers.
+    # them, plus a message or two in flight and DDS's own buffers.  Sent faster than a
+    # reader takes them, the backlog would sit in the reader's DDS history (bounded by the
+    # data QoS depth, not by the node): hence the pace above.
     growth = {n: peaks[n] - base[n] for n in peaks}
     assert all(mb < 64 + 100 for mb in growth.values()), (growth, base)
     assert 'dropped' in g.log('monitor') and 'dropped' in g.log('bag_recorder')
