@@ -41,8 +41,11 @@ def write_params(path: Path, out_dir: Path, duration=1.0, mode='sim', extra=None
     wall = mode == 'wall'
     params = {
         '/**': {'ros__parameters': {'use_sim_time': not wall}},
+        # Blocks of two in sim mode: blocks on the wire, more messages than the flow
+        # window (500) in a 3 s run, and a run long enough to attack while it goes on.
         'plant': {'ros__parameters': {'duration': float(duration), 'step': 0.001,
-                                      'initial_state': [1.0, 0.0, 0.3], 'mode': mode}},
+                                      'initial_state': [1.0, 0.0, 0.3], 'mode': mode,
+                                      'block': 1 if wall else 2}},
         'delay_relay': {'ros__parameters': {'delay': 0.1, 'mode': mode}},
         'monitor': {'ros__parameters': {'out_dir': str(out_dir)}},
         'bag_recorder': {'ros__parameters': {'out_dir': str(out_dir / 'bags')}},

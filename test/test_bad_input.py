@@ -74,6 +74,8 @@ def test_nan_wrong_length_backwards_stamp_and_foreign_type_are_rejected(tmp_path
         assert summary['controls_applied'] == 1000   # every real record, none of the bad
         assert relay.rejected.get('input', 0) == 3
         spin_until(ex, lambda: relay.rejected.get('foreign publisher', 0) >= 1, 5)
+        # The type check runs on the nodes' own timer; the run itself may be over first.
+        spin_until(ex, lambda: any('std_msgs/msg/String' in d.message for d in diags), 10)
         texts = [d.message for d in diags]
         assert any('NaN' in t for t in texts)
         assert any('not a positive multiple' in t or 'do not match' in t for t in texts)

@@ -123,8 +123,9 @@ def test_independent_reader_sees_the_csv_record_exactly(recorded):
     end = [e for e in events if e['event'] == 'end'][0]
     assert events[0]['event'] == 'start' and events[0]['run'] == result.summary['run']
     states = [deserialize_message(m[5], JointState) for m in messages if m[0] == topics.STATE]
-    # What went over the wire: every step's state once, plus any the plant offered again.
-    assert counts[topics.STATE] == STEPS + 1 + end.get('reoffers', 0)
+    # What went over the wire: state 0, then blocks of d = tau / h = 100 samples (the
+    # README's layout: sample i of a block is stamp + i h), plus any the plant offered again.
+    assert counts[topics.STATE] == 1 + STEPS // 100 + end.get('reoffers', 0)
     seen, t_bag, y_bag = set(), [], []
     for msg in states:
         stamp = time_to_ns(msg.header.stamp)
@@ -132,17 +133,20 @@ def test_independent_reader_sees_the_csv_record_exactly(recorded):
             continue
         seen.add(stamp)
         assert list(msg.name) == ['x', 'y', 'z']
-        t_bag.append(stamp / NS)
-        y_bag.append(list(msg.position))
+        samples = np.reshape(msg.position, (-1, 3))
+        assert len(samples) == (1 if stamp == 0 else 100)
+        t_bag.extend((stamp + i * 1_000_000) / NS for i in range(len(samples)))
+        y_bag.extend(samples.tolist())
     assert len(t_bag) == STEPS + 1
     t_csv, y_csv = read_trajectory(result.directory)
     assert np.array_equal(np.asarray(t_bag), t_csv)     # exactly, not to a tolerance
     assert np.array_equal(np.asarray(y_bag), y_csv)
-    # One applied-control record per step, sent applied_every (50) to a message,
-    # each [t_applied, t_source, t_arrival] at consecutive steps; /clock was recorded.
+    # One applied-control record per step, sent at least applied_every (50) to a message
+    # (a block's 100 go out together), each [t_applied, t_source, t_arrival] at
+    # consecutive steps; /clock was recorded.
     applied = [deserialize_message(m[5], JointState) for m in messages
                if m[0] == topics.APPLIED]
-    assert counts[topics.APPLIED] == -(-STEPS // 50)
+    assert counts[topics.APPLIED] == STEPS // 100
     records = np.concatenate([np.reshape(msg.position, (-1, 3)) for msg in applied])
     assert len(records) == STEPS == result.summary['controls_applied']
     k = np.arange(STEPS)
@@ -150,7 +154,7 @@ def test_independent_reader_sees_the_csv_record_exactly(recorded):
     assert np.array_equal(records[:, 2], records[:, 0])                # arriving then (sim),
     assert np.array_equal(records[:, 1], (k - 100) * 1_000_000 / NS)  # from t_k - tau
     assert all(len(msg.effort) == 2 * len(msg.position) // 3 for msg in applied)  # 1 member
-    assert counts[topics.CONTROL] == STEPS
+    assert counts[topics.CONTROL] == STEPS // 100
     assert counts['/clock'] >= 1
     clocks = [time_to_ns(deserialize_message(m[5], Clock).clock) for m in messages
               if m[0] == '/clock']

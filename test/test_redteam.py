@@ -116,8 +116,9 @@ spin(float(sys.argv[1]))
 
 def test_malformed_run_events_kill_no_node_and_a_restarted_monitor_survives_them(
         tmp_path, clean_run):
-    summary, _ = attacked_run(tmp_path, clean_run, MALFORMED_EVENTS, 120, before=True)
-    assert summary['rejected'].get('run event', 0) >= 1, summary['rejected']
+    # Refused whenever they come (discovery may bring them after a short run is over).
+    attacked_run(tmp_path, clean_run, MALFORMED_EVENTS, 120, before=True,
+                 expect=('monitor', 'rejected run event'))
     # The topic is transient-local: a monitor started now gets the same events at once.
     out2 = tmp_path / 'out2'
     with reserved_domain_id() as d, Graph(

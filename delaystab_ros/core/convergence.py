@@ -96,32 +96,23 @@ class ConvergenceTracker:
         self.switch_count = np.zeros(self.batch, dtype=np.int64)
         self.last_state = self.initial.copy()
         self.last_t = 0.0
-        # Scratch for the norms and the fit: the monitor runs them on the whole
-        # batch at every step, and fresh (batch, dim) temporaries cost as much as
-        # the arithmetic.
-        self._products = np.empty_like(self.initial)
-        self._sq = np.empty(self.batch)
-        self._y = np.empty(self.batch)
-        self._max_sq = self._squared_norms(self.initial).copy()
+        self._max_sq = self._squared_norms(self.initial)
         self.samples = 0
 
     def _squared_norms(self, states):
         """
-        Compute ||state||^2 per member, into scratch.
+        Compute ||state||^2 per member (and per sample of a block).
 
-        Squares summed column by column: ~10x faster than np.linalg.norm over
-        (batch, dim) for the small dims of the paper's systems.  Not a mat-vec
-        with ones, which is faster alone but a BLAS call: a threaded BLAS spins
-        on the core the other nodes need.
+        Squares summed column by column, in the same order at every block
+        size (the record must not depend on how the samples came): ~10x faster
+        than np.linalg.norm over (batch, dim) for the small dims of the paper's
+        systems.  Not a mat-vec with ones, which is faster alone but a BLAS
+        call: a threaded BLAS spins on the core the other nodes need.
         """
-        p = self._products
-        if states.shape != p.shape or p.shape[-1] > 8:
-            return np.einsum('...i,...i->...', states, states)
-        np.multiply(states, states, out=p)
-        sq = self._sq
-        np.copyto(sq, p[:, 0])
-        for j in range(1, p.shape[1]):
-            np.add(sq, p[:, j], out=sq)
+        p = states * states
+        sq = p[..., 0].copy()
+        for j in range(1, p.shape[-1]):
+            np.add(sq, p[..., j], out=sq)
         return sq
 
     @property
@@ -131,36 +122,50 @@ class ConvergenceTracker:
 
     def update(self, t, states):
         """Add the states at time ``t``; return (member, entry, new sign) of switches."""
+        i, m, e, s = self.update_block(np.array([float(t)]), np.asarray(states)[None])
+        return (m, e, s) if len(m) else ()
+
+    def update_block(self, ts, states):
+        """
+        Add a block of samples: ``states`` (b, batch, dim) at times ``ts`` (b,).
+
+        Returns ``(sample, member, entry, new sign)`` of the switches.  Every sum
+        runs in sample order (``np.add.accumulate`` from the sum so far), so the
+        summary is bitwise the same whether the samples come one by one or in
+        blocks of any size.
+        """
+        ts = np.asarray(ts, dtype=float)
         states = np.asarray(states, dtype=float)
         sq = self._squared_norms(states)
-        np.maximum(self._max_sq, sq, out=self._max_sq)
+        np.maximum(self._max_sq, sq.max(axis=0), out=self._max_sq)
         lo, hi = self.window
-        if lo <= t <= hi:
-            y = np.maximum(sq, _SQ_FLOOR, out=self._y)
+        inside = (lo <= ts) & (ts <= hi)
+        if inside.any():
+            tw = ts[inside]
+            y = np.maximum(sq[inside], _SQ_FLOOR)
             np.log(y, out=y)
             y *= 0.5
-            self._n += 1.0
-            self._st += t
-            self._stt += t * t
-            self._sy += y
-            y *= t
-            self._sty += y
+            self._n += float(len(tw))
+            self._st = float(np.add.accumulate(np.concatenate([[self._st], tw]))[-1])
+            self._stt = float(np.add.accumulate(np.concatenate([[self._stt], tw * tw]))[-1])
+            self._sy = np.add.accumulate(np.concatenate([self._sy[None], y]), axis=0)[-1]
+            y *= tw[:, None]
+            self._sty = np.add.accumulate(np.concatenate([self._sty[None], y]), axis=0)[-1]
         signs = np.sign(self.system.y_part(states))
-        switches = ()
-        if self.prev_signs is not None:
-            changed = signs != self.prev_signs
-            # Most steps switch nothing: the test for a zero before is only paid
-            # when something changed.
-            if changed.any():
-                changed &= self.prev_signs != 0
-            if changed.any():
-                m, e = np.nonzero(changed)
-                self.switch_count += changed.sum(axis=1)
-                switches = (m, e, signs[m, e])
-        self.prev_signs = signs
-        self.last_state, self.last_t = states, t
-        self.samples += 1
-        return switches
+        first = 0 if self.prev_signs is not None else 1
+        prev = signs[:-1] if self.prev_signs is None else \
+            np.concatenate([self.prev_signs[None], signs[:-1]])
+        changed = signs[first:] != prev
+        # A sign leaving 0 is no switch.
+        changed &= prev != 0
+        i, m, e = np.nonzero(changed)
+        if len(i):
+            self.switch_count += changed.sum(axis=(0, 2))
+            i = i + first
+        self.prev_signs = signs[-1]
+        self.last_state, self.last_t = states[-1], float(ts[-1])
+        self.samples += len(ts)
+        return i, m, e, signs[i, m, e]
 
     def rates(self):
         n, st, stt = self._n, self._st, self._stt
@@ -225,6 +230,22 @@ class DelayStats:
             if j < RESERVOIR:
                 self.values[j] = value
         self.n += 1
+
+    def add_many(self, values):
+        """:meth:`add` each of ``values`` in order (the same sums and the same draws)."""
+        values = np.asarray(values, dtype=float)
+        if not len(values):
+            return
+        fill = min(max(RESERVOIR - self.n, 0), len(values))
+        if fill:
+            head = values[:fill]
+            self.total = float(np.add.accumulate(np.concatenate([[self.total], head]))[-1])
+            self.maximum = max(self.maximum, float(head.max()))
+            self.minimum = min(self.minimum, float(head.min()))
+            self.values[self.n:self.n + fill] = head
+            self.n += fill
+        for value in values[fill:].tolist():  # past the reservoir: one draw each
+            self.add(value)
 
     def summary(self):
         if self.n == 0:

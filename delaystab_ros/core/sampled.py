@@ -36,6 +36,7 @@ from .systems import CartanSystem
 # 2.9999999999999996 in binary, and a ratio meant to be an exact tie (0.15/0.1)
 # must round up as documented, not down by one ulp.
 _ROUND_SLACK = 1e-9
+_BLOCK_BYTES = 4 << 20
 
 
 def round_half_up(ratio):
@@ -97,6 +98,14 @@ class SwitchLog:
             self._members.append(idx)
             self._times.append(np.full(idx.size, float(t)))
             self.counts[idx] += 1
+
+    def add_block(self, masks, times):
+        """Record the switches of consecutive steps: ``masks`` (steps, batch) at ``times``."""
+        step, idx = np.nonzero(masks)
+        if idx.size:
+            self._members.append(idx)
+            self._times.append(np.asarray(times, dtype=float)[step])
+            np.add.at(self.counts, idx, 1)
 
     def flat(self):
         """``(members, times)`` of all switches in recording order."""
@@ -201,47 +210,80 @@ class SampledTwin:
     def effective_delay(self) -> np.ndarray:
         return self.d * self.step_size
 
+    @property
+    def max_block(self) -> int:
+        """
+        Most steps :meth:`step_block` can take at once: min(d), at least 1.
+
+        The controls of steps k .. k + d - 1 are the law on samples k - d ..
+        k - 1, all known at step k; with d = 0 a control needs the state of
+        its own step.
+        """
+        return max(int(self.d.min()), 1)
+
     def _history_at(self, s):
-        """phi(s_b) for member b at its own pre-history time s_b (shape (batch,))."""
+        """phi(s) for sample times ``s`` of shape ``(..., batch)``: shape ``(..., batch, dim)``."""
         h = self.history
         if h.slope is not None:
             # Same elementwise arithmetic as History.__call__ at a scalar time.
-            return h.initial_states + s[:, None] * h.slope
-        out = np.empty((self.batch, self.system.dim))
+            return h.initial_states + s[..., None] * h.slope
+        out = np.empty(s.shape + (self.system.dim,))
         for value in np.unique(s):
             rows = s == value
-            out[rows] = h(value)[rows]
+            out[rows] = h(value)[np.nonzero(rows)[-1]]
         return out
 
-    def sample(self):
-        """sample_{k-d} for every member (the input of the controller at step k)."""
-        j = self.k - self.d
+    def samples(self, b: int = 1):
+        """sample_{k+i-d} for i < b and every member: shape ``(b, batch, dim)``."""
+        j = self.k + np.arange(b)[:, None] - self.d
         past = j >= 0
         if np.all(past):
             return self._ring[j % self._L, self._rows]
-        out = np.empty((self.batch, self.system.dim))
-        out[past] = self._ring[j[past] % self._L, self._rows[past]]
+        out = np.empty((b, self.batch, self.system.dim))
+        rows = np.broadcast_to(self._rows, j.shape)
+        out[past] = self._ring[j[past] % self._L, rows[past]]
         pre = ~past
         # j * step, not (j * step) rounded to the requested delay: the relay
         # hands out the history at the pre-history sampling instants.
         out[pre] = self._history_at(j.astype(float) * self.step_size)[pre]
         return out
 
+    def sample(self):
+        """sample_{k-d} for every member (the input of the controller at step k)."""
+        return self.samples(1)[0]
+
+    def step_block(self, b: int):
+        """
+        Advance ``b`` steps at once (at most :attr:`max_block`); returns states k+1 .. k+b.
+
+        Bitwise the same as ``b`` calls of :meth:`step`: the controls are the
+        law on each sample and the states the running sums of
+        :meth:`CartanSystem.step_held_block`.
+        """
+        b = int(b)
+        if not 1 <= b <= self.max_block:
+            raise ValueError(f'a block has 1 to {self.max_block} steps (min delay in steps), '
+                             f'got {b}')
+        sample = self.samples(b)
+        signs = sign_pattern(self.system, sample)
+        first = 0 if self._prev_signs is not None else 1
+        prev = signs[:-1] if self._prev_signs is None else \
+            np.concatenate([self._prev_signs[None], signs[:-1]])
+        changed = np.any(signs[first:] != prev, axis=-1)
+        self.switches.add_block(changed, (self.k + first + np.arange(b - first)) * self.step_size)
+        self._prev_signs = signs[-1]
+        u = feedback(self.system, sample, self.alpha, self.order)
+        new = self.system.step_held_block(self.state, u, self.step_size)
+        self._ring[(self.k + 1 + np.arange(b)) % self._L] = new
+        self.k += b
+        self.state = new[-1]
+        self.last_control = u[-1]
+        self.last_sample = sample[-1]
+        return new
+
     def step(self):
         """Advance one sampling step; returns state_{k+1} (and increments k)."""
-        sample = self.sample()
-        signs = sign_pattern(self.system, sample)
-        if self._prev_signs is not None:
-            self.switches.add(np.any(signs != self._prev_signs, axis=-1), self.t)
-        self._prev_signs = signs
-        u = feedback(self.system, sample, self.alpha, self.order)
-        new = self.system.step_held(self.state, u, self.step_size)
-        self.k += 1
-        self._ring[self.k % self._L] = new
-        self.state = new
-        self.last_control = u
-        self.last_sample = sample
-        return new
+        return self.step_block(1)[0]
 
 
 @dataclass
@@ -338,12 +380,15 @@ def simulate_sampled(system: CartanSystem, alpha, delay, initial_states, t_final
         rec_k.append(N)
     y = np.empty((twin.batch, system.dim, len(rec_k)))
     y[:, :, 0] = twin.state
-    slot = 1
-    for _ in range(N):
-        twin.step()
-        if slot < len(rec_k) and twin.k == rec_k[slot]:
-            y[:, :, slot] = twin.state
-            slot += 1
+    rec = np.asarray(rec_k)
+    # A block's states take O(b batch dim) memory: blocks stop at a few MB.
+    most = max(1, min(twin.max_block, _BLOCK_BYTES // (8 * twin.batch * system.dim)))
+    while twin.k < N:
+        k0 = twin.k
+        new = twin.step_block(min(most, N - k0))
+        lo, hi = np.searchsorted(rec, [k0 + 1, twin.k + 1])
+        if hi > lo:
+            y[:, :, lo:hi] = np.moveaxis(new[rec[lo:hi] - k0 - 1], 0, -1)
     status, message = 0, 'ok'
     bad = ~np.all(np.isfinite(twin.state), axis=-1)
     if np.any(bad):

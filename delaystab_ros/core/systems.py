@@ -122,6 +122,43 @@ class CartanSystem:
         np.add(state[..., n:], hb * self.pair.bracket(u, x), out=out[..., n:])
         return out
 
+    def step_held_block(self, state, controls, h):
+        """
+        Return the states after each of ``b`` steps of held controls, in O(1) numpy calls.
+
+        Parameters
+        ----------
+        state : ndarray (..., dim)
+            The state before the first step.
+        controls : ndarray (b, ..., n_x)
+            The control held over each step, in order.
+        h : float
+            The step.
+
+        Returns
+        -------
+        ndarray (b, ..., dim)
+            State after step 1, .., b.
+
+        Notes
+        -----
+        x and Y advance by running sums of the exact increments h u_j and
+        h [u_j, x_j].  ``np.add.accumulate`` adds in sequence, starting from the
+        state itself, so every float operation is the one :meth:`step_held`
+        does step by step: the result is bitwise the same at every block size.
+        """
+        state = np.asarray(state, dtype=float)
+        u = np.asarray(controls, dtype=float)
+        b, n = u.shape[0], self.n_x
+        shape = (b + 1,) + np.broadcast_shapes(state.shape, u.shape[1:-1] + (self.dim,))
+        run = np.empty(shape)
+        run[0] = state
+        np.multiply(h, u, out=run[1:, ..., :n])
+        np.add.accumulate(run[..., :n], axis=0, out=run[..., :n])
+        np.multiply(h, self.pair.bracket(u, run[:-1, ..., :n]), out=run[1:, ..., n:])
+        np.add.accumulate(run[..., n:], axis=0, out=run[..., n:])
+        return run[1:]
+
     def norm(self, state):
         """Euclidean norm of the flat state (the paper's ||T_t(phi)|| at one time)."""
         return np.linalg.norm(np.asarray(state, dtype=float), axis=-1)

@@ -115,6 +115,30 @@ def header_of(raw: bytes, msg_class=JointState):
     return time_to_ns(msg.header.stamp), msg.header.frame_id
 
 
+def position_count(raw: bytes) -> int:
+    """
+    Return ``len(position)`` of a serialized JointState, read in place where it is plain CDR.
+
+    A block's samples (ros.conversions, "block") are counted without
+    deserializing them.
+    """
+    if len(raw) >= 16 and raw[0] == 0 and raw[1] in (0, 1):
+        order = '<' if raw[1] == 1 else '>'
+        try:
+            # CDR offsets count from after the 4-byte encapsulation header.
+            at = 16 + struct.unpack_from(order + 'I', raw, 12)[0]
+            at = 4 + (at - 4 + 3) // 4 * 4
+            names, = struct.unpack_from(order + 'I', raw, at)
+            at += 4
+            for _ in range(min(names, len(raw))):
+                size, = struct.unpack_from(order + 'I', raw, at)
+                at = 4 + (at + 4 + size - 4 + 3) // 4 * 4
+            return struct.unpack_from(order + 'I', raw, at)[0]
+        except struct.error:
+            pass
+    return len(deserialize_message(raw, JointState).position)
+
+
 def _to_rosbags_qos(profile: QoSProfile) -> Qos:
     def span(duration):
         sec, nsec = divmod(int(duration.nanoseconds), NS)
@@ -265,15 +289,26 @@ class BagRecorder(GraphMember, Node):
         if topic == topics.STATE and run != self.key and run in self.announced and \
                 self._may_start():
             self._start(*self.announced.pop(run))   # its first state: the run is real
+        count = 1
         if topic == topics.STATE and run == self.key:
             self.state_seen_ns = steady_ns()
-            self.last_state_ns = stamp_ns if self.last_state_ns is None \
-                else max(self.last_state_ns, stamp_ns)
+            # A block's last sample is its newest (ros.conversions, "block").
+            count = self._samples(raw)
+            last_ns = stamp_ns + (count - 1) * int(self.run['step_ns'])
+            self.last_state_ns = last_ns if self.last_state_ns is None \
+                else max(self.last_state_ns, last_ns)
         self._route(run, topic, raw, recv_ns)
         if topic == topics.STATE and run == self.key and tag.step is not None and \
                 tag.step >= 0 and self.bag is not None:
-            self._note_step(tag.step)
+            self._note_step(tag.step, count)
         self._maybe_close()
+
+    def _samples(self, raw) -> int:
+        """Count the samples in a state message of the run (a block in sim mode), at least 1."""
+        try:
+            return max(1, position_count(raw) // (int(self.run['batch']) * int(self.run['dim'])))
+        except (MessageError, ValueError, struct.error, TypeError, KeyError):
+            return 1
 
     def _may_start(self):
         """
@@ -292,15 +327,17 @@ class BagRecorder(GraphMember, Node):
                 self._start(*self.announced.pop(run))
                 return
 
-    def _note_step(self, k):
+    def _note_step(self, k, count=1):
+        """Note the states of steps ``k .. k + count - 1`` (a block) as in the bag."""
         if k < self.next_step:
             return  # offered again
         if k > self.next_step:
             self.gaps.append([self.next_step, k - 1])
             self.get_logger().warning(f'run {self.key.run}: states {self.next_step}..{k - 1} '
                                       'never reached the bag')
-        self.next_step = k + 1
-        if k % topics.PROGRESS_EVERY == 0:
+        self.next_step = k + count
+        self.taken = (self.key, k + count - 1)
+        if topics.reports_progress(k, count):
             self._progress()
 
     def _watch(self):

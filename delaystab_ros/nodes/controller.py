@@ -1,6 +1,10 @@
 """
 controller: the sign-switching feedback law on every state it receives.
 
+A message may hold a block of samples (sim mode, ros.conversions "block"):
+the law is applied to each, and the controls go out as one block with the
+same tag.
+
 It knows nothing of the delay: the delay lives in the relay (sensor side,
 actuator side, or both).  The law is the core's one
 ``u = -x + alpha g [sign(Y), x]`` (:func:`core.feedback.switching_law`; g = 1
@@ -100,14 +104,15 @@ class Controller(GraphMember, Node):
         self.changed.append((name, list(value) if name == 'alphas' else value))
         return None
 
-    def _gain(self, batch):
+    def _gain(self, rows):
+        """Alpha of each row: a block's samples (sim mode) repeat the members' alphas."""
         alphas = self.params['alphas']
         if len(alphas) == 0:
             return self.params['alpha']
-        if len(alphas) != batch:
+        if rows % len(alphas):
             raise MessageError(f'parameter alphas has {len(alphas)} values but the state '
-                               f'carries {batch} members')
-        return np.asarray(alphas, dtype=float)
+                               f'carries {rows} rows, not whole samples of that many members')
+        return np.tile(np.asarray(alphas, dtype=float), rows // len(alphas))
 
     def _on_state(self, msg):
         if not self.sole_source(self.sub):

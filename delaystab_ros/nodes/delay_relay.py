@@ -18,7 +18,6 @@ is published with every change.  It keeps ``max_delay`` worth of samples, so
 """
 from __future__ import annotations
 
-from collections import deque
 import heapq
 
 import numpy as np
@@ -33,8 +32,8 @@ from ..core.systems import system_from_config
 from ..ros import topics
 from ..ros.common import (Announcements, clock_name, destroyed_on_error, EarlyBuffer, GraphMember,
                           run_node, steady_ns)
-from ..ros.conversions import (MessageError, msg_to_vectors, NS, outgoing, parse_tag, PRIME, retag,
-                               RunKey, vectors_to_msg)
+from ..ros.conversions import (MessageError, msg_to_block, msg_to_vectors, NS, outgoing, parse_tag,
+                               PRIME, retag, RunKey, vectors_to_msg)
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_PENDING = 64
@@ -115,8 +114,8 @@ class DelayRelay(GraphMember, Node):
             self.run = None          # config of the run being relayed
             self.pending = EarlyBuffer(MAX_PENDING, self.params['max_early_bytes'])
             self.late_inputs = 0
-            self.buffer = deque()
-            self.last = None         # (k, outgoing message): a repeated input is answered again
+            self.ring = np.empty((1, 1, 1))   # sim mode: the inputs by step (_start)
+            self.last = None         # ((k, b), message out): a repeated input is answered again
             self.changed = []
 
     # -- parameters ---------------------------------------------------------
@@ -143,7 +142,7 @@ class DelayRelay(GraphMember, Node):
         if event['event'] == 'end' and current:
             self._publish_stats()
             if self.mode == 'sim':
-                last = self.last[0] if self.last is not None else None
+                last = self.next_in - 1 if self.last is not None else None
                 self.get_logger().info(f'run {run.run} ended: relayed steps 0..{last}')
             else:
                 self.get_logger().info(f"run {run.run} ended: {self.stats['released']} "
@@ -180,9 +179,18 @@ class DelayRelay(GraphMember, Node):
                                        order=self.params['order'])
         self.run['upstream'] = max(total - self.params['delay'], 0.0)
         keep = delay_steps(self.params['max_delay'], self.run['h']) + 2
-        self.buffer = deque(maxlen=keep)
         self.run['message_bytes'] = 8 * int(cfg['batch']) * system.dim + 256
         self.run['refused'] = self._refusal(cfg, keep)
+        # Start events from before blocks existed name none: one sample a message.
+        self.run['block'] = int(cfg.get('block', 1))
+        self.run['block_bytes'] = int(cfg.get('block_bytes', topics.BLOCK_BYTES_DEFAULT))
+        width = system.dim if self.side == 'sensor' else system.n_x
+        # The inputs of the last ``keep`` steps by step (slot j mod keep), with stamps.
+        self.ring = np.empty((keep if self.mode == 'sim' and not self.run['refused'] else 1,
+                              int(cfg['batch']), width))
+        self.ring_stamps = np.zeros(len(self.ring), dtype=np.int64)
+        self.ring_first = None   # the first step this relay got (> 0 after a restart mid-run)
+        self.next_in = 0
         self.run['d'] = delay_steps(self.params['delay'], self.run['h'])
         self.run['d_up'] = delay_steps(self.run['upstream'], self.run['h'])
         self.last = None
@@ -246,22 +254,24 @@ class DelayRelay(GraphMember, Node):
         cfg = self.run
         if cfg['refused']:
             return
-        system = cfg['system']
-        names = system.component_names if self.side == 'sensor' else system.control_names
-        try:  # checked here, then passed on as it came (retag): no copy of the values
-            _, stamp_ns, _ = msg_to_vectors(msg, names,
-                                            'position' if self.side == 'sensor' else 'effort',
-                                            batch=cfg['batch'])
-        except MessageError as exc:
-            self.reject('input', str(exc))
-            return
+        names, field = self._names()
         if self.mode == 'wall':
+            try:  # checked here, then passed on as it came (retag): no copy of the values
+                _, stamp_ns, _ = msg_to_vectors(msg, names, field, batch=cfg['batch'])
+            except MessageError as exc:
+                self.reject('input', str(exc))
+                return
             if tag.step == PRIME:
                 self._answer_primer(stamp_ns)
             else:
                 self._wall_input(msg, stamp_ns, tag.step)
             return
-        k = tag.step
+        try:
+            block, stamp_ns, _ = msg_to_block(msg, names, field, cfg['batch'], len(self.ring) - 1)
+        except MessageError as exc:
+            self.reject('input', str(exc))
+            return
+        k, b = tag.step, len(block)
         if k is None:
             self.reject('input', f'sim mode needs the lockstep step in the run tag, got '
                                  f'{msg.header.frame_id!r}')
@@ -270,22 +280,27 @@ class DelayRelay(GraphMember, Node):
             self.reject('input', f'stamp {stamp_ns / NS:.9f} s is not the time of step {k}')
             return
         if self.last is not None:
-            if k == self.last[0]:
+            if (k, b) == self.last[0]:
                 self.pub.publish(self.last[1])  # the plant asked again after a peer loss
                 return
-            if k != self.last[0] + 1:
-                what = 'went backwards' if k < self.last[0] else 'skipped steps'
-                self.reject('input', f'stamp {what}: step {k} after step {self.last[0]}')
+            if k != self.next_in:
+                what = 'went backwards' if k < self.next_in else 'skipped steps'
+                self.reject('input', f'stamp {what}: step {k} after step {self.next_in - 1}')
                 return
-        self.buffer.append((k, msg))
-        out = self._release(k)
+        self._keep(k, block, stamp_ns)
+        # The sensor side answers the plant's state k + b - 1 with the controls'
+        # samples from that step on; the actuator side shifts the controls it got.
+        first = k + b - 1 if self.side == 'sensor' else k
+        count = topics.release_count(cfg['block'], cfg['block_bytes'], cfg['d'], cfg['batch'],
+                                     cfg['system'].dim) if self.side == 'sensor' else b
+        out = self._release(first, count)
         if out is None:
             return
-        self.last = (k, out)
+        self.last = ((k, b), out)
         self.pub.publish(out)
         for name, value in self.changed:
             self.publish_event(event='parameter', run=cfg['key'], name=name, value=value,
-                               t=k * cfg['h'], step=int(k),
+                               t=first * cfg['h'], step=int(first),
                                effective_delay=cfg['d'] * cfg['h'])
         self.changed.clear()
 
@@ -383,32 +398,47 @@ class DelayRelay(GraphMember, Node):
         return ((system.component_names, 'position') if self.side == 'sensor'
                 else (system.control_names, 'effort'))
 
-    def _release(self, k):
+    def _keep(self, k, block, stamp_ns):
+        """Hold the inputs of steps k .. k + b - 1 (sample i stamped ``stamp_ns + i h``)."""
+        b, L = len(block), len(self.ring)
+        slots = (k + np.arange(b)) % L
+        self.ring[slots] = block
+        self.ring_stamps[slots] = stamp_ns + np.arange(b) * self.run['step_ns']
+        if self.ring_first is None:
+            self.ring_first = k
+        self.next_in = k + b
+
+    def _release(self, first, count):
+        """Make the message of the samples for steps ``first .. first + count - 1`` (or None)."""
         cfg = self.run
         system, h_ns = cfg['system'], cfg['step_ns']
-        j = k - cfg['d']
-        oldest = self.buffer[0][0]
-        if j >= oldest:
-            # One outgoing message for every step: self.last is re-sent only
-            # before the next release.
-            return retag(self.buffer[j - oldest][1], cfg['key'], self._names()[1], step=k,
-                         out=self.out_msg)
-        if j >= 0:
+        j = first + np.arange(count) - cfg['d']
+        oldest = max(self.ring_first, self.next_in - len(self.ring))
+        if np.any((j >= 0) & (j < oldest)):
             # Only after a restart mid-run: the samples the delay needs are gone.
-            self.diagnose('ERROR', f'no sample for step {j} (relay started mid-run at step {k}); '
-                                   'reset the plant for a new run', run=cfg['run'])
+            self.diagnose('ERROR', f'no sample for step {int(j[0])} (relay started mid-run at '
+                                   f'step {self.ring_first}); reset the plant for a new run',
+                          run=cfg['run'])
             return None
-        if self.side == 'sensor':
-            values, stamp_ns = cfg['phi'](j * cfg['h']), j * h_ns
-        else:
-            # The controller's answer to the pre-history, computed here because
-            # the controller only ever saw t >= 0.
-            source = j - cfg['d_up']
-            values = feedback(system, cfg['phi'](source * cfg['h']), self.params['alpha'],
-                              self.params['order'])
-            stamp_ns = source * h_ns
+        values = self.ring[j % len(self.ring)]
+        stamp_ns = int(self.ring_stamps[j[0] % len(self.ring)])
+        for i in np.flatnonzero(j < 0):
+            if self.side == 'sensor':
+                values[i], stamp = cfg['phi'](j[i] * cfg['h']), j[i] * h_ns
+            else:
+                # The controller's answer to the pre-history, computed here because
+                # the controller only ever saw t >= 0.
+                source = j[i] - cfg['d_up']
+                values[i] = feedback(system, cfg['phi'](source * cfg['h']),
+                                     self.params['alpha'], self.params['order'])
+                stamp = source * h_ns
+            if i == 0:
+                stamp_ns = int(stamp)
         names, field = self._names()
-        return vectors_to_msg(values, names, stamp_ns, cfg['key'], field=field, step=k)
+        # One outgoing message for every answer: self.last is re-sent only before
+        # the next release.
+        return vectors_to_msg(values.reshape(-1, values.shape[-1]), names, stamp_ns, cfg['key'],
+                              field=field, step=first, out=self.out_msg)
 
 
 def main(args=None):

@@ -30,7 +30,7 @@ from ..record.ingest import CONFLICT, REFUSED, RunIngest
 from ..ros import topics
 from ..ros.common import (Announcements, destroyed_on_error, EarlyBuffer, GraphMember,
                           publisher_names, run_node, steady_ns)
-from ..ros.conversions import (MessageError, msg_to_applied, msg_to_vectors, NS, parse_tag, PRIME,
+from ..ros.conversions import (MessageError, msg_to_applied, msg_to_block, NS, parse_tag, PRIME,
                                RunKey)
 from ..ros.events import progress_msg
 from ..ros.parameters import ParameterSet, Spec
@@ -236,7 +236,7 @@ class Monitor(GraphMember, Node):
         s['complete'] = self.ingest.complete(end, how == 'completed') and \
             not self.record.failed
         for key in ('late_controls', 'reoffers', 'missed_ticks', 'late_ticks', 'stale_ticks',
-                    'out_of_order_controls', 'error'):
+                    'out_of_order_controls', 'state_messages', 'error'):
             if key in end:
                 s[key] = end[key]
         if 'rejected' in end:
@@ -330,13 +330,13 @@ class Monitor(GraphMember, Node):
             return
         ingest = self.ingest
         try:
-            states, stamp_ns, _ = msg_to_vectors(msg, ingest.system.component_names,
-                                                 batch=ingest.batch)
+            states, stamp_ns, _ = msg_to_block(msg, ingest.system.component_names, 'position',
+                                               ingest.batch, 1 if ingest.wall else None)
         except MessageError as exc:
             self.reject('state', str(exc))
             return
-        intake = ingest.state(tag, states, stamp_ns, self._now_ns if ingest.wall else None,
-                              self.params['record_every'])
+        intake = ingest.states(tag, states, stamp_ns, self._now_ns if ingest.wall else None,
+                               self.params['record_every'])
         if not intake.taken:
             if intake.verdict in (CONFLICT, REFUSED):
                 self.reject('state', intake.reason)
@@ -353,7 +353,8 @@ class Monitor(GraphMember, Node):
             self.diagnose('OK', 'plant is back')
         if self.record.failed:
             self._check_record()
-        if tag.step % topics.PROGRESS_EVERY == 0:
+        self.taken = (tag.run_key, tag.step + len(states) - 1)
+        if topics.reports_progress(tag.step, len(states)):
             self._progress()
         self._finish_if_complete()
 

@@ -28,8 +28,8 @@ from ..core.systems import make_system, N_RANGE, SYSTEMS
 from ..record.jsonfile import to_jsonable
 from ..ros import topics
 from ..ros.common import clock_name, destroyed_on_error, GraphMember, run_node, steady_ns
-from ..ros.conversions import (applied_to_msg, clock_msg, MessageError, msg_to_vectors, new_key,
-                               NS, outgoing, RUN_ID_MAX, RunKey, vectors_to_msg)
+from ..ros.conversions import (applied_to_msg, clock_msg, MessageError, msg_to_block, new_key, NS,
+                               outgoing, RUN_ID_MAX, RunKey, vectors_to_msg)
 from ..ros.events import MAX_TEXT, parse_progress
 from ..ros.lockstep import LockstepDriver
 from ..ros.parameters import ParameterSet, Spec
@@ -99,6 +99,14 @@ class Plant(GraphMember, Node):
                      'applied-control records sent together on /delaystab/applied (1: a message '
                      'per step; the rest of a run, a hold or a reset flushes them; wall mode also '
                      'flushes records 50 ms old)', range=(1, 100_000)),
+                Spec('block', 'integer', topics.BLOCK_AUTO,
+                     'sim mode: samples per message on the loop (the delay lets up to d = '
+                     'tau / h controls go out at once); 0: the most that fit in block_bytes; '
+                     '1: one per message; used from the next run',
+                     range=(0, topics.BLOCK_MAX)),
+                Spec('block_bytes', 'integer', topics.BLOCK_BYTES_DEFAULT,
+                     'sim mode, block 0: most bytes of samples in one message; used from the '
+                     'next run', range=(1024, 64 << 20)),
                 Spec('stale_after', 'double', 0.01,
                      'wall mode: a control older than this (since its arrival) is stale [s]',
                      range=(0.0, 3600.0)),
@@ -218,6 +226,8 @@ class Plant(GraphMember, Node):
                            step=self.h, step_ns=self.h_ns, duration=run.n_steps * self.h,
                            steps=run.n_steps, mode=self.params['mode'],
                            applied_members=run.applied_members,
+                           block=int(self.params['block']),
+                           block_bytes=int(self.params['block_bytes']),
                            names=self.system.component_names,
                            initial_state=init.ravel().tolist())
         self.get_logger().info(
@@ -248,18 +258,26 @@ class Plant(GraphMember, Node):
         """Run time of the current state [s]."""
         return self.driver.t_now()
 
-    def publish_state(self, t_ns):
-        """Publish the run's state k stamped ``t_ns`` (and /clock, at most 100 Hz)."""
+    def publish_state(self, t_ns, states=None, step=None):
+        """
+        Publish the run's state k stamped ``t_ns`` (and /clock, at most 100 Hz).
+
+        Sim mode passes a block: ``states`` (b, batch, dim) of steps ``step`` ..
+        ``step + b - 1``, ``t_ns`` the first one's time.
+        """
         run = self.run
         now = steady_ns()
         if now - self.clock_sent_ns >= CLOCK_MIN_PERIOD_NS or run.k == 0 or \
                 run.k >= run.n_steps:
             # /clock is for ROS tools (the data path never reads it), and every
             # node's time source takes each message: 100 Hz of wall time is plenty.
-            self.clock_pub.publish(clock_msg(t_ns))
+            newest = t_ns if states is None else t_ns + (len(states) - 1) * self.h_ns
+            self.clock_pub.publish(clock_msg(newest))
             self.clock_sent_ns = now
-        self.state_pub.publish(vectors_to_msg(run.state, self.system.component_names,
-                                              t_ns, run.key, step=run.k, out=self.state_msg))
+        values = run.state if states is None else states.reshape(-1, self.system.dim)
+        self.state_pub.publish(vectors_to_msg(values, self.system.component_names, t_ns,
+                                              run.key, step=run.k if step is None else step,
+                                              out=self.state_msg))
 
     def flush_applied(self):
         """Send the applied-control records not sent yet, in one message."""
@@ -295,8 +313,8 @@ class Plant(GraphMember, Node):
         if run is None:
             return  # no run yet: nothing to apply it to
         try:
-            u, source_ns, tag = msg_to_vectors(msg, self.system.control_names, 'effort',
-                                               batch=run.state.shape[0])
+            u, source_ns, tag = msg_to_block(msg, self.system.control_names, 'effort',
+                                             run.state.shape[0], self.driver.most_controls)
         except MessageError as exc:
             self.reject('control', str(exc))
             return

@@ -28,7 +28,7 @@ import numpy as np
 from .folder import RunRecord, write_summary
 from .ingest import RunIngest
 from ..ros import topics
-from ..ros.conversions import (MessageError, msg_to_applied, msg_to_vectors, parse_tag, PRIME,
+from ..ros.conversions import (MessageError, msg_to_applied, msg_to_block, NS, parse_tag, PRIME,
                                RunKey)
 from ..ros.events import parse_event
 
@@ -209,16 +209,17 @@ class _Run:
             return
         ingest = self.ingest
         try:
-            states, stamp_ns, _ = msg_to_vectors(msg, ingest.system.component_names,
-                                                 batch=ingest.batch)
+            states, stamp_ns, _ = msg_to_block(msg, ingest.system.component_names, 'position',
+                                               ingest.batch)
         except MessageError:
             self.rejected += 1
             return
         self.offered += 1
-        intake = ingest.state(tag, states, stamp_ns)
+        intake = ingest.states(tag, states, stamp_ns)
         if intake.taken and self.keep:
-            self.t.append(intake.t)
-            self.states.append(states)
+            # A block's samples one by one (ros.conversions, "block").
+            self.t.extend((stamp_ns + np.arange(len(states)) * ingest.step_ns - ingest.t0_ns) / NS)
+            self.states.extend(states)
 
     def applied_control(self, msg):
         tag = self._tag(msg)

@@ -433,14 +433,29 @@ class RunRecord:
     # -- the rows ----------------------------------------------------------------------
 
     def _rows(self, f, t_cols, values):
+        self._rows_block(f, [t_cols], [values])
+
+    def _rows_block(self, f, t_cols, values):
+        """Write ``values[i]`` (members, k) after the time columns ``t_cols[i]``: one write."""
         lines = []
-        for m, row in enumerate(values):
-            lines.append(','.join([*t_cols, str(m), *map(repr, row.tolist())]))
-        self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
+        members = None
+        for cols, sample in zip(t_cols, values):
+            if members is None:
+                members = [f',{m},' for m in range(len(sample))]
+            head = ','.join(cols)
+            for m, row in zip(members, sample.tolist()):
+                lines.append(head + m + ','.join(map(repr, row)))
+        if lines:
+            self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
 
     def state(self, t, states):
         """Write the states ``(batch, dim)`` at run time ``t`` of the first members."""
         self._rows(self.traj, [repr(t)], states[:self.members])
+
+    def states(self, ts, states):
+        """Write a block's samples ``(b, batch, dim)`` at run times ``ts``, in one write."""
+        self._rows_block(self.traj, [[repr(t)] for t in ts.tolist()],
+                         states[:, :self.members])
 
     def control(self, t_applied, t_source, t_arrival, u):
         """
@@ -452,6 +467,12 @@ class RunRecord:
         # u holds the plant's applied_members, which may be fewer than self.members.
         self._rows(self.ctrl, [repr(t_applied), repr(t_source), repr(t_applied - t_source),
                                repr(t_arrival)], u[:self.members])
+
+    def controls(self, t_applied, t_source, t_arrival, u):
+        """:meth:`control` of several, ``u`` (count, members, controls), in one write."""
+        cols = [[repr(a), repr(b), repr(a - b), repr(c)] for a, b, c in
+                zip(t_applied.tolist(), t_source.tolist(), t_arrival.tolist())]
+        self._rows_block(self.ctrl, cols, u[:, :self.members])
 
     def switches(self, t, m, e, s):
         """Write the switches of members ``m`` whose entry ``e`` changed sign to ``s``."""

@@ -148,17 +148,26 @@ class RunIngest:
 
     def state(self, tag, states, stamp_ns, clock_ns: Optional[Callable[[], int]] = None,
               record_every=None) -> Intake:
+        """Take one sample ``(batch, dim)``: :meth:`states` with a block of one."""
+        return self.states(tag, np.asarray(states)[None], stamp_ns, clock_ns, record_every)
+
+    def states(self, tag, states, stamp_ns, clock_ns: Optional[Callable[[], int]] = None,
+               record_every=None) -> Intake:
         """
-        Take the states ``(batch, dim)`` stamped ``stamp_ns`` of the run's message ``tag``.
+        Take the block of samples ``(b, batch, dim)`` of the run's message ``tag``.
+
+        Sample i is step ``tag.step + i``, stamped ``stamp_ns + i h``
+        (ros.conversions, "block").  What is written does not depend on how the
+        samples were cut into blocks.
 
         Parameters
         ----------
         tag : ros.conversions.Tag
             The message's tag (the driver has checked it is the run's: :meth:`owns`).
-        states : numpy.ndarray, shape (batch, dim)
-            The message's states, one row a member.
+        states : numpy.ndarray, shape (b, batch, dim)
+            The message's samples; in each, one row a member.
         stamp_ns : int
-            The message's header stamp.
+            The message's header stamp (its first sample's).
         clock_ns : callable, optional
             The receiver's clock in ns (wall mode: a stamp more than a second
             past it is made up); None, as for a bag, skips that check.
@@ -168,23 +177,26 @@ class RunIngest:
         Returns
         -------
         Intake
-            What became of the state.
+            What became of the block (a gap before it, the time of its first sample).
 
         """
-        k = tag.step
+        k, b = tag.step, len(states)
         if k is None:
             return Intake(REFUSED, f'tag {run_tag(tag.run_key)!r} names no step')
+        if self.wall and b != 1:
+            return Intake(REFUSED, f'a block of {b} samples in wall mode (one a message)')
         if not self.wall and stamp_ns != k * self.step_ns:
             return Intake(REFUSED, f'stamp {stamp_ns / NS:.9f} s is not the time of step {k}')
         tracker = self.tracker
+        last = k + b - 1
         if k < self.next_step:
-            if k == self.next_step - 1 and np.array_equal(states, tracker.last_state):
+            if last == self.next_step - 1 and np.array_equal(states[-1], tracker.last_state):
                 self.repeats += 1
                 return Intake(REPEAT)
-            if k == self.next_step - 1:
+            if last == self.next_step - 1:
                 # The record cannot tell which of the two was the plant's.
                 self.conflicts += 1
-                return Intake(CONFLICT, f'a second, different state for step {k}: the '
+                return Intake(CONFLICT, f'a second, different state for step {last}: the '
                                         'record is not to be trusted')
             return Intake(REFUSED, f'stamp went backwards: step {k} after step '
                                    f'{self.next_step - 1}')
@@ -201,17 +213,20 @@ class RunIngest:
         if k > self.next_step:
             gap = self._gap_entry(self.next_step, k - 1, t)
             self.gaps.append(gap)
-        self.next_step = k + 1
-        switches = tracker.update(t, states)
+        self.next_step = last + 1
+        # Each sample's time from its own stamp, as if it had come alone.
+        ts = (stamp_ns + np.arange(b, dtype=np.int64) * self.step_ns - self.t0_ns) / NS
+        i, m, e, s = tracker.update_block(ts, states)
         record = self.record
         if record is not None:
-            if len(switches):
-                record.switches(t, *switches)
+            for j in np.unique(i).tolist():
+                on = i == j
+                record.switches(float(ts[j]), m[on], e[on], s[on])
             every = self.record_every if record_every is None else int(record_every)
-            if self.count_states % every == 0:
-                record.state(t, states)
-                self.rows_written += record.members
-        self.count_states += 1
+            written = np.flatnonzero((self.count_states + np.arange(b)) % every == 0)
+            record.states(ts[written], states[written])
+            self.rows_written += record.members * len(written)
+        self.count_states += b
         return Intake(TAKEN, t=t, gap=gap)
 
     def applied(self, times, controls, record_every=None) -> Optional[str]:
@@ -241,15 +256,18 @@ class RunIngest:
         t0 = (self.t0_ns or 0) / NS
         every = self.record_every if record_every is None else int(record_every)
         record = self.record
-        for (t_applied_abs, t_source_abs, t_arrival_abs), u in zip(times.tolist(), controls):
-            t_applied = t_applied_abs - t0
-            self.delays.add(t_applied_abs - t_source_abs)
-            self.transport.add(t_arrival_abs - t_source_abs - self.relay_delay_at(t_applied))
-            if record is not None and self.count_applied % every == 0:
-                record.control(t_applied, t_source_abs - t0, t_arrival_abs - t0, u)
-            self.count_applied += 1
-            if self.pending_changes:
-                self._take_effect(t_source_abs, t_applied)
+        applied_abs, source_abs, arrival_abs = times.T
+        applied = applied_abs - t0
+        # The same arithmetic as one control at a time, element by element.
+        self.delays.add_many(applied_abs - source_abs)
+        self.transport.add_many(arrival_abs - source_abs - self.relay_delays_at(applied))
+        if record is not None:
+            written = np.flatnonzero((self.count_applied + np.arange(len(times))) % every == 0)
+            record.controls(applied[written], source_abs[written] - t0,
+                            arrival_abs[written] - t0, controls[written])
+        self.count_applied += len(times)
+        for i in range(len(times) if self.pending_changes else 0):
+            self._take_effect(float(source_abs[i]), float(applied[i]))
         return None
 
     def event(self, event):
@@ -298,12 +316,16 @@ class RunIngest:
 
     def relay_delay_at(self, t) -> float:
         """Sum the delays the relays held for a control applied at run time ``t``."""
-        total = 0.0
+        return float(self.relay_delays_at(np.array([float(t)]))[0])
+
+    def relay_delays_at(self, t):
+        """:meth:`relay_delay_at` of each of the times ``t`` (an array)."""
+        total = np.zeros(len(t))
         for changes in self.relay_delays.values():
-            for since, value in reversed(changes):
-                if since <= t + 0.5 * self.h:
-                    total += value
-                    break
+            held = np.zeros(len(t))
+            for since, value in changes:   # the newest change in force wins
+                held[since <= t + 0.5 * self.h] = value
+            total += held
         return total
 
     # -- the end ----------------------------------------------------------------------

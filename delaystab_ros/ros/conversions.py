@@ -18,6 +18,14 @@ Layout (documented in the README, "Topics and messages"):
 * A control travels the same way with the control names (``u, v``) and the
   values in ``effort``: the actuator command.  Its stamp is the stamp of the
   state it was computed from.
+* In sim mode a message may carry a block of ``b`` consecutive samples (the
+  plant's ``block`` parameter): ``position`` (``effort``) holds ``b x batch``
+  rows, sample-major (sample 0's batch, then sample 1's, ...).  The stamp and
+  the step tag are those of sample 0; sample i is step ``k + i`` at
+  ``stamp + i h``.  The first ``dim`` values are then still sample 0 of
+  member 0 at the header's stamp, so a ROS tool that plots the topic sees the
+  trajectory, one point per block.  A receiver knows ``batch`` from the run's
+  start event, so ``b`` is the number of rows over it.
 * The plant's record of the applied controls (``/delaystab/applied``) holds
   one or more records: ``position`` is ``[t_applied, t_source, t_arrival]``
   in seconds per record (application time, the stamp of the state the
@@ -225,6 +233,28 @@ def msg_to_vectors(msg: JointState, names, field: str = 'position', batch: int |
         bad = int(np.count_nonzero(~np.isfinite(flat)))
         raise MessageError(f'{field} contains {bad} NaN or infinite value(s)')
     return flat.reshape(-1, k), time_to_ns(msg.header.stamp), parse_tag(msg.header.frame_id)
+
+
+def msg_to_block(msg: JointState, names, field: str, batch: int, most: int | None = None):
+    """
+    Read a block of samples (module docstring): ``(values (b, batch, k), stamp_ns, tag)``.
+
+    Raises
+    ------
+    MessageError
+        What :func:`msg_to_vectors` refuses, rows that are not whole samples of
+        ``batch`` members, or more than ``most`` samples.
+
+    """
+    values, stamp_ns, tag = msg_to_vectors(msg, names, field)
+    rows = values.shape[0]
+    if rows % batch:
+        raise MessageError(f'{field} has {rows} rows of {len(names)}, not whole samples of '
+                           f'{batch} member(s)')
+    b = rows // batch
+    if most is not None and b > most:
+        raise MessageError(f'a block of {b} samples is more than the {most} this run takes')
+    return values.reshape(b, batch, len(names)), stamp_ns, tag
 
 
 def applied_to_msg(times, controls, names, run_id: int, step: int | None = None) -> JointState:

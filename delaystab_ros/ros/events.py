@@ -144,9 +144,10 @@ OPTIONAL = {
     'end': {'late_controls': _COUNT, 'reoffers': _COUNT, 'rejected': _counts,
             'applied': _COUNT, 'error': _text(), 'superseded_by': _int(1, RUN_ID_MAX),
             'missed_ticks': _COUNT, 'late_ticks': _COUNT, 'stale_ticks': _COUNT,
-            'out_of_order_controls': _COUNT},
+            'out_of_order_controls': _COUNT, 'state_messages': _COUNT},
     'parameter': {'t': _float(), 'step': _COUNT, 'source_t': _float(),
                   'effective_delay': _float(lo=0.0)},
+    'start': {'block': _int(0, 1_000_000), 'block_bytes': _int(1)},
     'relay': {'jitter': _text(), 'jitter_scale': _float(lo=0.0),
               'drop_rate': _float(0.0, 1.0)},
 }
@@ -231,7 +232,7 @@ def progress_msg(node: str, run, step: int) -> String:
     Make the ``/delaystab/progress`` message: ``node`` has taken ``run`` up to ``step``.
 
     ``node`` has taken (recorded) every state of ``run`` up to ``step``; the sim-mode
-    plant runs at most ``FLOW_WINDOW`` steps ahead of it.
+    plant runs at most ``FLOW_WINDOW`` messages ahead of it.
     """
     return String(data=json.dumps({'node': node, 'run': int(run.run), 'key': run.key,
                                    'step': int(step)}))

@@ -2,8 +2,18 @@
 The sim-mode plant's driver: a lockstep handshake on the data path.
 
 The plant publishes state k and waits for the control to apply over
-[t_k, t_k+1]; its answer advances the run one step.  Sim time is k h, so the
-run is deterministic and as fast as the machine allows.  The driver also
+[t_k, t_k+1]; its answer advances the run.  Sim time is k h, so the run is
+deterministic and as fast as the machine allows.
+
+The delay's slack makes it a block handshake: the controls of steps k ..
+k + d - 1 are the law on samples of steps before k, so the relay answers
+state k with up to d of them at once (``topics.release_count``, the plant's
+``block`` and ``block_bytes``).  The plant applies them all, or fewer where it
+must stop (the run's end, the runner's ``hold_at``), and publishes the states
+it computed as one message (ros.conversions, "block"): the next request.
+Which controls went out together changes no number: the states are the
+running sums of ``CartanSystem.step_held_block``, bitwise the same at every
+block size.  The driver also
 keeps the loop from running away from the observers (monitor, bag_recorder):
 a reliable writer keeps only ``DATA_QOS.depth`` states for a reader that does
 not take them, so the loop pauses rather than lose states while the record
@@ -11,8 +21,11 @@ still looks whole.
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Optional
+
+import numpy as np
 
 from . import topics
 from .common import steady_ns
@@ -43,6 +56,16 @@ class LockstepRun:
         The stall has been said as a WARN / on run_event.
     flow_behind : list of str
         The observers the loop waits for.
+    unsent : tuple or None
+        ``(first step, states (b, batch, dim))`` computed and not yet published.
+    offered : tuple or None
+        The block published last, offered again if its answer does not come.
+    sent_last : deque of int
+        The last step of each of the last FLOW_WINDOW messages published: what
+        an observer's word is measured against.
+    messages : int
+        State messages published (not counting offers again): the end event's
+        ``state_messages``.
 
     """
 
@@ -52,6 +75,10 @@ class LockstepRun:
     flow_reported: Optional[bool] = None
     flow_announced: Optional[bool] = None
     flow_behind: list = field(default_factory=list)
+    unsent: Optional[tuple] = None
+    offered: Optional[tuple] = None
+    sent_last: deque = field(default_factory=lambda: deque(maxlen=topics.FLOW_WINDOW))
+    messages: int = 0
 
 
 class LockstepDriver:
@@ -83,11 +110,17 @@ class LockstepDriver:
         self.holding = False
         self.offered_ns = 0
         self.current = LockstepRun()
+        self.most_controls = 1
 
     # -- the plant's calls ----------------------------------------------------
     def prepare(self, run: PlantRun):
         """Start the handshake afresh at t = 0 for ``run``, about to be announced."""
-        self.current = LockstepRun()
+        plant = self.plant
+        self.current = LockstepRun(unsent=(0, run.state[None]))
+        # The relay answers with at most this many controls (any delay).
+        self.most_controls = topics.release_count(
+            int(plant.params['block']), int(plant.params['block_bytes']), topics.BLOCK_MAX,
+            run.state.shape[0], plant.system.dim)
 
     def start(self):
         """Offer state 0 of the run just announced."""
@@ -105,8 +138,8 @@ class LockstepDriver:
         """Let ``run`` end; its closing state's answer is still to come."""
 
     def end_counts(self) -> dict:
-        """Return the counts of this mode for the end event: none beyond the shared ones."""
-        return {}
+        """Return the counts of this mode for the end event: the state messages (blocks)."""
+        return {'state_messages': self.current.messages}
 
     def refresh_graph(self):
         """Re-read who the observers are, at their own rate (every watchdog tick, run or not)."""
@@ -139,15 +172,22 @@ class LockstepDriver:
         run.sent_ns = self.offered_ns = steady_ns()
 
     def publish_state(self):
-        """Publish state k, stamped with its sim time k h."""
-        plant = self.plant
-        plant.publish_state(plant.run.k * plant.h_ns)
+        """Publish the states computed since the last message (up to state k), or offer again."""
+        plant, flow = self.plant, self.current
+        if flow.unsent is not None:
+            flow.offered, flow.unsent = flow.unsent, None
+            first, states = flow.offered
+            flow.sent_last.append(first + len(states) - 1)
+            flow.messages += 1
+        first, states = flow.offered
+        plant.publish_state(first * plant.h_ns, states, first)
 
     def on_control(self, u, source_ns: int, step):
         """
-        Take a control of this run, from the loop's one publisher.
+        Take a block of controls ``(b, batch, n)`` of this run, from the loop's one publisher.
 
-        It is applied, and the run steps, if it answers the state that is out.
+        They are applied, and the run steps, if they answer the state that is out:
+        all of them, or as many as the run's end and the runner's hold allow.
         """
         plant, run = self.plant, self.plant.run
         if not self.current.waiting or step != run.k:
@@ -161,12 +201,22 @@ class LockstepDriver:
             plant.reject('control', f'source stamp {source_ns / NS:.9f} s is after the '
                                     f'application time {t_ns / NS:.9f} s')
             return
-        # In sim mode a control arrives at the time it is applied.
-        run.hold_applied((t_ns / NS, source_ns / NS, t_ns / NS), u)
-        if len(run.applied_times) >= plant.params['applied_every']:
-            plant.flush_applied()
-        run.state = plant.system.step_held(run.state, u, plant.h)
-        run.k += 1
+        take = min(len(u), run.n_steps - run.k)
+        if plant.hold_at is not None and plant.hold_at > run.k:
+            take = min(take, plant.hold_at - run.k)
+        if take > 0:
+            u = u[:take]
+            steps = np.arange(take)
+            applied = (run.k + steps) * plant.h_ns / NS
+            # In sim mode a control arrives at the time it is applied.
+            run.hold_applied_block(np.stack([applied, (source_ns + steps * plant.h_ns) / NS,
+                                             applied], axis=-1), u)
+            if len(run.applied_times) >= plant.params['applied_every']:
+                plant.flush_applied()
+            states = plant.system.step_held_block(run.state, u, plant.h)
+            self.current.unsent = (run.k + 1, states)
+            run.state = states[-1]
+            run.k += take
         self.current.waiting = False
         plant.peer_answered()
         self.advance()
@@ -175,7 +225,7 @@ class LockstepDriver:
         """
         Look after the run, at every watchdog tick of a run.
 
-        Say a stall, step on if nothing is out, re-offer a state whose answer
+        Say a stall, step on if nothing is out, re-offer a block whose answer
         is overdue, report a silent peer.
         """
         plant, run = self.plant, self.plant.run
@@ -211,15 +261,16 @@ class LockstepDriver:
 
     def observers_keep_up(self) -> bool:
         """
-        Tell whether every observer has taken the states up to FLOW_WINDOW steps back.
+        Tell whether every observer has taken the states up to FLOW_WINDOW messages back.
 
         A reliable writer keeps only DATA_QOS.depth messages for a reader that
         does not take them (a monitor stopped by SIGSTOP, a disk that is full):
         past that, states would be lost while the record still looked whole.
         """
-        plant, flow, k = self.plant, self.current, self.plant.run.k
-        behind = [o for o in self.observers
-                  if k - flow.observed.get(o, -1) > topics.FLOW_WINDOW]
+        plant, flow = self.plant, self.current
+        sent = flow.sent_last
+        behind = [o for o in self.observers if flow.observed.get(o, -1) < sent[0]] \
+            if len(sent) == sent.maxlen else []
         if not behind:
             if flow.flow_since is not None:
                 if flow.flow_reported:

@@ -114,6 +114,16 @@ class PlantRun:
         self.applied_controls.append(control[:self.applied_members].copy())
         self.applied_step = self.k
 
+    def hold_applied_block(self, records: np.ndarray, controls: np.ndarray):
+        """
+        Keep the applied records ``(b, 3)`` of steps ``k .. k + b - 1`` (sim mode's blocks).
+
+        As :meth:`hold_applied`, one record a step; ``controls`` is (b, batch, n).
+        """
+        self.applied_times.extend(map(tuple, records.tolist()))
+        self.applied_controls.extend(controls[:, :self.applied_members].copy())
+        self.applied_step = self.k + len(records) - 1
+
     def flush_applied(self, send):
         """
         Give the records held to ``send(times, controls, step)``, then let them go.

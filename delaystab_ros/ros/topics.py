@@ -43,12 +43,40 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                              reliability=ReliabilityPolicy.RELIABLE)
 
 # The observers' (monitor, bag_recorder) word of what they have taken: the
-# sim-mode plant never runs more than FLOW_WINDOW steps ahead of it, so a
+# sim-mode plant never runs more than FLOW_WINDOW messages ahead of it, so a
 # stalled observer pauses the loop instead of losing the states DATA_QOS
-# cannot keep (its depth bounds what a reliable writer holds for a slow reader).
+# cannot keep (its depth bounds the messages a reliable writer holds for a
+# slow reader).  An observer speaks at every message that holds a step that
+# is a multiple of PROGRESS_EVERY: at least every PROGRESS_EVERY messages.
 PROGRESS = '/delaystab/progress'
 PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.RELIABLE)
 FLOW_WINDOW = 500
 PROGRESS_EVERY = 100
 assert FLOW_WINDOW + PROGRESS_EVERY < DATA_QOS.depth
+
+# Sim mode's blocks (ros.conversions, "block"): 0 = automatic, the largest block
+# the delay allows within BLOCK_BYTES_DEFAULT bytes of samples per message.
+BLOCK_AUTO = 0
+BLOCK_BYTES_DEFAULT = 1 << 20
+BLOCK_MAX = 1_000_000
+
+
+def release_count(block: int, block_bytes: int, d: int, batch: int, width: int) -> int:
+    """
+    Count the samples the sensor-side relay releases per answer: the next controls' block.
+
+    The controls of steps K .. K + b - 1 need the samples K - d .. K + b - 1 - d,
+    all published once state K is, for b <= d; with d = 0 a control needs its
+    own step's state (b = 1).  ``block`` 0 takes the most that fit in
+    ``block_bytes`` (``batch x width`` doubles a sample), at least 1.
+    """
+    most = max(int(d), 1)
+    if block == BLOCK_AUTO:
+        return max(1, min(most, int(block_bytes) // (8 * int(batch) * int(width))))
+    return max(1, min(most, int(block)))
+
+
+def reports_progress(first: int, count: int) -> bool:
+    """Tell whether a message of steps ``first .. first + count - 1`` is one to say progress at."""
+    return (first + count - 1) // PROGRESS_EVERY > (first - 1) // PROGRESS_EVERY

@@ -89,6 +89,7 @@ class WallClockDriver:
     # Autostart: let DDS finish matching the other endpoints (parameter services,
     # logging, events) too: that burst stalls every process for tens of ms.
     settle_ns = WALL_SETTLE_NS
+    most_controls = 1  # a control a message: each is applied at its own tick
 
     def __init__(self, plant):
         """Drive ``plant``'s runs; its ticker starts now, and waits for a run."""
@@ -136,8 +137,10 @@ class WallClockDriver:
         """
         Take a control of this run, from the loop's one publisher.
 
-        The newest sample by source stamp is held for the next tick.
+        The newest sample by source stamp is held for the next tick.  ``u`` is a
+        block of one (wall mode has no blocks: :attr:`most_controls`).
         """
+        u = u[0]
         plant, run, wall = self.plant, self.plant.run, self.current
         if not run.running:
             run.late_controls += 1

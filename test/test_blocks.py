@@ -1,0 +1,141 @@
+"""Sim mode's blocks: the same numbers at every block size, in the core and through the graph."""
+import os
+
+from delaystab_ros.core.convergence import ConvergenceTracker
+from delaystab_ros.core.sampled import SampledTwin, simulate_sampled
+from delaystab_ros.core.systems import planar, sln, so3, son
+from delaystab_ros.graph.params import graph_params
+from delaystab_ros.graph.runner import GraphSession
+from delaystab_ros.ros import topics
+from delaystab_ros.ros.conversions import MessageError, msg_to_block, vectors_to_msg
+import numpy as np
+import pytest
+
+SYSTEMS = [planar(), so3(), son(4), sln(3)]
+
+
+@pytest.mark.parametrize('system', SYSTEMS, ids=lambda s: s.name)
+def test_a_block_of_held_controls_is_bitwise_the_steps_one_by_one(system):
+    rng = np.random.default_rng(7)
+    state = rng.normal(size=(4, system.dim))
+    controls = rng.normal(size=(53, 4, system.n_x))
+    one_by_one, s = [], state
+    for u in controls:
+        s = system.step_held(s, u, 1e-3)
+        one_by_one.append(s)
+    assert np.array_equal(system.step_held_block(state, controls, 1e-3), np.array(one_by_one))
+    # Not a tautology: a running sum started from zero and added to the state after
+    # (the obvious vectorisation) rounds differently.
+    naive = state[..., :system.n_x] + np.cumsum(1e-3 * controls, axis=0)
+    assert not np.array_equal(naive, np.array(one_by_one)[..., :system.n_x])
+
+
+@pytest.mark.parametrize('b', [1, 3, 10])
+def test_the_twin_in_blocks_is_bitwise_the_twin_step_by_step(b):
+    p = [[1.0, 0.0, 0.3], [0.5, -0.4, -0.2]]
+    steps, blocks = (SampledTwin(planar(), 1.0, 0.01, p, 1e-3) for _ in range(2))
+    assert blocks.max_block == 10
+    for _ in range(900 // b):
+        states = blocks.step_block(b)
+        for i in range(b):
+            assert np.array_equal(states[i], steps.step())
+    assert np.array_equal(blocks.switches.counts, steps.switches.counts)
+    for a, c in zip(blocks.switches.per_member(), steps.switches.per_member()):
+        assert np.array_equal(a, c)
+    assert blocks.switches.counts.sum() > 0
+    with pytest.raises(ValueError, match='1 to 10 steps'):
+        blocks.step_block(11)
+
+
+def test_the_tracker_sums_in_sample_order_so_blocks_change_no_number():
+    rng = np.random.default_rng(3)
+    states = rng.normal(size=(500, 3, 3)) * np.exp(-np.linspace(0, 5, 500))[:, None, None]
+    ts = np.arange(500) * 0.01
+    one, blocked = (ConvergenceTracker(planar(), states[0], (0.5, 4.0)) for _ in range(2))
+    for t, s in zip(ts, states):
+        one.update(t, s)
+    for lo in range(0, 500, 37):
+        blocked.update_block(ts[lo:lo + 37], states[lo:lo + 37])
+    assert one.summary() == blocked.summary()
+    assert one.summary()['switches'] != [0, 0, 0]
+
+
+def test_a_block_message_is_whole_samples_of_the_batch():
+    names = ['x', 'y', 'z']
+    msg = vectors_to_msg(np.arange(18.0).reshape(6, 3), names, 0, 1, step=0)
+    block, _, tag = msg_to_block(msg, names, 'position', 2)
+    assert block.shape == (3, 2, 3) and block[1, 0].tolist() == [6.0, 7.0, 8.0]
+    with pytest.raises(MessageError, match='not whole samples of 4'):
+        msg_to_block(msg, names, 'position', 4)
+    with pytest.raises(MessageError, match='more than the 2'):
+        msg_to_block(msg, names, 'position', 2, most=2)
+
+
+def test_the_release_count_is_the_delay_in_steps_within_the_byte_budget():
+    assert topics.release_count(0, 1 << 20, 100, 1, 3) == 100
+    assert topics.release_count(0, 1 << 20, 100, 10_000, 3) == 4      # 240 kB a sample
+    assert topics.release_count(0, 1 << 20, 100, 100_000, 3) == 1     # never 0
+    assert topics.release_count(7, 1 << 20, 100, 1, 3) == 7
+    assert topics.release_count(500, 1 << 20, 100, 1, 3) == 100
+    assert topics.release_count(0, 1 << 20, 0, 1, 3) == 1             # tau = 0
+    assert [topics.reports_progress(f, c) for f, c in
+            ((0, 1), (1, 99), (1, 100), (150, 7), (199, 1), (200, 1))] == \
+        [True, False, True, False, False, True]
+
+
+def _trajectory(result):
+    data = np.loadtxt(os.path.join(result.directory, 'trajectory.csv'), delimiter=',',
+                      skiprows=1, ndmin=2)
+    return data
+
+
+def _controls(result):
+    return np.loadtxt(os.path.join(result.directory, 'controls.csv'), delimiter=',',
+                      skiprows=1, ndmin=2)
+
+
+@pytest.mark.graph
+def test_the_graph_equals_the_twin_bitwise_at_every_block_size(tmp_path):
+    init = [1.0, 0.0, 0.3, 0.5, -0.4, -0.2]
+    N = 1000
+    params = graph_params(1.0, 0.1, init, step=1e-3, duration=N * 1e-3, out_dir=str(tmp_path))
+    twin = simulate_sampled(planar(), 1.0, 0.1, np.reshape(init, (2, 3)), 1.0, 1e-3)
+    expected = np.moveaxis(twin.y, -1, 0).reshape(-1, 3)
+    records = {}
+    with GraphSession(params) as session:
+        for block, messages in ((1, 1 + N), (7, 1 + -(-N // 7)), (0, 1 + N // 100)):
+            result = session.run({'plant': {'block': block}})
+            data = _trajectory(result)
+            assert np.array_equal(data[:, 2:], expected), block      # bitwise, not 1e-12
+            # Each sample's time from its own stamp, as if it had come alone.
+            assert np.array_equal(data[::2, 0], np.arange(N + 1) * 1_000_000 / 1e9)
+            assert result.summary['state_messages'] == messages
+            assert result.summary['complete'] is True
+            records[block] = (result.summary, _controls(result))
+    per_run = ('run', 'record', 'wall_time', 'steps_per_second', 'state_messages')
+    summaries = {b: {k: v for k, v in s.items() if k not in per_run}
+                 for b, (s, _) in records.items()}
+    assert summaries[1] == summaries[7] == summaries[0]
+    assert np.array_equal(records[1][1], records[0][1]) and len(records[0][1]) == 2 * N
+    assert summaries[0]['switches'][1] > 0
+
+
+@pytest.mark.graph
+def test_a_scheduled_change_splits_the_block_where_it_takes_effect(tmp_path):
+    # Step 237 is inside a block of 100: the plant stops there, the change is made,
+    # and the run is the one-sample-a-message run bit for bit.
+    params = graph_params(1.0, 0.1, [1.0, 0.0, 0.3], step=1e-3, duration=0.5,
+                          out_dir=str(tmp_path))
+    runs = {}
+    with GraphSession(params) as session:
+        for block in (1, 0):
+            result = session.run({'plant': {'block': block}},
+                                 schedule=[(0.237, 'controller', 'alpha', 0.8),
+                                           (0.3107, 'delay_relay', 'delay', 0.05)])
+            changes = [(e['name'], e['value'], e['step']) for e in result.events()
+                       if e['event'] == 'parameter']
+            runs[block] = (_trajectory(result), _controls(result), changes, result.summary)
+            session.run({'controller': {'alpha': 1.0}, 'delay_relay': {'delay': 0.1}})
+    assert np.array_equal(runs[1][0], runs[0][0]) and np.array_equal(runs[1][1], runs[0][1])
+    assert runs[1][2] == runs[0][2] == [('alpha', 0.8, 237), ('delay', 0.05, 311)]
+    assert runs[0][3]['state_messages'] < runs[1][3]['state_messages'] // 20
