@@ -5,6 +5,8 @@
     delaystab basin  --alpha A --delay T [--engine reference|ros] [--json]
     delaystab run    [--params-file F] [--out DIR] [flags] [--json]
     delaystab replay RECORD_DIR|BAG_DIR [--out PNG] [--json]
+    delaystab heatmap|basin-sweep [...] [--jobs N | --scheduler ADDRESS]
+    delaystab reproduce --out DIR [--jobs N | --scheduler ADDRESS]
 
 Every number printed with ``--json`` is a plain JSON number or boolean.
 
@@ -16,6 +18,7 @@ schedule, the output folder) is checked before the first folder is made.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -27,6 +30,8 @@ from .core.feedback import ORDERS
 from .core.history import KINDS
 from .core.systems import SYSTEMS
 from .experiments.basin import METHODS as BASIN_METHODS
+# No dask here: the seam imports it only when a run is given a scheduler.
+from .experiments.executor import check_scheduler, parse_address, SchedulerError
 from .record import jsonfile
 
 # The histories the planar experiments take (the generic 'iota' is its sign-pattern form).
@@ -117,6 +122,36 @@ def node_value(node, name, parse=float):
         return value
     convert.__name__ = f'{node}.{name}'
     return convert
+
+
+def checked_text(check, text):
+    """Return ``text`` if ``check(text)`` passes; its ValueError becomes argparse's message."""
+    try:
+        check(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def scheduler_address(text):
+    """Check (argparse type) the form of a dask scheduler address (reachability: later)."""
+    return checked_text(parse_address, text)
+
+
+@contextlib.contextmanager
+def scheduler_refusal():
+    """Turn a scheduler that cannot be used (:class:`SchedulerError`) into a UsageError."""
+    try:
+        yield
+    except SchedulerError as exc:
+        raise UsageError(f'--scheduler {exc}') from None
+
+
+def check_scheduler_flag(args):
+    """Refuse (UsageError) a ``--scheduler`` that cannot be used: before anything is made."""
+    if getattr(args, 'scheduler', None) is not None:
+        with scheduler_refusal():
+            check_scheduler(args.scheduler)
 
 
 def out_dir(path):
@@ -517,6 +552,7 @@ def check_rate(args):
 
 
 def check_heatmap(args):
+    check_scheduler_flag(args)
     if args.engine == 'ros':
         _check_ros_engine(args.alphas, args.delays, step=args.step, duration=args.T,
                           history='constant', delay_flag='--delays', alpha_flag='--alphas',
@@ -524,6 +560,7 @@ def check_heatmap(args):
 
 
 def check_basin_sweep(args):
+    check_scheduler_flag(args)
     if args.engine == 'ros':
         _check_ros_engine([args.alpha], args.delays, step=args.step, history=args.history,
                           delay_flag='--delays')
@@ -534,6 +571,7 @@ def check_reproduce(args):
         reason = file_problem(args.cache)
         if reason:
             raise UsageError(f'--cache: {reason}')
+    check_scheduler_flag(args)
 
 
 def cmd_rate(args):
@@ -546,8 +584,10 @@ def cmd_rate(args):
 
 def cmd_heatmap(args):
     from .experiments.heatmap import heatmap
-    result = heatmap(args.alphas, args.delays, T=args.T, order=args.order, engine=args.engine,
-                     history=args.history, step=args.step, png=args.png)
+    with scheduler_refusal():
+        result = heatmap(args.alphas, args.delays, T=args.T, order=args.order,
+                         engine=args.engine, history=args.history, step=args.step,
+                         png=args.png, jobs=args.jobs, scheduler=args.scheduler)
     if not args.json:
         print(f'so(3) log||y({args.T:g})||, engine {args.engine}, history {args.history}')
         for o in result['orders']:
@@ -562,9 +602,11 @@ def cmd_heatmap(args):
 
 def cmd_basin_sweep(args):
     from .experiments.basin import basin_sweep
-    result = basin_sweep(args.alpha, args.delays, engine=args.engine, method=args.method,
-                         history=args.history, members=args.members, step=args.step,
-                         verify=args.verify, png=args.png)
+    with scheduler_refusal():
+        result = basin_sweep(args.alpha, args.delays, engine=args.engine, method=args.method,
+                             history=args.history, members=args.members, step=args.step,
+                             verify=args.verify, png=args.png, jobs=args.jobs,
+                             scheduler=args.scheduler)
     if not args.json:
         result = {k: v for k, v in result.items() if k != 'details'}
     _emit(result, args.json, f'Basin boundary coefficient vs tau, engine {args.engine}')
@@ -573,18 +615,15 @@ def cmd_basin_sweep(args):
 def report_file(path):
     """Check (argparse type) a report.json to compare with: a readable JSON object."""
     from .reproduce.driver import read_report
-    try:
-        read_report(path)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return path
+    return checked_text(read_report, path)
 
 
 def cmd_reproduce(args):
     from .reproduce import reproduce
-    reproduce(args.out, quick=args.quick, jobs=args.jobs, progress=True,
-              keep_logs=args.keep_logs, cache=args.cache,
-              compare_with=getattr(args, 'compare_with', None))
+    with scheduler_refusal():
+        reproduce(args.out, quick=args.quick, jobs=args.jobs, progress=True,
+                  keep_logs=args.keep_logs, cache=args.cache,
+                  compare_with=getattr(args, 'compare_with', None), scheduler=args.scheduler)
 
 
 def _add_scenario_flags(p):
@@ -604,6 +643,14 @@ def _add_scenario_flags(p):
     p.add_argument('--mode', choices=('sim', 'wall'),
                    help='sim: deterministic lockstep (default); wall: real latency on the '
                         'steady clock')
+
+
+def _add_worker_flags(p, jobs_help):
+    where = p.add_mutually_exclusive_group()
+    where.add_argument('--jobs', type=positive_int, default=None, help=jobs_help)
+    where.add_argument('--scheduler', type=scheduler_address, metavar='ADDRESS',
+                       help='run the tasks on the workers of this dask.distributed scheduler '
+                            '([tcp://]HOST:PORT; needs the distributed package)')
 
 
 def build_parser():
@@ -678,6 +725,7 @@ def build_parser():
                    help='h of the sampled loop (and the tau = 0 row of the reference heatmap)')
     p.add_argument('--png', type=out_file)
     p.add_argument('--json', action='store_true')
+    _add_worker_flags(p, 'local worker processes for the delays (default: this process)')
     p.set_defaults(func=cmd_heatmap, check=check_heatmap)
 
     p = sub.add_parser('basin-sweep', help='basin boundary coefficient against tau (Figs 6, 7)')
@@ -695,6 +743,7 @@ def build_parser():
     p.add_argument('--verify', action='store_true', help='drift: bracket check per tau')
     p.add_argument('--png', type=out_file)
     p.add_argument('--json', action='store_true')
+    _add_worker_flags(p, 'local worker processes for the delays (default: this process)')
     p.set_defaults(func=cmd_basin_sweep, check=check_basin_sweep)
 
     p = sub.add_parser('reproduce', help='regenerate every figure of the paper with REPORT.md')
@@ -702,8 +751,7 @@ def build_parser():
                    help='output folder (PNGs, REPORT.md, report.json)')
     p.add_argument('--quick', action='store_true',
                    help='coarse version for CI (graph h = 10 ms, coarse grids)')
-    p.add_argument('--jobs', type=positive_int, default=None,
-                   help='worker processes (default: min(2, CPUs))')
+    _add_worker_flags(p, 'local worker processes (default: min(2, CPUs))')
     p.add_argument('--keep-logs', action='store_true', help="keep the workers' node logs")
     p.add_argument('--compare-with', type=report_file, metavar='FILE',
                    help='a report.json to compare every new number with (default: the '

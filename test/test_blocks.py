@@ -14,11 +14,12 @@ import pytest
 SYSTEMS = [planar(), so3(), son(4), sln(3)]
 
 
+@pytest.mark.parametrize('batch', [4, 300])   # running sums by accumulate / by rows
 @pytest.mark.parametrize('system', SYSTEMS, ids=lambda s: s.name)
-def test_a_block_of_held_controls_is_bitwise_the_steps_one_by_one(system):
+def test_a_block_of_held_controls_is_bitwise_the_steps_one_by_one(system, batch):
     rng = np.random.default_rng(7)
-    state = rng.normal(size=(4, system.dim))
-    controls = rng.normal(size=(53, 4, system.n_x))
+    state = rng.normal(size=(batch, system.dim))
+    controls = rng.normal(size=(53, batch, system.n_x))
     one_by_one, s = [], state
     for u in controls:
         s = system.step_held(s, u, 1e-3)

@@ -87,6 +87,11 @@ class CartanPair:
     def __post_init__(self):
         object.__setattr__(self, '_kernels', {})
 
+    def __reduce__(self):
+        # Pickled by name (a worker process builds or finds its own, kernels and all):
+        # compiled kernels are functions made at run time and do not pickle.
+        return (so_pair if self.name.startswith('so') else sl_pair, (self.n,))
+
     @property
     def dim_m(self) -> int:
         return len(self.m_names)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .systems import running_sum
+
 
 RESERVOIR = 100_000
 X_TOL = 1e-2        # ||x(T)|| <= X_TOL * ||x(0)||
@@ -130,7 +132,7 @@ class ConvergenceTracker:
         Add a block of samples: ``states`` (b, batch, dim) at times ``ts`` (b,).
 
         Returns ``(sample, member, entry, new sign)`` of the switches.  Every sum
-        runs in sample order (``np.add.accumulate`` from the sum so far), so the
+        runs in sample order (``systems.running_sum`` from the sum so far), so the
         summary is bitwise the same whether the samples come one by one or in
         blocks of any size.
         """
@@ -146,11 +148,11 @@ class ConvergenceTracker:
             np.log(y, out=y)
             y *= 0.5
             self._n += float(len(tw))
-            self._st = float(np.add.accumulate(np.concatenate([[self._st], tw]))[-1])
-            self._stt = float(np.add.accumulate(np.concatenate([[self._stt], tw * tw]))[-1])
-            self._sy = np.add.accumulate(np.concatenate([self._sy[None], y]), axis=0)[-1]
+            self._st = float(running_sum(np.concatenate([[self._st], tw]))[-1])
+            self._stt = float(running_sum(np.concatenate([[self._stt], tw * tw]))[-1])
+            self._sy = running_sum(np.concatenate([self._sy[None], y]))[-1]
             y *= tw[:, None]
-            self._sty = np.add.accumulate(np.concatenate([self._sty[None], y]), axis=0)[-1]
+            self._sty = running_sum(np.concatenate([self._sty[None], y]))[-1]
         signs = np.sign(self.system.y_part(states))
         first = 0 if self.prev_signs is not None else 1
         prev = signs[:-1] if self.prev_signs is None else \

@@ -26,6 +26,22 @@ import numpy as np
 from .algebra import CartanPair, pair_names, sl_pair, so_pair
 
 
+def running_sum(a):
+    """
+    Replace ``a`` by its running sums along axis 0, in place: row i becomes a[0] + .. + a[i].
+
+    Added in sequence, row after row: bitwise ``np.add.accumulate(a, axis=0)``.  A
+    row loop when the rows are long (an ensemble: accumulate walks each column
+    down the rows, across the cache), accumulate itself when they are short.
+    """
+    if a[0].size >= 256:
+        for i in range(1, len(a)):
+            np.add(a[i - 1], a[i], out=a[i])
+    else:
+        np.add.accumulate(a, axis=0, out=a)
+    return a
+
+
 class CartanSystem:
     """
     The system dx/dt = u, dY/dt = [u, x] on a Cartan pair.
@@ -143,21 +159,24 @@ class CartanSystem:
         Notes
         -----
         x and Y advance by running sums of the exact increments h u_j and
-        h [u_j, x_j].  ``np.add.accumulate`` adds in sequence, starting from the
+        h [u_j, x_j] (:func:`running_sum`), added in sequence starting from the
         state itself, so every float operation is the one :meth:`step_held`
         does step by step: the result is bitwise the same at every block size.
         """
         state = np.asarray(state, dtype=float)
         u = np.asarray(controls, dtype=float)
         b, n = u.shape[0], self.n_x
-        shape = (b + 1,) + np.broadcast_shapes(state.shape, u.shape[1:-1] + (self.dim,))
-        run = np.empty(shape)
-        run[0] = state
-        np.multiply(h, u, out=run[1:, ..., :n])
-        np.add.accumulate(run[..., :n], axis=0, out=run[..., :n])
-        np.multiply(h, self.pair.bracket(u, run[:-1, ..., :n]), out=run[1:, ..., n:])
-        np.add.accumulate(run[..., n:], axis=0, out=run[..., n:])
-        return run[1:]
+        lead = np.broadcast_shapes(state.shape[:-1], u.shape[1:-1])
+        # x and Y apart, each contiguous: running sums over strided views are ~20x slower.
+        x = np.empty((b + 1,) + lead + (n,))
+        x[0] = state[..., :n]
+        np.multiply(h, u, out=x[1:])
+        running_sum(x)
+        Y = np.empty((b + 1,) + lead + (self.n_y,))
+        Y[0] = state[..., n:]
+        np.multiply(h, self.pair.bracket(u, x[:-1]), out=Y[1:])
+        running_sum(Y)
+        return np.concatenate([x[1:], Y[1:]], axis=-1)
 
     def norm(self, state):
         """Euclidean norm of the flat state (the paper's ||T_t(phi)|| at one time)."""

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from .executor import map_cells
 from .rate import effective_delay, reference_options
 from ..core import theory
 from ..core.engines import get_engine, Problem, simulate
@@ -216,9 +217,21 @@ def bracket_run(alpha, delay, z0, step, history, T, engine='ros'):
             'effective_delay': effective_delay(run, delay)}
 
 
+def basin_cell(alpha, tau, method, engine, history, members, step, refine, verify, max_step):
+    """One delay of :func:`basin_sweep`: the row of its ``details``."""
+    if method == 'bracket':
+        return basin_bracket(alpha, tau, engine=engine, step=step, history=history,
+                             members=members, refine=refine)
+    if tau == 0.0:
+        return {'boundary_coefficient': alpha / 2.0, 'verified': True, 'exact': True}
+    options = reference_options(tau, max_step) if engine == 'reference' else {}
+    return basin_boundary(alpha, tau, history=history, engine=engine, verify=verify, step=step,
+                          **options)
+
+
 def basin_sweep(alpha, delays, engine='reference', *, method='auto', history='iota+',
                 members=41, step=DEFAULT_STEP, refine=True, verify=False, png=None,
-                max_step=None) -> dict:
+                max_step=None, jobs=None, scheduler=None) -> dict:
     """
     Basin-boundary coefficient C(tau) of R^{iota+}_{alpha,tau} against theory.
 
@@ -228,6 +241,10 @@ def basin_sweep(alpha, delays, engine='reference', *, method='auto', history='io
     two runs per tau).  'auto' brackets through the graph (one graph run
     carries the whole ensemble at the cost of one member, while the drift
     method reads z's whole path) and drifts on the other engines.
+
+    Each tau is one cell (:func:`basin_cell`); with ``jobs`` > 1 or a dask
+    ``scheduler`` address the cells run on workers (:func:`.executor.map_cells`),
+    with the same numbers as in this process.
     """
     get_engine(engine)
     if method == 'auto':
@@ -236,20 +253,10 @@ def basin_sweep(alpha, delays, engine='reference', *, method='auto', history='io
         raise ValueError(f"method must be one of {', '.join(METHODS)} or 'auto', got {method!r}")
     alpha = float(alpha)
     delays = [float(d) for d in np.ravel(delays)]
-    rows = []
     wall0 = time.perf_counter()
-    with graph_sessions():  # one graph for every tau (reset service)
-        for tau in delays:
-            if method == 'bracket':
-                r = basin_bracket(alpha, tau, engine=engine, step=step, history=history,
-                                  members=members, refine=refine)
-            elif tau == 0.0:
-                r = {'boundary_coefficient': alpha / 2.0, 'verified': True, 'exact': True}
-            else:
-                options = reference_options(tau, max_step) if engine == 'reference' else {}
-                r = basin_boundary(alpha, tau, history=history, engine=engine, verify=verify,
-                                   step=step, **options)
-            rows.append(r)
+    rows = map_cells(basin_cell, [(alpha, tau, method, engine, history, members, step, refine,
+                                   verify, max_step) for tau in delays],
+                     jobs=jobs, scheduler=scheduler)
     C = np.array([r['boundary_coefficient'] for r in rows], dtype=float)
     d = np.array(delays)
     out = {'alpha': alpha, 'delays': delays, 'engine': engine, 'method': method,

@@ -15,10 +15,11 @@ import time
 
 import numpy as np
 
+from .executor import map_cells
 from .rate import reference_options
 from ..core.engines import ENGINES, Problem, simulate
-from ..core.systems import so3, so3_to_state
-from ..graph.ensembles import DEFAULT_STEP, graph_sessions
+from ..core.systems import make_system, so3, so3_to_state
+from ..graph.ensembles import DEFAULT_STEP
 from ..record.jsonfile import to_jsonable
 
 SO3_X = (0.2, 1.1, 1.1)
@@ -28,7 +29,8 @@ ORDERS = ('consistent', 'printed', 'both')
 
 def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
             history='constant', step=DEFAULT_STEP, x=SO3_X, y=SO3_Y, png=None,
-            max_step=None, system=None, initial_state=None) -> dict:
+            max_step=None, system=None, initial_state=None, jobs=None,
+            scheduler=None) -> dict:
     """
     Compute log ||Y(T)|| over (alpha, tau) from one initial state.
 
@@ -59,6 +61,10 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
     system, initial_state : optional
         Default: the so(3) example of Section VI-A, from the paper's
         coordinates ``x``, ``y`` (y = (Y_23, -Y_13, Y_12)).
+    jobs, scheduler : optional
+        Each delay's run is one cell (:func:`heatmap_row`); with ``jobs`` > 1
+        or a dask scheduler address the cells run on workers
+        (:func:`.executor.map_cells`), with the same numbers as in this process.
 
     Returns
     -------
@@ -84,17 +90,14 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
     conv = np.zeros((delays.size, gains.size), dtype=bool)
     sampled_delays = []
     wall0 = time.perf_counter()
-    with graph_sessions():  # one graph for every tau (reset service)
-        for i, tau in enumerate(delays):
-            problem, used = cell_problem(system, P, gains, float(tau), T, engine=engine,
-                                         history=history, order=run_order, step=step,
-                                         max_step=max_step)
-            if used != engine:
-                sampled_delays.append(float(tau))
-            sol = simulate(problem, used)
-            conv[i] = sol.converged
-            with np.errstate(divide='ignore'):
-                L[i] = np.log(np.linalg.norm(system.y_part(sol.final_state), axis=-1))
+    # The system goes by name: its pair keeps compiled kernels that do not pickle.
+    rows = map_cells(heatmap_row, [(system.name, P, gains, float(tau), T, engine, history,
+                                    run_order, step, max_step) for tau in delays],
+                     jobs=jobs, scheduler=scheduler)
+    for i, (tau, (log_norm, converged, used)) in enumerate(zip(delays, rows)):
+        L[i], conv[i] = log_norm, converged
+        if used != engine:
+            sampled_delays.append(float(tau))
     out = {'alphas': alphas, 'delays': delays, 'T': float(T), 'engine': engine, 'history': history,
            'step': float(step) if (engine != 'reference' or sampled_delays) else None}
     if system.name == 'so3':
@@ -116,6 +119,17 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
             system.y_part(state)))))
         out['png'] = png
     return to_jsonable(out)
+
+
+def heatmap_row(system_name, P, gains, tau, T, engine, history, order, step, max_step):
+    """One delay of :func:`heatmap`: (log ||Y(T)||, converged, the engine that ran it)."""
+    system = make_system(system_name)
+    problem, used = cell_problem(system, P, gains, tau, T, engine=engine, history=history,
+                                 order=order, step=step, max_step=max_step)
+    sol = simulate(problem, used)
+    with np.errstate(divide='ignore'):
+        log_norm = np.log(np.linalg.norm(system.y_part(sol.final_state), axis=-1))
+    return log_norm, sol.converged, used
 
 
 def cell_problem(system, P, gains, tau, T, *, engine, history, order, step, max_step):

@@ -16,11 +16,12 @@ import time
 
 import numpy as np
 
+from .executor import map_cells
 from .fitting import fit_rates
 from ..core import theory
 from ..core.engines import Problem, simulate
 from ..core.systems import planar
-from ..graph.ensembles import DEFAULT_STEP, graph_sessions
+from ..graph.ensembles import DEFAULT_STEP
 from ..record.jsonfile import to_jsonable
 
 
@@ -147,9 +148,17 @@ def plot_rate(t, norms, out, png):
     plt.close(fig)
 
 
+def rate_row(P, alphas, tau, window, engine, history, step, max_step, dt):
+    """One delay of :func:`rate_grid`: (rate per alpha, converged per alpha)."""
+    problem = rate_problem(planar(), P, alphas, tau, window, engine=engine, history=history,
+                           step=step, max_step=max_step, dt=dt, record=False)
+    sol = simulate(problem, engine)
+    return measured_rates(sol, window)[0], sol.converged
+
+
 def rate_grid(alphas, delays, initial=(1.0, 0.0, 0.25), window=(5.0, 20.0), *,
               history='iota+', engine='reference', step=DEFAULT_STEP, max_step=None,
-              dt=0.02) -> dict:
+              dt=0.02, jobs=None, scheduler=None) -> dict:
     """
     Measured rates over an (alpha, tau) grid: one run per tau, alphas as an ensemble.
 
@@ -157,8 +166,12 @@ def rate_grid(alphas, delays, initial=(1.0, 0.0, 0.25), window=(5.0, 20.0), *,
     graph's relay builds iota slopes with one alpha, so there only 'constant'
     or equal alphas).  Returns rate[tau][alpha], converged[tau][alpha],
     rho_delay[tau][alpha] and the grids.
+
+    Each tau's run is one cell (:func:`rate_row`: the alphas stay one
+    ensemble, as through the graph one run carries them all); with ``jobs`` > 1
+    or a dask ``scheduler`` address the cells run on workers
+    (:func:`.executor.map_cells`), with the same numbers as in this process.
     """
-    system = planar()
     alphas = np.asarray(alphas, dtype=float).ravel()
     delays = np.asarray(delays, dtype=float).ravel()
     p = np.asarray(initial, dtype=float).reshape(3)
@@ -167,14 +180,10 @@ def rate_grid(alphas, delays, initial=(1.0, 0.0, 0.25), window=(5.0, 20.0), *,
     R = np.full((delays.size, alphas.size), np.nan)
     C = np.zeros((delays.size, alphas.size), dtype=bool)
     wall0 = time.perf_counter()
-    with graph_sessions():  # one graph for every tau (reset service)
-        for i, tau in enumerate(delays):
-            problem = rate_problem(system, P, alphas, tau, window, engine=engine,
-                                   history=history, step=step, max_step=max_step, dt=dt,
-                                   record=False)
-            sol = simulate(problem, engine)
-            R[i] = measured_rates(sol, window)[0]
-            C[i] = sol.converged
+    rows = map_cells(rate_row, [(P, alphas, tau, window, engine, history, step, max_step, dt)
+                                for tau in delays], jobs=jobs, scheduler=scheduler)
+    for i, (rates, converged) in enumerate(rows):
+        R[i], C[i] = rates, converged
     rho = theory.rho_delay(alphas[None, :], delays[:, None])
     return to_jsonable({'alphas': alphas, 'delays': delays, 'initial': p, 'window': [t0, t1],
                         'history': history, 'engine': engine, 'rate': R, 'converged': C,

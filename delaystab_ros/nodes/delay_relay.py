@@ -400,13 +400,25 @@ class DelayRelay(GraphMember, Node):
 
     def _keep(self, k, block, stamp_ns):
         """Hold the inputs of steps k .. k + b - 1 (sample i stamped ``stamp_ns + i h``)."""
-        b, L = len(block), len(self.ring)
-        slots = (k + np.arange(b)) % L
-        self.ring[slots] = block
-        self.ring_stamps[slots] = stamp_ns + np.arange(b) * self.run['step_ns']
+        b = len(block)
+        for (lo, hi), part in zip(self._slots(k, b), np.split(block, self._cuts(k, b))):
+            self.ring[lo:hi] = part
+            self.ring_stamps[lo:hi] = stamp_ns + np.arange(hi - lo) * self.run['step_ns']
+            stamp_ns += (hi - lo) * self.run['step_ns']
         if self.ring_first is None:
             self.ring_first = k
         self.next_in = k + b
+
+    def _slots(self, k, b):
+        """Ring slots of steps k .. k + b - 1, as one or two (lo, hi) slices."""
+        L = len(self.ring)
+        lo = k % L
+        return [(lo, lo + b)] if lo + b <= L else [(lo, L), (0, lo + b - L)]
+
+    def _cuts(self, k, b):
+        """Where a block of steps k .. k + b - 1 splits across the ring's end."""
+        L = len(self.ring)
+        return [] if k % L + b <= L else [L - k % L]
 
     def _release(self, first, count):
         """Make the message of the samples for steps ``first .. first + count - 1`` (or None)."""
@@ -420,8 +432,10 @@ class DelayRelay(GraphMember, Node):
                                    f'step {self.ring_first}); reset the plant for a new run',
                           run=cfg['run'])
             return None
-        values = self.ring[j % len(self.ring)]
-        stamp_ns = int(self.ring_stamps[j[0] % len(self.ring)])
+        first_j = int(j[0])
+        # Slices, not an index array: an ensemble's block is megabytes.
+        values = np.concatenate([self.ring[lo:hi] for lo, hi in self._slots(first_j, count)])
+        stamp_ns = int(self.ring_stamps[first_j % len(self.ring)])
         for i in np.flatnonzero(j < 0):
             if self.side == 'sensor':
                 values[i], stamp = cfg['phi'](j[i] * cfg['h']), j[i] * h_ns
