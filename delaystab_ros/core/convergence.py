@@ -123,9 +123,43 @@ class ConvergenceTracker:
         return np.sqrt(self._max_sq)
 
     def update(self, t, states):
-        """Add the states at time ``t``; return (member, entry, new sign) of switches."""
-        i, m, e, s = self.update_block(np.array([float(t)]), np.asarray(states)[None])
-        return (m, e, s) if len(m) else ()
+        """
+        Add the states at time ``t``; return (member, entry, new sign) of switches.
+
+        One sample: the arithmetic of :meth:`update_block` on a block of one
+        (each running sum is one addition), without its array bookkeeping,
+        which costs more than the sums for a small batch.
+        """
+        t = float(t)
+        states = np.asarray(states, dtype=float)
+        sq = self._squared_norms(states)
+        np.maximum(self._max_sq, sq, out=self._max_sq)
+        lo, hi = self.window
+        if lo <= t <= hi:
+            y = np.maximum(sq, _SQ_FLOOR)
+            np.log(y, out=y)
+            y *= 0.5
+            self._n += 1.0
+            self._st += t
+            self._stt += t * t
+            self._sy = self._sy + y
+            y *= t
+            self._sty = self._sty + y
+        signs = np.sign(self.system.y_part(states))
+        switches = ()
+        if self.prev_signs is not None:
+            changed = signs != self.prev_signs
+            # Most samples switch nothing: the zero test is only paid when one did.
+            if changed.any():
+                changed &= self.prev_signs != 0
+            if changed.any():
+                m, e = np.nonzero(changed)
+                self.switch_count += changed.sum(axis=1)
+                switches = (m, e, signs[m, e])
+        self.prev_signs = signs
+        self.last_state, self.last_t = states, t
+        self.samples += 1
+        return switches
 
     def update_block(self, ts, states):
         """
@@ -138,6 +172,11 @@ class ConvergenceTracker:
         """
         ts = np.asarray(ts, dtype=float)
         states = np.asarray(states, dtype=float)
+        if len(ts) == 1:
+            switches = self.update(ts[0], states[0])
+            m, e, s = switches if switches else (np.zeros(0, dtype=np.int64),) * 2 + \
+                (np.zeros(0),)
+            return np.zeros(len(m), dtype=np.int64), m, e, s
         sq = self._squared_norms(states)
         np.maximum(self._max_sq, sq.max(axis=0), out=self._max_sq)
         lo, hi = self.window

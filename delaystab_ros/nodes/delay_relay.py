@@ -401,6 +401,12 @@ class DelayRelay(GraphMember, Node):
     def _keep(self, k, block, stamp_ns):
         """Hold the inputs of steps k .. k + b - 1 (sample i stamped ``stamp_ns + i h``)."""
         b = len(block)
+        if b == 1:
+            slot = k % len(self.ring)
+            self.ring[slot], self.ring_stamps[slot] = block[0], stamp_ns
+            self.ring_first = k if self.ring_first is None else self.ring_first
+            self.next_in = k + 1
+            return
         for (lo, hi), part in zip(self._slots(k, b), np.split(block, self._cuts(k, b))):
             self.ring[lo:hi] = part
             self.ring_stamps[lo:hi] = stamp_ns + np.arange(hi - lo) * self.run['step_ns']
@@ -434,7 +440,9 @@ class DelayRelay(GraphMember, Node):
             return None
         first_j = int(j[0])
         # Slices, not an index array: an ensemble's block is megabytes.
-        values = np.concatenate([self.ring[lo:hi] for lo, hi in self._slots(first_j, count)])
+        slots = self._slots(first_j, count)
+        values = self.ring[slots[0][0]:slots[0][1]].copy() if len(slots) == 1 else \
+            np.concatenate([self.ring[lo:hi] for lo, hi in slots])
         stamp_ns = int(self.ring_stamps[first_j % len(self.ring)])
         for i in np.flatnonzero(j < 0):
             if self.side == 'sensor':

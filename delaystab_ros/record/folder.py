@@ -444,6 +444,12 @@ class RunRecord:
         n, members, k = values.shape
         if not n or not members:
             return
+        if n == 1:   # one sample (a message a step): the table costs more than the rows
+            head = ','.join(repr(float(col[0])) for col in times)
+            lines = [f'{head},{m},' + ','.join(map(repr, row))
+                     for m, row in enumerate(values[0].tolist())]
+            self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
+            return
         table = np.column_stack([*(np.repeat(col, members) for col in times),
                                  values.reshape(n * members, k)])
         width = table.shape[1]

@@ -215,16 +215,22 @@ class RunIngest:
             self.gaps.append(gap)
         self.next_step = last + 1
         # Each sample's time from its own stamp, as if it had come alone.
-        ts = (stamp_ns + np.arange(b, dtype=np.int64) * self.step_ns - self.t0_ns) / NS
+        ts = np.array([t]) if b == 1 else \
+            (stamp_ns + np.arange(b, dtype=np.int64) * self.step_ns - self.t0_ns) / NS
         i, m, e, s = tracker.update_block(ts, states)
         record = self.record
         if record is not None:
-            for j in np.unique(i).tolist():
-                on = i == j
-                record.switches(float(ts[j]), m[on], e[on], s[on])
+            if len(i):
+                for j in np.unique(i).tolist():
+                    on = i == j
+                    record.switches(float(ts[j]), m[on], e[on], s[on])
             every = self.record_every if record_every is None else int(record_every)
-            written = np.flatnonzero((self.count_states + np.arange(b)) % every == 0)
-            record.states(ts[written], states[written])
+            if b == 1:   # the common case of one sample a message, without index arrays
+                written = [0] if self.count_states % every == 0 else []
+            else:
+                written = np.flatnonzero((self.count_states + np.arange(b)) % every == 0)
+            if len(written):
+                record.states(ts[written], states[written])
             self.rows_written += record.members * len(written)
         self.count_states += b
         return Intake(TAKEN, t=t, gap=gap)

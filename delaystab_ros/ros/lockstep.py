@@ -204,7 +204,14 @@ class LockstepDriver:
         take = min(len(u), run.n_steps - run.k)
         if plant.hold_at is not None and plant.hold_at > run.k:
             take = min(take, plant.hold_at - run.k)
-        if take > 0:
+        if take == 1:   # one sample a message: the same numbers without the block's arrays
+            run.hold_applied((t_ns / NS, source_ns / NS, t_ns / NS), u[0])
+            if len(run.applied_times) >= plant.params['applied_every']:
+                plant.flush_applied()
+            run.state = plant.system.step_held(run.state, u[0], plant.h)
+            self.current.unsent = (run.k + 1, run.state[None])
+            run.k += 1
+        elif take > 1:
             u = u[:take]
             steps = np.arange(take)
             applied = (run.k + steps) * plant.h_ns / NS
