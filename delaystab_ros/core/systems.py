@@ -162,6 +162,7 @@ class CartanSystem:
         h [u_j, x_j] (:func:`running_sum`), added in sequence starting from the
         state itself, so every float operation is the one :meth:`step_held`
         does step by step: the result is bitwise the same at every block size.
+
         """
         state = np.asarray(state, dtype=float)
         u = np.asarray(controls, dtype=float)
