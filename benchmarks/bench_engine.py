@@ -1,10 +1,10 @@
 """
 Cost and accuracy of the reference DDE engine and the sampled twin against batch size.
 
-Run:  python benchmarks/bench_engine.py            (about 1-2 minutes)
+Run:  python benchmarks/bench_engine.py            (about 15 seconds)
       python benchmarks/bench_engine.py --quick    (batches up to 1000)
 
-Prints two tables, all numbers measured in this run:
+Prints three tables, all numbers measured in this run:
 
 1. per batch size (alpha = 1, tau = 0.1, t_final = 5, initial conditions
    uniform in [-1, 1]^3): wall time per trajectory of the reference engine
@@ -14,7 +14,13 @@ Prints two tables, all numbers measured in this run:
    (steps_per_delay = 32, degree = 7);
 2. the twin's first-order convergence to the continuous DDE: h, error at
    t = 3, ratio of successive errors (2 when h halves), for a run without
-   switches and one with switches.
+   switches and one with switches;
+3. one trajectory (alpha = 1, tau = 0.1, (1, 0, 0.3), t_final = 20, output
+   every 0.1): the reference engine at its default accuracy against jitcdde
+   (compiled C, adaptive, the settings of test_dde.py) at rtol 1e-10 and
+   1e-12 -- best wall time of a few runs, jitcdde's compile time apart, and
+   each one's error (sup over the outputs) against a tight engine solve
+   (steps_per_delay = 32, degree = 7) -- see :func:`reference_vs_jitcdde`.
 
 BLAS threads are pinned to 1: the engine's matrix products are small
 (q + 1 by 2q + 2), where threading costs more than it gains.
@@ -24,6 +30,7 @@ import os
 from pathlib import Path
 import sys
 import time
+import warnings
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('OMP_NUM_THREADS', '1')
@@ -32,6 +39,7 @@ os.environ.setdefault('MKL_NUM_THREADS', '1')
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from delaystab_ros.core.dde import solve_dde  # noqa: E402
+from delaystab_ros.core.history import make_history  # noqa: E402
 from delaystab_ros.core.sampled import simulate_sampled  # noqa: E402
 from delaystab_ros.core.systems import planar  # noqa: E402
 import numpy as np  # noqa: E402
@@ -97,6 +105,111 @@ def twin_convergence_table():
             prev = e
 
 
+def _jitcdde_planar(alpha, tau):
+    """
+    Build and compile the planar DDE in jitcdde; sign(z(t - tau)) is z / |z| (as in test_dde.py).
+
+    Returns the integrator and the compile time, or None and the reason.
+    """
+    try:
+        import jitcdde
+        import symengine
+    except ImportError as exc:
+        return None, f'jitcdde not installed ({exc})'
+    from jitcdde import t, y
+    xd, yd, zd = y(0, t - tau), y(1, t - tau), y(2, t - tau)
+    sg = zd / symengine.Abs(zd)
+    u = -xd + alpha * yd * sg
+    v = -yd - alpha * xd * sg
+    t0 = time.perf_counter()
+    dde = jitcdde.jitcdde([u, v, y(0) * v - y(1) * u], max_delay=tau, verbose=False)
+    try:
+        # simplify=False: simplification needs sympy, not a dependency here.
+        dde.compile_C(simplify=False, verbose=False)
+    except Exception as exc:  # depends on the host's C compiler
+        return None, f'jitcdde could not compile its C module: {exc}'
+    return dde, time.perf_counter() - t0
+
+
+def _run_jitcdde(dde, p0, times, rtol):
+    """Integrate one jitcdde trajectory from the iota+ history (test_dde.py's settings)."""
+    slope = make_history(SP, [p0], 'iota+', alpha=ALPHA, delay=TAU).slope[0]
+    p0 = np.asarray(p0, dtype=float)
+    dde.purge_past()
+    # The iota+ history is linear: two Hermite anchors with its slope represent it exactly.
+    dde.add_past_point(-TAU, p0 - TAU * slope, slope)
+    dde.add_past_point(0.0, p0, slope)
+    dde.set_integration_parameters(rtol=rtol, atol=1e-15, first_step=1e-3, max_step=0.01,
+                                   min_step=1e-17)
+    dde.initial_discontinuities_handled = True     # (I2): the slope is the first control
+    return np.array([dde.integrate(tt) for tt in times])
+
+
+def reference_vs_jitcdde(t_final=20.0, p0=(1.0, 0.0, 0.3), rtols=(1e-10, 1e-12), repeats=5):
+    """
+    One trajectory: the reference engine at its default accuracy against jitcdde.
+
+    Both produce the state every 0.1 up to ``t_final``; times are the best of
+    ``repeats`` runs (the engine and each jitcdde tolerance interleaved, so
+    that a change of the machine's load hits all alike), jitcdde's compile
+    time is measured apart, and every error is the sup over the outputs
+    against a tight engine solve (steps_per_delay = 32, degree = 7).
+
+    Returns
+    -------
+    dict
+        ``engine_s``, ``engine_err``, ``engine_steps_per_delay``,
+        ``engine_degree``, ``switches``, ``jitcdde_compile_s`` and, per rtol,
+        ``jitcdde[rtol] = {'s', 'err', 'engine_share'}`` (engine time / jitcdde
+        time); ``jitcdde`` is empty and ``jitcdde_skipped`` says why if
+        jitcdde cannot run.
+
+    """
+    times = np.linspace(0.0, t_final, int(round(t_final / 0.1)) + 1)
+    tight = solve_dde(SP, ALPHA, TAU, p0, t_final, steps_per_delay=32, degree=7, t_eval=times)
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        dde, compile_s = _jitcdde_planar(ALPHA, TAU)
+        runs = {'engine': lambda: solve_dde(SP, ALPHA, TAU, p0, t_final, t_eval=times).y[0].T}
+        if dde is not None:
+            runs.update({rtol: (lambda rtol=rtol: _run_jitcdde(dde, p0, times, rtol))
+                         for rtol in rtols})
+        best = {key: np.inf for key in runs}
+        out = {}
+        for _ in range(repeats):
+            for key, run in runs.items():
+                y, dt = timed(run)
+                best[key] = min(best[key], dt)
+                out[key] = y
+    ref = solve_dde(SP, ALPHA, TAU, p0, t_final, t_eval=times)
+    res = {'t_final': t_final, 'outputs': times.size, 'engine_s': best['engine'],
+           'engine_err': float(np.abs(out['engine'] - tight.y[0].T).max()),
+           'engine_steps_per_delay': ref.steps_per_delay, 'engine_degree': ref.degree,
+           'switches': len(ref.zero_times[0]), 'jitcdde': {}}
+    if dde is None:
+        res['jitcdde_skipped'] = compile_s
+    else:
+        res['jitcdde_compile_s'] = compile_s
+        for rtol in rtols:
+            res['jitcdde'][rtol] = {'s': best[rtol],
+                                    'err': float(np.abs(out[rtol] - tight.y[0].T).max()),
+                                    'engine_share': best['engine'] / best[rtol]}
+    print(f'\none trajectory, alpha={ALPHA} tau={TAU} p0={tuple(p0)} t_final={t_final}, '
+          f'{times.size} outputs, {res["switches"]} zero crossings of z; error = sup over the '
+          f'outputs against steps_per_delay=32, degree=7; best of {repeats} runs:')
+    print(f'  {"":28s} {"wall":>9} {"error":>9} {"engine/this":>11}')
+    print(f'  {"reference engine (m=%d, q=%d)" % (ref.steps_per_delay, ref.degree):28s} '
+          f'{res["engine_s"] * 1e3:7.1f}ms {res["engine_err"]:9.1e}')
+    if dde is None:
+        print(f'  jitcdde skipped: {compile_s}')
+    else:
+        for rtol, r in res['jitcdde'].items():
+            print(f'  {"jitcdde rtol %g" % rtol:28s} {r["s"] * 1e3:7.1f}ms {r["err"]:9.1e} '
+                  f'{r["engine_share"]:11.2f}')
+        print(f'  jitcdde compile (once, not in the times above): {compile_s:.2f} s')
+    return res
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='batches 1..1000 only')
@@ -105,6 +218,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     batch_table(batches)
     twin_convergence_table()
+    reference_vs_jitcdde()
     print(f'\ntotal {time.perf_counter() - t0:.1f} s')
 
 

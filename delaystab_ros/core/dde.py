@@ -15,9 +15,9 @@ argument of step k, [t_k - tau, t_{k+1} - tau], is exactly step k - m, and the
 breakpoints that t = 0 propagates (t = tau, 2 tau, ...) are grid points.
 
 On every step each member's solution is a piecewise polynomial: pieces split
-at internal breakpoints, each piece stored as Chebyshev coefficients of degree
-q = ``degree`` for every state component (values at the q + 1
-Chebyshev-Lobatto nodes, so neighbouring pieces share their end values).
+at internal breakpoints, each piece stored as its values at the q + 1
+Chebyshev-Lobatto nodes (degree q = ``degree``) for every state component, so
+neighbouring pieces share their end values.
 
 Because u(t) depends ONLY on the past, no implicit solve is needed:
 
@@ -25,7 +25,7 @@ Because u(t) depends ONLY on the past, no implicit solve is needed:
   u(t) = (a S - I) x(t - tau) is exactly the stored past polynomial mapped
   forward (degree q);
 * x(t) = x(t_a) + int u is integrated exactly (Chebyshev antiderivative);
-* Y(t) = Y(t_a) + int (x u^T - u x^T): the integrand has degree 2q + 1 and is
+* Y(t) = Y(t_a) + int [u, x]: the integrand has degree 2q + 1 and is
   integrated exactly by interpolation on 2q + 2 Chebyshev-Lobatto nodes.
 
 So the values at a piece's nodes are exact given the past; the only error is
@@ -34,32 +34,53 @@ O(h^(q+1)) per piece.  It feeds into the future only through u (integrated,
 one factor h) and through the located switching times, so the global error is
 O(h^(q+1)): the claimed order is ``degree + 1`` (checked in test_dde.py).
 
+One delay interval per pass
+---------------------------
+The m steps of [j tau, (j + 1) tau) depend only on the interval before, so
+they are computed together, with all members: one row per (member, step),
+pieces padded per row with zero-length pieces, every operator one matrix
+product over all rows and pieces.  The start of a piece is the only thing it
+takes from the pieces before it in the same interval, and it enters linearly
+(x increments do not depend on it; Y increments only through [X, x(t_a)]),
+so running sums over a member's pieces replace the loop over steps.  A piece
+that is a past piece shifted by tau (its edges continue two consecutive past
+edges: almost every piece) takes the stored node values and midpoint sign
+directly; only pieces split by a new zero or spanning a dropped breakpoint
+are evaluated from the past polynomials.  A large batch runs in member chunks
+(``CHUNK_ROWS`` rows) whose arrays stay in cache.
+
 Switches at their true times
 ----------------------------
-sign(Y(t - tau)) jumps at every zero of an entry of Y in the past.  After a
-step is computed, each entry of Y on each of its pieces is sampled at
+sign(Y(t - tau)) jumps at every zero of an entry of Y in the past.  After an
+interval is computed, each entry of Y on each of its pieces is sampled at
 2q + 3 Chebyshev points; a sign change between neighbouring samples brackets
-a zero, refined by safeguarded Newton on the polynomial (bisection whenever
-Newton leaves the bracket).  The zero time t0 splits step k + m at t0 + tau
-(generation 0: u jumps, x has a kink).  A kink at generation g is a jump in
-the (g+1)-th derivative of x; it is propagated one delay later as generation
-g + 1 and dropped after ``breakpoint_generations`` (default q) generations,
-when its effect is below the order of the method anyway.
+a zero.  Newton from the secant through the two samples, two steps, reaches
+rounding (Y is nearly linear across a sample gap); a root whose predicted
+next correction |f''/(2 f')| dx^2 exceeds 2 ulp (in s, relative to the piece
+length) or that left the bracket is redone by safeguarded Newton (bisection
+whenever Newton leaves the bracket).  The zero time t0 splits the piece of
+step k + m at t0 + tau (generation 0: u jumps, x has a kink).  A kink at
+generation g is a jump in the (g+1)-th derivative of x; it is propagated one
+delay later as generation g + 1 and dropped after ``breakpoint_generations``
+(default q) generations, when its effect is below the order of the method
+anyway.
 
 Numerical traps (ERRATA "Numerical traps")
 ------------------------------------------
 z scales like r^2 (Y like |x|^2), so nothing here compares z with an
 absolute tolerance: a zero crossing is a SIGN CHANGE of the stored
 polynomial, the sign on a piece is the sign of the polynomial at the piece's
-midpoint, and Newton stops on the width of the bracket in the local variable
-(relative to the piece length), not on |z|.  Late switching times, when
-r(t)^2 is 1e-12 or smaller, are therefore located as accurately as early
-ones.  Two zeros closer than the sample spacing (about h / (2q) apart, a
-near-tangency of Y with 0) are not resolved; their effect on u lasts less than
-that spacing.
+midpoint, and Newton stops on a step size in the local variable (relative to
+the piece length), not on |z|.  Late switching times, when r(t)^2 is 1e-12
+or smaller, are therefore located as accurately as early ones.  Two zeros
+closer than the sample spacing (about h / (2q) apart, a near-tangency of Y
+with 0) are not resolved; their effect on u lasts less than that spacing.  A
+zero exactly on a grid point (z0 = 0) is found from the exact zero of Y(t_k)
+and the signs just before and after it; the integration operators are exact
+at s = -1, so such a zero is not also seen as a rounding-sized sign change.
 
-Accuracy controls
------------------
+Accuracy controls and cost
+--------------------------
 ``steps_per_delay`` (m, step h = tau / m; default: the smallest m with
 h <= 0.0125) and ``degree`` (q, default 5, order 6).  There is no adaptive
 error control: the error is set by (h, q) and is measured, not estimated.
@@ -69,9 +90,18 @@ switches by t = 5), sup over a dense t_eval against m = 32, q = 7: about
 falls at order 3.1 (m = 4, 8, 16).  Values at grid points are often more
 accurate than the dense output in between (superconvergence at the nodes);
 the order is claimed for the dense output.  An independent adaptive solver
-(jitcdde, rtol 1e-12) agrees to 6e-13 on that run.  The cost is a Python loop
-over the N = t_final / h steps, vectorised over members: small delays mean
-many steps (tau = 0.001 with m = 1 is 20000 steps to t = 20).
+(jitcdde, rtol 1e-12) agrees to 6e-13 on that run.
+
+The cost is one pass per delay interval (t_final / tau passes), vectorised
+over members, steps and pieces: a pass is a fixed number of small array
+operations, so for one member it costs about 0.16 ms whatever m and q are.
+One trajectory of the run above to t = 20 (200 passes, 82 switches) takes
+about 32 ms (the loop over steps it replaced took 0.45 s), against 24 ms for
+jitcdde at rtol 1e-10 and 54 ms at rtol 1e-12 (compiled C; same run,
+benchmarks/bench_engine.py), with errors 7e-16 against 8e-11 and 5e-13.  A
+batch shares the passes: about 0.6 ms per trajectory to t = 5 from 100
+members up.  Small delays still mean many passes (tau = 0.001 is m = 1 and
+20000 passes to t = 20).
 
 tau = 0
 -------
@@ -92,12 +122,12 @@ form and :func:`solve_dde` raises ValueError; use the sampled twin
 
 Memory
 ------
-Only the last m steps of polynomials are kept (a ring buffer); the output is
-recorded on ``t_eval`` or every ``record_every`` steps.
+Only the last delay interval of polynomials is kept; the output is recorded
+on ``t_eval`` or every ``record_every`` steps (a time on the grid is read from
+the running state at that step's start, any other is evaluated on its step).
 """
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 from functools import lru_cache
 import time as _time
@@ -144,7 +174,12 @@ def _antiderivative_matrix(q: int):
 
 @lru_cache(maxsize=None)
 def _operators(q: int):
-    """Node sets and matrices of the degree-q scheme (see the module docstring)."""
+    """
+    Node sets and matrices of the degree-q scheme (see the module docstring).
+
+    Every matrix acts on the values at the storage nodes (the last axis of
+    the arrays it multiplies, on the right).
+    """
     if q < 1:
         raise ValueError(f'degree must be >= 1, got {q}')
     s = _lobatto(q + 1)                        # storage nodes
@@ -154,145 +189,257 @@ def _operators(q: int):
     fine_to_coef = np.linalg.inv(cheb_basis(f, R - 1))
     A_q = _antiderivative_matrix(q)
     A_R = _antiderivative_matrix(R - 1)
-    ops = {
-        's': s, 'to_coef': to_coef,
-        'interp_fine': cheb_basis(f, q) @ to_coef,                 # (R, q+1)
-        'int_store': cheb_basis(s, q + 1) @ A_q @ to_coef,         # (q+1, q+1)
-        'int_fine': cheb_basis(f, q + 1) @ A_q @ to_coef,          # (R, q+1)
-        'int_fine_to_store': cheb_basis(s, R) @ A_R @ fine_to_coef,  # (q+1, R)
-    }
+    interp_fine = cheb_basis(f, q) @ to_coef                 # (R, q+1)
+    int_store = cheb_basis(s, q + 1) @ A_q @ to_coef         # (q+1, q+1)
+    int_fine = cheb_basis(f, q + 1) @ A_q @ to_coef          # (R, q+1)
+    fine_to_store = cheb_basis(s, R) @ A_R @ fine_to_coef    # (q+1, R)
     samples = _lobatto(2 * q + 3)
-    ops['samples'] = samples
-    ops['sample_basis'] = cheb_basis(samples, q)                # (S, q+1)
+    to_samples = cheb_basis(samples, q) @ to_coef           # (2q+3, q+1)
+    # Both ends of every node set are s = -1 and s = 1: make those rows exact
+    # (an integral from -1 is 0 at -1, an interpolant is its end value), so
+    # that a piece starts exactly at its start value and a zero start (z0 = 0)
+    # is not turned into a rounding-sized sign change.
+    for op in (int_store, int_fine, fine_to_store):
+        op[0] = 0.0
+    for op in (interp_fine, to_samples):
+        op[[0, -1]] = np.eye(q + 1)[[0, -1]]
     der = np.zeros((q + 1, q + 1))
     for k in range(q + 1):
         e = np.zeros(q + 1)
         e[k] = 1.0
         d = _cheb.chebder(e)
         der[:len(d), k] = d
-    ops['derivative'] = der                                     # coefs -> coefs of d/ds
-    return ops
+    return {
+        's': s, 'to_coef': to_coef, 'fine': R, 'derivative': der,
+        # u at the storage nodes -> [u at the fine nodes | int u at the fine
+        # nodes | int u at the storage nodes] in one product.
+        'integrate': np.ascontiguousarray(
+            np.concatenate([interp_fine.T, int_fine.T, int_store.T], axis=1)),
+        'fine_to_store': np.ascontiguousarray(fine_to_store.T),
+        # Sign samples of Y; the middle one (s = 0 up to rounding) is Y at the
+        # piece's midpoint, whose sign is the pattern the piece imposes one
+        # delay later.
+        'samples': samples, 'sample_gap': np.diff(samples), 'middle': q + 1,
+        'to_samples': np.ascontiguousarray(to_samples.T),
+        # values -> coefficients of (f, f', f'') for Newton
+        'to_newton': np.ascontiguousarray(
+            to_coef.T @ np.concatenate([np.eye(q + 1), der.T, (der @ der).T], axis=1)),
+        'k': np.arange(q + 1, dtype=float),
+        # the storage nodes and the midpoint, as 1 + s (new node positions)
+        'nodes_mid': 1.0 + np.append(s, 0.0),
+    }
+
+
+def _weights(s, ops):
+    """
+    Rows that map the values at the storage nodes to the value at ``s`` (F,).
+
+    T_k(s) = cos(k arccos s) gives the whole basis in three array operations;
+    it is as accurate as the recurrence on [-1, 1] (the angle's rounding is
+    damped by sin(k theta) where arccos is steep).
+    """
+    return np.dot(np.cos(np.arccos(s)[:, None] * ops['k']), ops['to_coef'])
 
 
 # --------------------------------------------------------------------------
-# One step of the solution: piecewise polynomials for all members
+# One delay interval: piecewise polynomials for all members and steps
 # --------------------------------------------------------------------------
 
-_PAD_GEN = np.iinfo(np.int64).max // 2
+_PAD_GEN = np.int64(np.iinfo(np.int64).max // 2)
+_TINY = np.finfo(float).tiny
+# The origin of a breakpoint that continues no edge of the interval before (a
+# zero): far below every row offset, so that no piece next to it counts as a
+# shifted past piece, and a gather through it (mode 'clip') stays in bounds.
+_ZERO_ORIGIN = -(1 << 40)
+# Newton stops when the predicted next correction, |f''/(2 f')| dx^2, is below
+# 2.3e-16 in the local variable s (2 ulp of 1, relative to the piece length).
+NEWTON_TOL = 4.6e-16
 
 
-@dataclass
-class _Step:
+@lru_cache(maxsize=64)
+def _layout(R: int, P: int):
+    """Index arrays of an interval with R rows of P pieces (built once per shape)."""
+    return {
+        'rows': np.arange(R)[:, None],
+        'offsets': (np.arange(R) * P)[:, None],
+        'origins': np.broadcast_to(np.arange(P + 1), (R, P + 1)),
+        'neg': np.full((R, 1), -np.inf), 'pos': np.full((R, 1), np.inf),
+        'pad': np.full((R, 1), _PAD_GEN, dtype=np.int64),
+    }
+
+
+class _Interval:
     """
-    Solution on [t_k, t_{k+1}] for every member.
+    The solution on one delay interval [t_k, t_(k + steps)) for every member.
 
-    edges : (B, P+1) piece boundaries; trailing zero-length padding pieces
-        repeat t_{k+1}.
-    gens : (B, P-1) generation of each interior edge (_PAD_GEN for padding).
-    coefs : (B, P, dim, q+1) Chebyshev coefficients on each piece.
-    vals : (B, P, dim, q+1) the values at the storage nodes (same polynomial).
-    next_edges, next_gens : (B, E) the breakpoints this step hands to step
-        k + m (in this step's time, +inf padding), sorted per member.
+    One row per (member, step), member-major (row = member * steps + step),
+    so the pieces of one member are consecutive in time over its rows.  Row
+    r of an interval is one delay after row r of the interval before: the
+    grid is aligned with the delay.
+
+    edges : (R, P+1) piece boundaries per row; trailing zero-length padding
+        pieces repeat the row's end.
+    half : (R, P) half-widths of the pieces.
+    centre, scale : (R * P,) centre and inverse half-width of each piece, to
+        evaluate it anywhere (a zero-length piece is a constant, and its huge
+        scale just clips every time to one of its equal ends).
+    gens : (R, P-1) generation of each interior edge (_PAD_GEN for padding).
+    vx, vY : (R, P, n_x, q+1), (R, P, n_y, q+1) values of x and Y at the
+        storage nodes of each piece.
+    ymid : (R * P, n_y) Y at each piece's midpoint: its sign is the pattern
+        the piece imposes one delay later.
+    steps : steps per member (rows = members * steps).
+    ends : (R, 1) the column of ``edges`` where each row's last real piece
+        ends (the number of pieces that are not padding).
+    next_t, next_g, next_o : (R, E+2) the breakpoints handed to the next
+        interval (this interval's time, sorted per row, a -inf and a +inf
+        column standing for the row's ends), their generation, and the column
+        of ``edges`` each one continues (_ZERO_ORIGIN for a zero).
     """
 
-    t0: float
-    t1: float
-    edges: np.ndarray
-    gens: np.ndarray
-    coefs: np.ndarray
-    vals: np.ndarray
-    next_edges: np.ndarray = None
-    next_gens: np.ndarray = None
+    __slots__ = ('edges', 'half', 'centre', 'scale', 'gens', 'vx', 'vY', 'ymid', 'steps',
+                 'ends', 'next_t', 'next_g', 'next_o')
+
+    def __init__(self, edges, half, gens, vx, vY, ymid, steps, ends):
+        self.edges, self.half, self.gens = edges, half, gens
+        self.centre = (edges[:, :-1] + half).ravel()
+        self.scale = 1.0 / np.maximum(half.ravel(), _TINY)
+        self.vx, self.vY, self.ymid = vx, vY, ymid
+        self.steps, self.ends = steps, ends
+        self.next_t = self.next_g = self.next_o = None
+
+    def first_steps(self, steps):
+        """Restrict the interval to its first ``steps`` steps (for a last, partial interval)."""
+        B = self.edges.shape[0] // self.steps
+        rows = (np.arange(B)[:, None] * self.steps + np.arange(steps)).ravel()
+        P, ny = self.half.shape[1], self.ymid.shape[1]
+        part = _Interval(self.edges[rows], self.half[rows], self.gens[rows], self.vx[rows],
+                         self.vY[rows], self.ymid.reshape(-1, P, ny)[rows].reshape(-1, ny), steps,
+                         self.ends[rows])
+        part.next_t, part.next_g, part.next_o = (self.next_t[rows], self.next_g[rows],
+                                                 self.next_o[rows])
+        return part
 
 
-def _eval_step(step: _Step, t, comps=slice(None), members=None):
+def _locate(iv: _Interval, rows, t, ops):
     """
-    Evaluate ``step`` at per-member times.
+    Piece (flat index) holding each time ``t`` (F,) of its row, and the row of weights there.
 
-    ``t`` has shape (B, K) (one row per member), or (F, K) with ``members``
-    (F,) naming the member of each row.  Returns (rows, K, n_comps).
+    The weights map a piece's values at the storage nodes to its value at t.
     """
-    edges, coefs = step.edges, step.coefs
-    if members is not None:
-        edges, coefs = edges[members], coefs[members]
-    B, P = coefs.shape[:2]
-    q = coefs.shape[-1] - 1
-    t = np.asarray(t, dtype=float)
-    c = coefs[:, :, comps, :]
-    if P == 1:
-        a, b = edges[:, :1], edges[:, 1:2]
-        cg = None
-    else:
+    P = iv.half.shape[1]
+    piece = rows * P
+    if P > 1:
         # Piece p holds (edges[p], edges[p+1]]: strict comparison, so a time on
         # an interior edge uses the piece ending there (the solution is
-        # continuous), and zero-length pieces are never selected.
-        idx = np.sum(edges[:, None, 1:-1] < t[:, :, None], axis=-1)
-        a = np.take_along_axis(edges[:, :-1], idx, axis=1)
-        b = np.take_along_axis(edges[:, 1:], idx, axis=1)
-        cg = c[np.arange(B)[:, None], idx]
-    width = b - a
-    safe = np.where(width > 0, width, 1.0)
-    s = np.where(width > 0, (2.0 * t - a - b) / safe, 0.0)
-    s = np.clip(s, -1.0, 1.0)
-    T = cheb_basis(s, q)
-    if cg is None:
-        return np.einsum('bcq,bkq->bkc', c[:, 0], T)
-    return np.einsum('bkcq,bkq->bkc', cg, T)
+        # continuous), and a zero-length piece is only ever taken for a time
+        # at its row's start, where it is that constant.
+        piece += (iv.edges.take(rows, axis=0)[:, 1:-1] < t[:, None]).sum(axis=1)
+    s = t - iv.centre.take(piece)
+    s *= iv.scale.take(piece)
+    np.minimum(np.maximum(s, -1.0, out=s), 1.0, out=s)
+    return piece, _weights(s, ops)
 
 
-def _history_step(system, history: History, t0, t1, q):
-    """Pre-history step [t0, t1] (t1 <= 0) as a one-piece polynomial."""
-    ops = _operators(q)
-    B = history.batch
-    nodes = t0 + 0.5 * (t1 - t0) * (1.0 + ops['s'])
-    vals = history(nodes)                      # (q+1, B, dim); exact for a linear phi
-    vals = np.moveaxis(np.asarray(vals, dtype=float), 0, -1)[:, None]   # (B, 1, dim, q+1)
-    coefs = vals @ ops['to_coef'].T                                     # (B, 1, dim, q+1)
-    edges = np.tile(np.array([t0, t1], dtype=float), (B, 1))
-    return _Step(t0, t1, edges, np.zeros((B, 0), dtype=np.int64), coefs, vals)
+def _evaluate(iv: _Interval, rows, t, ops):
+    """Evaluate x and Y of ``iv`` at times ``t`` (F,), each on its row ``rows`` (F,)."""
+    piece, W = _locate(iv, rows, t, ops)
+    nq = W.shape[1]
+    return (np.einsum('fcq,fq->fc', iv.vx.reshape(-1, iv.vx.shape[2], nq).take(piece, axis=0), W),
+            np.einsum('fcq,fq->fc', iv.vY.reshape(-1, iv.vY.shape[2], nq).take(piece, axis=0), W))
 
 
-# --------------------------------------------------------------------------
-# Zeros of the entries of Y (vectorised over members, pieces and entries)
-# --------------------------------------------------------------------------
-
-def _find_zeros(system, step: _Step):
+def _history_interval(system, phi, hist_t, ops):
     """
-    Interior zeros (sign changes) of every entry of Y on every piece.
+    Pre-history [-tau, 0] as m one-piece rows per member; also the samples of Y.
 
-    Returns flat arrays ``member, entry, time``.  Decisions use signs of
-    polynomial values only (no absolute tolerance; see the module docstring).
+    ``phi`` (m, q+1, B, dim) holds the history at the storage nodes of the
+    steps ``hist_t`` (m, 2) (exact for a linear phi).
     """
-    ops = _operators(step.coefs.shape[-1] - 1)
+    m, nq, B = phi.shape[:3]
     n = system.n_x
-    cY = step.coefs[:, :, n:, :]                                  # (B, P, ny, q+1)
-    vals = cY @ ops['sample_basis'].T                             # (B, P, ny, S)
-    width = step.edges[:, 1:] - step.edges[:, :-1]                # (B, P)
-    sg = np.sign(vals)
-    live = (width > 0)[:, :, None, None]
-    brackets = (sg[..., :-1] * sg[..., 1:] < 0) & live
-    nonzero = np.any(vals != 0, axis=-1, keepdims=True)
-    exact = (vals[..., 1:-1] == 0) & nonzero & live
-    b, p, e, i = np.nonzero(brackets)
-    samples = ops['samples']
-    roots_s = np.empty(0)
-    if b.size:
-        roots_s = _newton_bracketed(cY[b, p, e], samples[i], samples[i + 1],
-                                    vals[b, p, e, i], ops['derivative'])
-    be, pe, ee, ie = np.nonzero(exact)
-    members = np.concatenate([b, be])
-    pieces = np.concatenate([p, pe])
-    entries = np.concatenate([e, ee])
-    s = np.concatenate([roots_s, samples[ie + 1]])
-    a = step.edges[members, pieces]
-    w = width[members, pieces]
-    times = a + 0.5 * w * (1.0 + s)
-    return members, entries, times
+    vals = phi.transpose(2, 0, 3, 1).reshape(B * m, 1, -1, nq)
+    vx, vY = np.ascontiguousarray(vals[:, :, :n]), np.ascontiguousarray(vals[:, :, n:])
+    Ys = np.dot(vY.reshape(-1, nq), ops['to_samples'])
+    edges = np.tile(hist_t, (B, 1))
+    iv = _Interval(edges, 0.5 * (edges[:, 1:] - edges[:, :-1]),
+                   np.zeros((B * m, 0), dtype=np.int64), vx, vY,
+                   Ys[:, ops['middle']].reshape(B * m, -1), m, np.ones((B * m, 1), dtype=np.int64))
+    return iv, Ys
+
+
+# --------------------------------------------------------------------------
+# Zeros of the entries of Y (vectorised over members, steps, pieces, entries)
+# --------------------------------------------------------------------------
+
+def _find_zeros(iv: _Interval, Ys, ops):
+    """
+    Interior zeros (sign changes) of every entry of Y on every piece of ``iv``.
+
+    ``Ys`` (pieces * n_y, S) holds each entry sampled at 2q + 3 Chebyshev
+    points of each piece.  Returns flat arrays ``row, entry, time``, or None
+    if there is no zero.  Decisions use signs of polynomial values only (no
+    absolute tolerance; see the module docstring).
+    """
+    sg = np.sign(Ys)
+    S = Ys.shape[1]
+    if np.abs(sg.sum(axis=1)).min() == S:          # one strict sign per entry and piece
+        return None
+    prod = sg[:, :-1] * sg[:, 1:]
+    pe, i = np.divmod(np.flatnonzero(prod < 0), S - 1)
+    nq = iv.vY.shape[-1]
+    if pe.size:
+        flat = Ys.ravel()
+        k = pe * S + i
+        roots = _newton(iv.vY.reshape(-1, nq)[pe], i, flat[k], flat[k + 1], ops)
+    else:
+        roots = np.zeros(0)
+    if (prod == 0).any():
+        # A sample exactly on a zero (and the entry not identically 0 there).
+        exact = (Ys[:, 1:-1] == 0) & (Ys != 0).any(axis=1, keepdims=True)
+        pe_e, i_e = np.nonzero(exact)
+        pe = np.concatenate([pe, pe_e])
+        roots = np.concatenate([roots, ops['samples'][i_e + 1]])
+    if not pe.size:
+        return None
+    piece, entry = np.divmod(pe, iv.vY.shape[2])
+    row = piece // iv.half.shape[1]
+    times = iv.half.ravel()[piece] * (1.0 + roots)
+    times += iv.edges.ravel()[piece + row]      # edges has one column more than pieces per row
+    return row, entry, times
+
+
+def _newton(v, i, flo, fhi, ops):
+    """
+    Root in s of each polynomial with values ``v`` (K, q+1) between samples i and i + 1.
+
+    Y is nearly linear across a sample gap: Newton from the secant through
+    the two samples reaches rounding in two steps, and the predicted size of
+    the next correction, |f''/(2 f')| dx^2 (NEWTON_TOL), decides.  A root
+    that fails that test or leaves the bracket is redone by the safeguarded
+    iteration (:func:`_newton_bracketed`).
+    """
+    lo, gap = ops['samples'][i], ops['sample_gap'][i]
+    C = np.dot(v, ops['to_newton']).reshape(-1, 3, v.shape[1])    # coefficients of f, f', f''
+    x = lo - flo * gap / (fhi - flo)
+    k = ops['k']
+    with np.errstate(divide='ignore', invalid='ignore'):
+        for _ in range(2):
+            F = np.matmul(C, np.cos(np.multiply.outer(np.arccos(x), k))[:, :, None])[:, :, 0]
+            dx = F[:, 0] / F[:, 1]
+            x = x - dx
+        ok = (np.abs(F[:, 2] * dx * dx) <= NEWTON_TOL * np.abs(F[:, 1])) & (x >= lo)
+        ok &= x <= lo + gap
+    if not ok.all():
+        bad = ~ok
+        x[bad] = _newton_bracketed(C[bad, 0], lo[bad], lo[bad] + gap[bad], flo[bad],
+                                   ops['derivative'])
+    return x
 
 
 def _newton_bracketed(c, lo, hi, flo, der):
     """
-    Root of the Chebyshev series ``c`` (R, q+1) in [lo, hi] with a sign change.
+    Root of the Chebyshev series ``c`` (K, q+1) in [lo, hi] with a sign change.
 
     Safeguarded Newton: the bracket shrinks on the sign of f every iteration,
     and a Newton step leaving the bracket is replaced by bisection.  Stops on
@@ -328,164 +475,167 @@ def _newton_bracketed(c, lo, hi, flo, der):
 
 
 # --------------------------------------------------------------------------
-# Building step k from step k - m
+# Breakpoints, and one interval from the one before
 # --------------------------------------------------------------------------
 
-def _next_edges(step: _Step, zero_members, zero_times, generations: int):
-    """Breakpoints step k hands to step k + m: its zeros (gen 0) and its own edges (gen + 1)."""
-    B = step.edges.shape[0]
-    inner = step.edges[:, 1:-1]
-    g = step.gens + 1
-    keep = (step.gens != _PAD_GEN) & (g <= generations)
-    own_t = np.where(keep, inner, np.inf)
-    own_g = np.where(keep, g, _PAD_GEN)
-    counts = np.bincount(zero_members, minlength=B)
-    Z = int(counts.max()) if zero_members.size else 0
-    zt = np.full((B, Z), np.inf)
-    zg = np.full((B, Z), _PAD_GEN, dtype=np.int64)
-    if Z:
-        order = np.argsort(zero_members, kind='stable')
-        zm = zero_members[order]
-        start = np.cumsum(counts) - counts
-        col = np.arange(zm.size) - start[zm]
-        zt[zm, col] = zero_times[order]
-        zg[zm, col] = 0
-    t = np.concatenate([own_t, zt], axis=1)
-    gg = np.concatenate([own_g, zg], axis=1)
-    srt = np.argsort(t, axis=1, kind='stable')
-    t = np.take_along_axis(t, srt, axis=1)
-    gg = np.take_along_axis(gg, srt, axis=1)
-    used = int(np.max(np.sum(np.isfinite(t), axis=1))) if t.size else 0
-    return t[:, :used], gg[:, :used]
+def _hand_on(iv: _Interval, zeros, generations: int):
+    """
+    Set the breakpoints ``iv`` hands to the next interval (``iv.next_*``).
+
+    They are its zeros (generation 0) and its own interior edges one
+    generation older, dropped after ``generations``: in row r, one delay
+    later, they are the jumps and kinks of the delayed argument.
+    """
+    edges, gens = iv.edges, iv.gens
+    R, P = iv.half.shape
+    lay = _layout(R, P)
+    keep = gens < generations                      # padding has _PAD_GEN
+    own = np.where(keep, edges[:, 1:-1], np.inf)
+    if zeros is None:
+        t = np.concatenate((lay['neg'], own, lay['pos']), axis=1)
+        g = np.concatenate((lay['pad'], gens + 1, lay['pad']), axis=1)
+        o = lay['origins']
+        # Unless an edge expired, the rows stay sorted, and the width only
+        # shrinks if a whole column became padding.
+        expired = (gens == generations) if generations >= 0 else (gens != _PAD_GEN)
+        if not expired.any():
+            if P > 1 and not keep[:, -1].any():
+                t, g, o = _trim(t, g, o)
+            iv.next_t, iv.next_g, iv.next_o = t, g, o
+            return
+    else:
+        rows, times = zeros[0], zeros[2]
+        counts = np.bincount(rows, minlength=R)
+        Z = int(counts.max())
+        zt = np.full((R, Z), np.inf)
+        if Z == 1:
+            zt[rows, 0] = times
+        else:
+            order = np.argsort(rows, kind='stable')
+            rows = rows[order]
+            zt[rows, np.arange(rows.size) - (np.cumsum(counts) - counts)[rows]] = times[order]
+        t = np.concatenate((lay['neg'], own, zt, lay['pos']), axis=1)
+        g = np.concatenate((lay['pad'], gens + 1, np.zeros((R, Z), dtype=np.int64), lay['pad']),
+                           axis=1)
+        o = np.concatenate((lay['origins'][:, :-1], np.full((R, Z), _ZERO_ORIGIN),
+                            lay['origins'][:, -1:]), axis=1)
+    srt = t.argsort(axis=1, kind='stable')
+    rix = lay['rows']
+    iv.next_t, iv.next_g, iv.next_o = _trim(t[rix, srt], g[rix, srt], o[rix, srt])
 
 
-def _cap_edges(t, g, cap):
-    """Drop the highest-generation breakpoints beyond ``cap`` per member (never gen 0)."""
-    n_fin = np.sum(np.isfinite(t), axis=1)
-    if t.shape[1] <= cap or not np.any(n_fin > cap):
-        return t, g, 0
-    key = np.where(np.isfinite(t), g, _PAD_GEN + 1)
+def _trim(t, g, o):
+    """Drop the columns that are padding in every row (the finite times are a prefix)."""
+    used = int(np.isfinite(t).any(axis=0).sum()) + 2
+    return t[:, :used], g[:, :used], o[:, :used]
+
+
+def _cap_breakpoints(t, g, o, cap):
+    """Drop the highest-generation breakpoints beyond ``cap`` per row (never generation 0)."""
+    it, ig, io = t[:, 1:-1], g[:, 1:-1], o[:, 1:-1]
+    fin = np.isfinite(it)
+    if not np.any(np.sum(fin, axis=1) > cap):
+        return t, g, o, 0
+    key = np.where(fin, ig, _PAD_GEN + 1)
     rank_order = np.argsort(key, axis=1, kind='stable')
     rank = np.empty_like(rank_order)
-    np.put_along_axis(rank, rank_order, np.arange(t.shape[1])[None, :].repeat(t.shape[0], 0),
+    np.put_along_axis(rank, rank_order, np.arange(it.shape[1])[None, :].repeat(it.shape[0], 0),
                       axis=1)
-    drop = np.isfinite(t) & (rank >= cap) & (g > 0)
-    dropped = int(drop.sum())
-    t = np.where(drop, np.inf, t)
-    g = np.where(drop, _PAD_GEN, g)
-    srt = np.argsort(t, axis=1, kind='stable')
-    t = np.take_along_axis(t, srt, axis=1)
-    g = np.take_along_axis(g, srt, axis=1)
-    used = int(np.max(np.sum(np.isfinite(t), axis=1)))
-    return t[:, :used], g[:, :used], dropped
+    drop = fin & (rank >= cap) & (ig > 0)
+    it = np.where(drop, np.inf, it)
+    srt = np.argsort(it, axis=1, kind='stable')
+    rix = np.arange(it.shape[0])[:, None]
+    t, g, o = (np.concatenate([a[:, :1], b[rix, srt], a[:, -1:]], axis=1)
+               for a, b in ((t, it), (g, ig), (o, io)))
+    return (*_trim(t, g, o), int(drop.sum()))
 
 
-def _exclusive_cumsum(a, axis=1):
-    """Sum of the entries before each one along ``axis`` (exactly 0 for the first)."""
-    c = np.cumsum(a, axis=axis)
-    out = np.zeros_like(a)
-    out[:, 1:] = c[:, :-1]
-    return out
-
-
-def _past_x_at_nodes(system, past: _Step, a, b, tau, q):
+def advance_interval(system, past: _Interval, tau, t0, t1, state, gain, ops, cap):
     """
-    x(t - tau) at the storage nodes of every new piece, shape (B, P, n, q+1).
+    Compute one delay interval from the interval before it.
 
-    Most new pieces are a past piece shifted by exactly tau (up to rounding of
-    the times); their nodes ARE the past piece's nodes, and the stored node
-    values are used directly.  Only pieces split by a new breakpoint are
-    evaluated from the past polynomial; zero-length (padding) pieces get 0,
-    as their width multiplies everything they contribute.
+    ``t0``, ``t1`` (R, 1) are each row's step; ``state`` (B, dim) the state
+    at the interval's start; ``gain`` (R, 1).  Arrays are laid out (row,
+    piece, component, node), so every fixed-matrix operation is one matrix
+    product over all members, steps and pieces.
+
+    Returns the interval, the samples of Y for its zeros, the states D (B,
+    Q+1, dim) at the start of each of a member's Q pieces and at the end, and
+    the number of breakpoints dropped.
     """
-    ops = _operators(q)
-    n = system.n_x
-    B, P = a.shape
-    live = b > a
-    pa = a - tau
-    pb = b - tau
-    Pp = past.coefs.shape[1]
-    if Pp == 1:
-        parent = np.zeros((B, P), dtype=np.int64)
-        e0, e1 = past.edges[:, :1], past.edges[:, 1:2]
-    else:
-        mid = 0.5 * (pa + pb)
-        parent = np.sum(past.edges[:, None, 1:-1] < mid[:, :, None], axis=-1)
-        e0 = np.take_along_axis(past.edges[:, :-1], parent, axis=1)
-        e1 = np.take_along_axis(past.edges[:, 1:], parent, axis=1)
-    # Rounding of t +- tau is a few ulp of t; 16 ulp is far below anything the
-    # scheme resolves and far above that rounding.
-    tol = 16.0 * np.spacing(max(abs(float(b.max())), abs(tau), 1.0))
-    aligned = live & (np.abs(pa - e0) <= tol) & (np.abs(pb - e1) <= tol)
-    if Pp == 1:
-        out = np.broadcast_to(past.vals[:, :1, :n], (B, P, n, q + 1)).copy()
-    else:
-        out = np.take_along_axis(past.vals[:, :, :n], parent[:, :, None, None], axis=1)
-    out[~aligned] = 0.0
-    split = live & ~aligned
-    if np.any(split):
-        bi, pi = np.nonzero(split)
-        w = 0.5 * (pb[bi, pi] - pa[bi, pi])
-        nodes = pa[bi, pi][:, None] + w[:, None] * (1.0 + ops['s'])        # (F, q+1)
-        out[bi, pi] = np.swapaxes(_eval_step(past, nodes, slice(0, n), members=bi), 1, 2)
-    return out
+    nt, ng, no = past.next_t, past.next_g, past.next_o
+    dropped = 0
+    if nt.shape[1] > cap + 2:
+        nt, ng, no, dropped = _cap_breakpoints(nt, ng, no, cap)
+    # The -inf and +inf columns become the row's ends.
+    edges = nt + tau
+    np.maximum(edges, t0, out=edges)
+    np.minimum(edges, t1, out=edges)
+    real = edges < t1
+    gens = np.where(real[:, 1:-1], ng[:, 1:-1], _PAD_GEN)
+    # Breakpoints at the row's end continue the end of the past row's last real piece.
+    origins = np.where(real, no, past.ends)
+    R, P = edges.shape[0], edges.shape[1] - 1
+    n, ny, nq = system.n_x, system.n_y, ops['s'].size
+    half = edges[:, 1:] - edges[:, :-1]
+    half *= 0.5                                                        # (R, P)
 
+    # A piece between two consecutive edges of the past row is that past piece
+    # shifted by tau: its nodes ARE the past piece's nodes, and the stored node
+    # values (and midpoint sign) are used directly.  Only pieces split by a
+    # zero or spanning a dropped edge are evaluated from the past polynomials;
+    # zero-length pieces contribute nothing (their width multiplies all).
+    left = origins[:, :-1]
+    flat = left + _layout(R, past.half.shape[1])['offsets']
+    xd = past.vx.reshape(-1, n, nq).take(flat, axis=0, mode='clip')      # (R, P, n, nq)
+    ym = past.ymid.take(flat, axis=0, mode='clip')                       # (R, P, ny)
+    live = half > 0
+    split = origins[:, 1:] - left != 1
+    split &= live
+    if split.any():
+        bi, pi = split.nonzero()
+        start = edges[bi, pi] - tau
+        t = (start[:, None] + half[bi, pi][:, None] * ops['nodes_mid']).ravel()
+        piece, W = _locate(past, bi.repeat(nq + 1), t, ops)
+        xs = np.einsum('fcq,fq->fc', past.vx.reshape(-1, n, nq).take(piece, axis=0), W)
+        xd[bi, pi] = xs.reshape(-1, nq + 1, n)[:, :nq].transpose(0, 2, 1)
+        mid = slice(nq, None, nq + 1)
+        ym[bi, pi] = np.einsum('fcq,fq->fc', past.vY.reshape(-1, ny, nq).take(piece[mid], axis=0),
+                               W[mid])
 
-def _advance(system, past: _Step, tau, t0, t1, state, gain, q, cap):
-    """
-    Compute step [t0, t1] from the past step [t0 - tau, t1 - tau].
+    # u at the storage nodes: the past polynomial mapped forward (exact), under
+    # the sign pattern of Y(t - tau), constant on each piece (every zero is an
+    # edge).
+    u = feedback.switching_law(system, xd, np.sign(ym), gain, axis=-2)
+    Rf = ops['fine']
+    M = np.dot(u.reshape(-1, nq), ops['integrate']).reshape(R, P, n, -1)
+    half4 = half[:, :, None, None]
+    M[..., Rf:] *= half4                        # the half-width turns d/ds into d/dt
 
-    Arrays are laid out (member, piece, component, node) so that every
-    fixed-matrix operation is one matrix product over all members.
-    """
-    ops = _operators(q)
+    # The state at every piece start: the increments on a piece do not depend
+    # on its start for x, and only through the bracket with x(t_a) for Y, so
+    # running sums over a member's pieces (consecutive over its rows) replace
+    # the loop over steps and pieces.
     B = state.shape[0]
-    n = system.n_x
-    inner = past.next_edges + tau
-    inner, gens, dropped = _cap_edges(inner, past.next_gens, cap)
-    inner = np.where(np.isfinite(inner), np.clip(inner, t0, t1), t1)
-    gens = np.where(inner < t1, gens, _PAD_GEN)
-    edges = np.concatenate([np.full((B, 1), t0), inner, np.full((B, 1), t1)], axis=1)
-    P = edges.shape[1] - 1
-    a, b = edges[:, :-1], edges[:, 1:]
-    w = 0.5 * (b - a)                                                   # (B, P)
-    nq = q + 1
-    R = 2 * q + 2
-
-    # The sign pattern of Y(t - tau) is constant on each piece (every zero is
-    # an edge); read it at the piece midpoint, away from the zeros.
-    signs = np.sign(_eval_step(past, 0.5 * (a + b) - tau, slice(n, None)))  # (B, P, ny)
-
-    # u at the storage nodes: the past polynomial mapped forward (exact).
-    u = feedback.switching_law(system, _past_x_at_nodes(system, past, a, b, tau, q), signs,
-                               gain[:, None], axis=-2)
-    u2 = u.reshape(-1, nq)
-    # The piece half-width w turns d/ds into d/dt; applied to u once (it is
-    # cheaper on q+1 nodes than on the 2q+2 fine ones).
-    wu2 = (w[:, :, None, None] * u).reshape(-1, nq)
-
-    # x - x(t_a) and Y - Y(t_a) on each piece, with zero start values.
-    X_s = (wu2 @ ops['int_store'].T).reshape(B, P, n, nq)
-    X_f = (wu2 @ ops['int_fine'].T).reshape(B, P, n, R)
-    u_f = (u2 @ ops['interp_fine'].T).reshape(B, P, n, R)
-    ny = system.n_y
-    integrand = system.pair.bracket(u_f, X_f, axis=-2, out=np.empty((B, P, ny, R)))
-    G = (integrand.reshape(-1, R) @ ops['int_fine_to_store'].T).reshape(B, P, ny, nq)
-    G *= w[:, :, None, None]
-
-    # Start values of the pieces: x increments do not depend on the start, and
-    # Y increments are linear in it, so an exclusive cumulative sum over the
-    # (few) pieces replaces a sequential loop.
-    x_a = state[:, None, :n] + _exclusive_cumsum(X_s[:, :, :, -1])      # (B, P, n)
-    dY = G
-    dY += system.pair.bracket(X_s, x_a[:, :, :, None], axis=-2)
-    Y_a = state[:, None, n:] + _exclusive_cumsum(dY[:, :, :, -1])
-    vals = np.empty((B, P, system.dim, nq))
-    np.add(x_a[:, :, :, None], X_s, out=vals[:, :, :n])
-    np.add(Y_a[:, :, :, None], dY, out=vals[:, :, n:])
-    coefs = (vals.reshape(-1, nq) @ ops['to_coef'].T).reshape(vals.shape)
-    new_state = vals[:, -1, :, -1].copy()
-    return _Step(t0, t1, edges, gens, coefs, vals), new_state, dropped
+    Q = R // B * P
+    D = np.empty((B, Q + 1, system.dim))
+    D[:, 0] = state
+    Dx, DY = D[:, :, :n], D[:, :, n:]
+    Dx[:, 1:] = M[..., -1].reshape(B, Q, n)
+    np.add.accumulate(Dx, axis=1, out=Dx)
+    x_a = Dx[:, :-1].reshape(R, P, n)[..., None]
+    # Y - Y(t_a) = int [u, x(t_a) + X]: degree 2q + 1, exact on the fine nodes.
+    integrand = system.pair.bracket(M[..., :Rf], M[..., Rf:2 * Rf] + x_a, axis=-2)
+    vY = np.dot(integrand.reshape(-1, Rf), ops['fine_to_store']).reshape(R, P, ny, nq)
+    vY *= half4
+    DY[:, 1:] = vY[..., -1].reshape(B, Q, ny)
+    np.add.accumulate(DY, axis=1, out=DY)
+    vY += DY[:, :-1].reshape(R, P, ny)[..., None]
+    Ys = np.dot(vY.reshape(-1, nq), ops['to_samples'])
+    iv = _Interval(edges, half, gens, M[..., 2 * Rf:] + x_a, vY,
+                   Ys[:, ops['middle']].reshape(R * P, ny), R // B,
+                   real.sum(axis=1, keepdims=True))
+    return iv, Ys, D, dropped
 
 
 # --------------------------------------------------------------------------
@@ -658,57 +808,33 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
         t_out = np.array([k * h for k in ks if k * h < t_final * (1 - 1e-12)] + [t_final])
     else:
         t_out = t_eval
+    ops = _operators(q)
+    # phi at the storage nodes of the m pre-history steps [-tau, 0], (m, q+1, B, dim).
+    j = np.arange(-m, 0)
+    hist_t = np.stack([j * tau / m, (j + 1) * tau / m], axis=1)
+    nodes = hist_t[:, :1] + 0.5 * (hist_t[:, 1:] - hist_t[:, :1]) * (1.0 + ops['s'])
+    phi = np.asarray(hist(nodes.ravel()), dtype=float).reshape(m, ops['s'].size, B, -1)
+    grid = np.arange(N + 1) * tau / m                  # t_k = k tau / m
+    plan = _OutputPlan(t_out, grid, m)
     y = np.empty((B, system.dim, t_out.size))
-    zm_all, ze_all, zt_all = [], [], []
+    final_state = np.empty((B, system.dim))
+    zeros_log, max_pieces, dropped = [], 1, 0
+    # Members are independent: a large batch runs in chunks whose arrays stay
+    # in cache (a whole delay interval of a chunk is one pass).
+    chunk = max(1, CHUNK_ROWS // m)
+    for c0 in range(0, B, chunk):
+        sl = slice(c0, min(B, c0 + chunk))
+        run = _solve_members(system, phi[:, :, sl], hist.initial_states[sl], gain[sl], tau,
+                             hist_t, grid, plan, ops, generations, max_breakpoints, t_final)
+        y[sl], final_state[sl] = run['y'], run['final_state']
+        zeros_log += [(mem + c0, ent, tim) for mem, ent, tim in run['zeros']]
+        max_pieces, dropped = max(max_pieces, run['max_pieces']), dropped + run['dropped']
 
-    def log_zeros(step):
-        members, entries, times = _find_zeros(system, step)
-        zm_all.append(members)
-        ze_all.append(entries)
-        zt_all.append(times)
-        return members, times
-
-    ring = deque()
-    for j in range(-m, 0):
-        st = _history_step(system, hist, j * tau / m, (j + 1) * tau / m if j < -1 else 0.0, q)
-        zmem, ztim = log_zeros(st)
-        st.next_edges, st.next_gens = _next_edges(st, zmem, ztim, generations)
-        ring.append(st)
-
-    state = hist.initial_states.copy()
-    # Output points at t = 0 (and any before the first step ends) come from phi(0).
-    n_done = 0
-    while n_done < t_out.size and t_out[n_done] <= 0.0:
-        y[:, :, n_done] = state
-        n_done += 1
-    max_pieces, dropped = 1, 0
-    prev = ring[-1]
-    for k in range(N):
-        t0 = k * tau / m
-        t1 = (k + 1) * tau / m
-        past = ring.popleft()
-        step, new_state, drop = _advance(system, past, tau, t0, t1, state, gain, q,
-                                         max_breakpoints)
-        dropped += drop
-        max_pieces = max(max_pieces, step.coefs.shape[1])
-        zmem, ztim = log_zeros(step)
-        _log_grid_zeros(system, prev, step, state, zm_all, ze_all, zt_all)
-        step.next_edges, step.next_gens = _next_edges(step, zmem, ztim, generations)
-        ring.append(step)
-        last = k == N - 1
-        hi = t_out.size if last else np.searchsorted(t_out, t1, side='left')
-        if hi > n_done:
-            tt = np.broadcast_to(t_out[n_done:hi], (B, hi - n_done))
-            y[:, :, n_done:hi] = np.swapaxes(_eval_step(step, tt), 1, 2)
-            n_done = hi
-        state = new_state
-        prev = step
-    final_state = y[:, :, -1].copy() if (t_out.size and t_out[-1] == t_final) else (
-        _eval_final(ring, t_final, state, B) if N else state.copy())
-
-    members = np.concatenate(zm_all) if zm_all else np.zeros(0, dtype=np.int64)
-    entries = np.concatenate(ze_all) if ze_all else np.zeros(0, dtype=np.int64)
-    times = np.concatenate(zt_all) if zt_all else np.zeros(0)
+    if zeros_log:
+        members, entries, times = (np.concatenate(z) for z in zip(*zeros_log))
+    else:
+        members, entries, times = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                                   np.zeros(0))
     keep = times <= t_final
     members, entries, times = members[keep], entries[keep], times[keep]
     order_ix = np.lexsort((times, members))
@@ -730,33 +856,140 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
               'history': getattr(hist, 'kind', None)})
 
 
-def _eval_final(ring, t_final, state, B):
-    step = ring[-1]
-    return _eval_step(step, np.full((B, 1), t_final))[:, 0]
+# Rows (members x steps) of one pass; beyond this a batch runs in chunks.
+CHUNK_ROWS = 4096
 
 
-def _log_grid_zeros(system, prev, step, start_state, zm_all, ze_all, zt_all):
+def _solve_members(system, phi, initial_states, gain, tau, hist_t, grid, plan, ops, generations,
+                   cap, t_final):
     """
-    Record zeros exactly on the grid point t_k (e.g. z0 = 0): they are interior to no piece.
+    Run the method of steps, one delay interval per pass, for a chunk of members.
 
-    Only exact zeros of Y(t_k) are checked (no tolerance); the sign just after
-    t_k is compared with the sign just before it, both read a fraction 1e-7 of
-    a step away from t_k.
+    ``phi`` (m, q+1, B, dim) holds the history at the storage nodes of the
+    pre-history steps ``hist_t`` (m, 2).  Returns the outputs, the final
+    state, the zeros (member, entry, time) and step information.
     """
-    n = system.n_x
-    at_zero = start_state[:, n:] == 0
-    if not np.any(at_zero):
-        return
-    B = start_state.shape[0]
-    t0, t1 = step.t0, step.t1
-    eps = 1e-7 * (t1 - t0)
-    after = np.sign(_eval_step(step, np.full((B, 1), t0 + eps), slice(n, None))[:, 0])
-    before = np.sign(_eval_step(prev, np.full((B, 1), t0 - eps), slice(n, None))[:, 0])
-    hit = at_zero & (after != before) & (after != 0) & (before != 0)
-    b, e = np.nonzero(hit)
-    zm_all.append(b)
-    ze_all.append(e)
-    zt_all.append(np.full(b.size, t0))
+    m, B, n = hist_t.shape[0], initial_states.shape[0], system.n_x
+    N = grid.size - 1
+    y = np.empty((B, system.dim, plan.size))
+    zeros = []
+    past, Ys = _history_interval(system, phi, hist_t, ops)
+    found = _find_zeros(past, Ys, ops)
+    if found is not None:
+        zeros.append((found[0] // m, found[1], found[2]))
+    _hand_on(past, found, generations)
+
+    state = initial_states.copy()
+    # Output points at t = 0 (and any before) come from phi(0).
+    y[:, :, :plan.n_start] = state[:, :, None]
+    max_pieces, dropped = 1, 0
+    gain_rows = gain.repeat(m)[:, None]
+    zB = np.zeros((B, 1))
+    iv = past
+    for j in range(-(-N // m)):
+        k0 = j * m
+        steps = min(m, N - k0)
+        prev = past
+        if steps < m:
+            past = prev.first_steps(steps)
+            gain_rows = gain.repeat(steps)[:, None]
+        g = grid[k0:k0 + steps + 1]
+        if B == 1:
+            t0, t1 = g[:-1, None], g[1:, None]
+        else:
+            t0, t1 = (zB + g[:-1]).reshape(-1, 1), (zB + g[1:]).reshape(-1, 1)
+        iv, Ys, D, drop = advance_interval(system, past, tau, t0, t1, state, gain_rows, ops, cap)
+        dropped += drop
+        P = iv.half.shape[1]
+        max_pieces = max(max_pieces, P)
+        found = _find_zeros(iv, Ys, ops)
+        if found is not None:
+            zeros.append((found[0] // steps, found[1], found[2]))
+        starts = D[:, :-1:P, n:]                  # Y at each step's start
+        if not starts.all():
+            zeros.append(_grid_zeros(iv, prev, starts, grid, k0, ops))
+        _hand_on(iv, found, generations)
+        plan.record(y, j, iv, D, ops)
+        state = D[:, -1]
+        past = iv
+    if plan.size and plan.t[-1] == t_final:
+        final_state = y[:, :, -1].copy()
+    elif N:
+        rows = np.arange(B) * iv.steps + iv.steps - 1
+        final_state = np.concatenate(_evaluate(iv, rows, np.full(B, t_final), ops), axis=1)
+    else:
+        final_state = state.copy()
+    return {'y': y, 'final_state': final_state, 'zeros': zeros, 'max_pieces': max_pieces,
+            'dropped': dropped}
+
+
+class _OutputPlan:
+    """
+    Which output times each delay interval records, and how.
+
+    A time on the grid (within 4 ulp of a t_k) is read from the running state
+    at that step's start, the value at a node; any other time is evaluated on
+    its step, the first whose end is later (the last step takes the rest).
+    Times <= 0 are phi(0), the first ``n_start``.
+    """
+
+    def __init__(self, t_out, grid, m):
+        self.t, self.size = t_out, t_out.size
+        self.n_start = n0 = int(np.searchsorted(t_out, 0.0, side='right'))
+        t = t_out[n0:]
+        N = grid.size - 1
+        J = -(-N // m)
+        idx = np.arange(n0, t_out.size)
+        g = np.clip(np.rint(t / grid[1]) if N else np.zeros(t.size), 0, N).astype(np.int64)
+        on_grid = np.abs(t - grid[g]) <= 4 * np.spacing(np.maximum(np.abs(t), grid[g]))
+        # On the grid: the interval whose column col (0 .. steps) is t_k.
+        gi = np.minimum(g[on_grid] // m, max(J - 1, 0))
+        self.grid_idx, self.grid_col = idx[on_grid], g[on_grid] - gi * m
+        self.grid_bounds = np.searchsorted(gi, np.arange(J + 1)).tolist()
+        k = np.minimum(np.searchsorted(grid[1:], t[~on_grid], side='right'), max(N - 1, 0))
+        ki = k // m
+        self.eval_idx, self.eval_t, self.eval_step = idx[~on_grid], t[~on_grid], k - ki * m
+        self.eval_bounds = np.searchsorted(ki, np.arange(J + 1)).tolist()
+
+    def record(self, y, j, iv, D, ops):
+        """Write the output times of interval ``j`` into ``y``."""
+        lo, hi = self.grid_bounds[j], self.grid_bounds[j + 1]
+        if hi > lo:
+            cols = self.grid_col[lo:hi] * iv.half.shape[1]
+            y[:, :, self.grid_idx[lo:hi]] = D[:, cols].transpose(0, 2, 1)
+        lo, hi = self.eval_bounds[j], self.eval_bounds[j + 1]
+        if hi > lo:
+            B, n = D.shape[0], iv.vx.shape[2]
+            rows = (np.arange(B)[:, None] * iv.steps + self.eval_step[lo:hi]).ravel()
+            x, Y = _evaluate(iv, rows, np.tile(self.eval_t[lo:hi], B), ops)
+            idx = self.eval_idx[lo:hi]
+            y[:, :n, idx] = x.reshape(B, hi - lo, -1).transpose(0, 2, 1)
+            y[:, n:, idx] = Y.reshape(B, hi - lo, -1).transpose(0, 2, 1)
+
+
+def _grid_zeros(iv, past, starts, grid, k0, ops):
+    """
+    Zeros exactly on a grid point t_k (e.g. z0 = 0): they are interior to no piece.
+
+    Only exact zeros of Y(t_k) (``starts``, (B, steps, n_y)) are checked (no
+    tolerance); the sign just after t_k is compared with the sign just before
+    it, both read a fraction 1e-7 of a step away from t_k.
+    """
+    b, i, e = np.nonzero(starts == 0)
+    tk = grid[k0 + i]
+    eps = 1e-7 * (grid[k0 + i + 1] - tk)
+    steps, ps = iv.steps, past.steps
+    after = np.sign(_evaluate(iv, b * steps + i, tk + eps, ops)[1][np.arange(b.size), e])
+    # Just before t_k: the step before, in this interval or (first step) the one before it.
+    first = i == 0
+    before = np.empty(b.size)
+    for sel, ivb, rows in ((~first, iv, b * steps + i - 1), (first, past, b * ps + ps - 1)):
+        if sel.any():
+            before[sel] = _evaluate(ivb, rows[sel], tk[sel] - eps[sel],
+                                    ops)[1][np.arange(sel.sum()), e[sel]]
+    before = np.sign(before)
+    hit = (after != before) & (after != 0) & (before != 0)
+    return b[hit], e[hit], tk[hit]
 
 
 # --------------------------------------------------------------------------
