@@ -97,7 +97,10 @@ def attacked_run(tmp, clean, script, *args, before=False, extra=None, expect=Non
         assert_all_alive(g, (*NODES, *observers))
         if expect is not None:
             node, text = expect
-            wait_for(lambda: text in g.log(node), 10, f'{text!r} in the log of {node}')
+            try:
+                wait_for(lambda: text in g.log(node), 10, f'{text!r} in the log of {node}')
+            except AssertionError:
+                raise AssertionError({n: g.log(n)[-3000:] for n in g.logs}) from None
         g.stop()
         assert_clean_logs(g, (*NODES, *observers))
         assert_same_record(out, clean, summary)
@@ -204,13 +207,16 @@ HUGE_STAMP = """
 tags = []
 node.create_subscription(JointState, '/delaystab/state',
                          lambda m: tags.append(m.header.frame_id), DATA)
-# Up before the run, so the run cannot end before the relay has seen this publisher.
-pub = node.create_publisher(JointState, '/delaystab/state', DATA)
-while not tags:
+end = time.monotonic() + 20.0
+while not tags and time.monotonic() < end:
     spin(0.001)
+# It sends once the relay and the monitor have it: whether the run is still on or
+# over by then, the relay checks the topic's publishers on every input.
+pub = node.create_publisher(JointState, '/delaystab/state', DATA)
+matched(pub, 2)
 end = time.monotonic() + 1.0
 while time.monotonic() < end:
-    for tag in ('run1', tags[-1]):   # keyless, and the run's own tag copied
+    for tag in ('run1', *tags[-1:]):   # keyless, and the run's own tag copied
         m = JointState(name=['x', 'y', 'z'], position=[1.0, 0.0, 0.3])
         m.header.frame_id = tag
         m.header.stamp.sec = 2 ** 31 - 1
@@ -220,9 +226,9 @@ while time.monotonic() < end:
 
 
 def test_a_state_stamped_2_31_is_refused_and_the_record_is_whole(tmp_path, clean_run):
-    summary, g = attacked_run(tmp_path, clean_run, HUGE_STAMP, before=True,
+    summary, g = attacked_run(tmp_path, clean_run, HUGE_STAMP,
                               expect=('delay_relay', 'live publishers'))
-    assert '/intruder' in g.log('delay_relay') + g.log('monitor')
+    assert '/intruder' in g.log('delay_relay') + g.log('monitor'), {n: g.log(n) for n in g.logs}
     assert summary['t_end'] == pytest.approx(DURATION)
 
 

@@ -232,14 +232,18 @@ class GraphMember:
                 self.diagnose('OK', f'{topic} has one publisher again')
             return True
         self.rejected['foreign publisher'] = self.rejected.get('foreign publisher', 0) + 1
-        if topic not in self._crowded:
+        said = self._crowded.get(topic)
+        # A publisher seen before its node's name is said again once the name is known
+        # (graph queries cost: at most every half second while the topic is crowded).
+        if said is None or (UNKNOWN_NODE in said[0] and steady_ns() - said[1] > NS // 2):
             names = publisher_names(self, topic, sub.msg_type)
             text = (f'{topic} has {alive} live publishers (of '
                     f'{", ".join(names)}); the loop has one: nothing on it is used until the '
                     'extra one is gone (a second graph needs its own ROS_DOMAIN_ID)')
-            self._crowded[topic] = text
-            self.get_logger().error(text)
-            self.diagnose('ERROR', text, topic=topic)
+            if said is None or text != said[0]:
+                self.get_logger().error(text)
+                self.diagnose('ERROR', text, topic=topic)
+            self._crowded[topic] = (text, steady_ns())
         return False
 
     def watch_types(self, period_s: float = 1.0):
@@ -272,6 +276,9 @@ class GraphMember:
 
     def uses_sim_time(self) -> bool:
         return clock_name(self) == 'sim'
+
+
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'   # rmw's name of a node whose name has not arrived yet
 
 
 def publisher_names(node, topic, msg_type=None):
