@@ -138,17 +138,17 @@ def make(R, cfg, out):
     ax.set_ylabel('tau')
     ax.set_title('sl(3), reference engine (tau = 0: sampled twin), constant history', fontsize=9)
     ax = axes[0, 1]
-    for g in graph:
-        ax.plot(alphas, g['log_norm_y']['consistent'][0], 'o', ms=4,
-                label=f"graph, tau = {g['delays'][0]:g}")
-        i = np.flatnonzero(np.abs(delays - g['delays'][0]) < 1e-9)
-        if i.size:
-            ax.plot(alphas, L[i[0]], '-', color=ax.lines[-1].get_color(), lw=1)
-    ax.axhline(log_y0, color='0.5', lw=0.8, ls=':', label='log ||Y(0)||')
+    # Every tau of the grid went through the graph: its map on the same colour scale,
+    # beside the reference's (the numbers: "graph vs reference" in the report).
+    gd = np.array([g['delays'][0] for g in graph], dtype=float)
+    GL = np.array([g['log_norm_y']['consistent'][0] for g in graph], dtype=float)
+    im2 = ax.pcolormesh(cell_edges(alphas), cell_edges(gd), GL, cmap='RdBu_r', norm=norm,
+                        shading='flat')
+    fig.colorbar(im2, ax=ax, label='log ||Y(20)||')
     ax.set_xlabel('alpha')
-    ax.set_ylabel('log ||Y(20)||')
-    ax.set_title('node graph (dots) on the reference rows (lines)', fontsize=9)
-    ax.legend(fontsize=7)
+    ax.set_ylabel('tau')
+    ax.set_title(f"node graph, every tau (h = {cfg['h']:g}), the alphas as one ensemble; "
+                 f"median |graph - reference| {versus['median_abs_diff']:.2g}", fontsize=8)
     ax = axes[1, 0]
     for r in rays:
         ax.semilogx(r['scales'], r['final_log_norm_y'], '-',

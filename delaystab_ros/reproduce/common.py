@@ -25,21 +25,25 @@ FIG3_OUT = (1.0, 0.0, 0.55)   # outside R_alpha, inside R^{iota+}_{1,0.1} (C = 0
 RATE_P = (1.0, 0.0, 0.25)
 RATE_WINDOW = (5.0, 20.0)
 
+# Full: the graph runs every tau of each figure's grid beside the engine (the basin's
+# tau = 0 is the closed form alpha/2; figure 7's z0 sweep and the sl(3) rays at one tau).
 CONFIGS = {
     'full': {
         'h': 1e-3, 'ref_max_step': None, 'tau0_step': 1e-3, 'verify': True,
         'f1_random': 300, 'f1_T': 8.0,
         'f35_members': 150, 'f35_T': 10.0,
         'basin_taus_ref': [round(v, 4) for v in np.arange(0.0, 0.4001, 0.025)],
-        'basin_taus_graph': [0.05, 0.1, 0.2, 0.3], 'basin_members': 41,
+        'basin_taus_graph': [round(v, 4) for v in np.arange(0.025, 0.4001, 0.025)],
+        'basin_members': 41,
         'f7_taus': [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1],
         'f7_graph_tau': 1.0, 'f7_z0': [0.0, 0.3, 0.6, 1.0, 2.0],
-        'f8_taus_ref': [0.0, 0.05, 0.1, 0.2, 0.3], 'f8_taus_graph': [0.05, 0.1, 0.2, 0.3],
+        'f8_taus_ref': [0.0, 0.05, 0.1, 0.2, 0.3], 'f8_taus_graph': [0.0, 0.05, 0.1, 0.2, 0.3],
         'f9_alphas': [round(v, 4) for v in np.linspace(0.3, 2.0, 18)],
-        'f9_taus': [round(v, 4) for v in np.linspace(0.0, 0.4, 17)], 'f9_graph_taus': [0.1, 0.2],
+        'f9_taus': [round(v, 4) for v in np.linspace(0.0, 0.4, 17)],
+        'f9_graph_taus': [round(v, 4) for v in np.linspace(0.0, 0.4, 17)],
         'f10_alphas': [round(v, 4) for v in np.linspace(0.25, 3.0, 23)],
         'f10_taus': [round(v, 4) for v in np.linspace(0.0, 0.4, 21)],
-        'f10_graph_taus': [0.0, 0.16, 0.3],
+        'f10_graph_taus': [round(v, 4) for v in np.linspace(0.0, 0.4, 21)],
         'e1_taus': [0.02, 0.05, 0.1, 0.15, 0.2, 0.3],
     },
     'quick': {

@@ -84,30 +84,29 @@ def make(R, cfg, out):
     ax.set_title('spectral rate rho_tau (ERRATA 8: not the measured one)', fontsize=9)
     ax = axes[2]
     cd = np.asarray(const['delays'], dtype=float)
-    diffs = []
-    for k, g in enumerate(graph):
+    diffs, gt, D = [], [], []
+    for g in sorted(graph, key=lambda g: float(g['delays'][0])):
         t = float(g['delays'][0])
         j = int(np.argmin(np.abs(cd - t)))
         rr = np.asarray(const['rate'], dtype=float)[j]
         cc = np.asarray(const['converged'], dtype=bool)[j]
         gr = np.asarray(g['rate'], dtype=float)[0]
         gc = np.asarray(g['converged'], dtype=bool)[0]
-        ax.plot(alphas, np.where(cc, rr, np.nan), '-', color=f'C{k}',
-                label=f'tau = {t:g} reference, constant history')
-        ax.plot(alphas, np.where(gc, gr, np.nan), 's', mfc='none', color=f'C{k}',
-                label=f'tau = {t:g} graph (alphas as one ensemble)')
-        ii = np.flatnonzero(np.asarray(np.isin(delays, [t])))
-        if ii.size:
-            ax.plot(alphas, np.where(conv[ii[0]], rate[ii[0]], np.nan), ':', color=f'C{k}',
-                    label=f'tau = {t:g} reference, iota+')
         both = cc & gc
+        gt.append(t)
+        D.append(np.where(both, gr - rr, np.nan))
         diffs.append({'delay': t, 'max_abs_diff': float(np.max(np.abs(gr[both] - rr[both])))
                       if both.any() else None, 'agree_converged': float(np.mean(cc == gc))})
-    ax.axhline(1.0, color='k', lw=0.6, ls=':')
-    ax.set_xlabel('alpha')
-    ax.set_ylabel('measured rate')
-    ax.set_title('graph vs reference at fixed tau (constant history)', fontsize=9)
-    ax.legend(fontsize=6)
+    # Every tau of the grid went through the graph: the difference as a map, not a line each.
+    D = np.array(D)
+    scale = float(np.nanmax(np.abs(D))) if np.isfinite(D).any() else 1.0
+    Gt, Ga = np.meshgrid(gt, alphas, indexing='ij')
+    cs3 = ax.pcolormesh(Gt, Ga, D, cmap='RdBu_r', vmin=-scale, vmax=scale, shading='nearest')
+    fig.colorbar(cs3, ax=ax, label='rate graph - rate reference')
+    ax.set_xlabel('tau')
+    ax.set_ylabel('alpha')
+    ax.set_title(f'graph - reference, constant history, every cell (max |diff| {scale:.1e}; '
+                 'blank: not converged)', fontsize=8)
     png = PNG
     save(fig, os.path.join(out, png))
     i0 = int(np.argmin(np.abs(delays)))
