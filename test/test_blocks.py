@@ -140,3 +140,56 @@ def test_a_scheduled_change_splits_the_block_where_it_takes_effect(tmp_path):
     assert np.array_equal(runs[1][0], runs[0][0]) and np.array_equal(runs[1][1], runs[0][1])
     assert runs[1][2] == runs[0][2] == [('alpha', 0.8, 237), ('delay', 0.05, 311)]
     assert runs[0][3]['state_messages'] < runs[1][3]['state_messages'] // 20
+
+
+def test_a_block_offered_again_must_be_the_same_block_whole():
+    from delaystab_ros.record.ingest import CONFLICT, REFUSED, REPEAT, RunIngest, TAKEN
+    from delaystab_ros.ros.conversions import Tag
+    cfg = {'system': 'planar', 'n': 2, 'batch': 1, 'run': 1, 'key': '0' * 16, 'step': 1e-3,
+           'step_ns': 1_000_000, 'mode': 'sim', 'initial_state': [1.0, 0.0, 0.3], 'dim': 3,
+           'applied_members': 1, 'duration': 1.0, 'steps': 1000}
+    ingest = RunIngest(cfg)
+    block = np.random.default_rng(1).normal(size=(9, 1, 3))
+
+    def offer(k, states):
+        return ingest.states(Tag(1, '0' * 16, k), states, k * 1_000_000).verdict
+    assert offer(0, block[:1]) == TAKEN and offer(1, block[1:]) == TAKEN
+    assert offer(1, block[1:].copy()) == REPEAT
+    assert offer(5, block[5:].copy()) == REPEAT        # its tail, unchanged
+    forged = block[1:].copy()
+    forged[2] += 1e-9                                  # the last sample still the real one
+    assert offer(1, forged) == CONFLICT and ingest.conflicts == 1
+    assert offer(0, block) == REFUSED                  # starts before the block taken last
+
+
+def test_a_state_claiming_more_values_than_its_bytes_is_not_counted():
+    from rclpy.serialization import serialize_message
+    from delaystab_ros.nodes.bag_recorder import position_count
+    from sensor_msgs.msg import JointState
+    raw = bytearray(serialize_message(JointState(name=['x', 'y', 'z'],
+                                                 position=[0.0, 1.0, 2.0])))
+    assert position_count(bytes(raw)) == 3
+    # The position count: the last 3 before the doubles (velocity and effort are empty).
+    at = raw.rfind((3).to_bytes(4, 'little'), 0, len(raw) - 3 * 8 - 8)
+    raw[at:at + 4] = (10 ** 9).to_bytes(4, 'little')
+    with pytest.raises(ValueError, match='claims 1000000000 values'):
+        position_count(bytes(raw))
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('placement', ['actuator', 'split'])
+def test_blocks_through_an_actuator_side_relay_change_no_number(tmp_path, placement):
+    from delaystab_ros.graph.runner import run_graph
+    params = graph_params(1.0, 0.1, [1.0, 0.0, 0.3], step=1e-3, duration=0.6,
+                          out_dir=str(tmp_path))
+    runs = {}
+    for block in (1, 0):
+        params['plant']['block'] = block
+        result = run_graph(params, placement=placement)
+        assert result.summary['complete'] is True, result.summary
+        runs[block] = (_trajectory(result), result.summary['state_messages'])
+    assert np.array_equal(runs[1][0], runs[0][0])
+    if placement == 'split':    # blocks of the sensor side's 50 steps
+        assert runs[0][1] < runs[1][1] // 10
+    else:   # no delay before the controller: no slack to send ahead, one sample a message
+        assert runs[0][1] == runs[1][1]

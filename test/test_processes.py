@@ -168,11 +168,11 @@ def node_env(install: Install, domain: int, tmp: Path) -> dict:
     return env
 
 
-def write_params(tmp: Path, out_dir: Path, duration: float) -> Path:
+def write_params(tmp: Path, out_dir: Path, duration: float, block: int = 0) -> Path:
     params = {
         '/**': {'ros__parameters': {'use_sim_time': True}},
         'plant': {'ros__parameters': {'duration': float(duration), 'step': STEP,
-                                      'initial_state': list(INITIAL_STATE)}},
+                                      'initial_state': list(INITIAL_STATE), 'block': block}},
         'delay_relay': {'ros__parameters': {'delay': DELAY}},
         'monitor': {'ros__parameters': {'out_dir': str(out_dir)}},
     }
@@ -384,7 +384,8 @@ def test_four_processes_record_is_exact(short_run):
 
 def test_monitor_killed_mid_run_leaves_readable_record(install, tmp_path):
     out = tmp_path / 'out'
-    params = write_params(tmp_path, out, duration=60.0)
+    # One sample a message: the 60 s run lasts ~20 s of wall time, to be cut mid-run.
+    params = write_params(tmp_path, out, duration=60.0, block=1)
     run_dir = out / 'run1'
     traj = run_dir / 'trajectory.csv'
     with reserved_domain_id() as domain, NodeGraph(install, params, domain, tmp_path) as graph:
@@ -419,7 +420,8 @@ def test_monitor_killed_mid_run_leaves_readable_record(install, tmp_path):
 def test_monitor_ctrl_c(install, tmp_path):
     """Ctrl-C on a monitor mid-run: exit 0, an 'interrupted' summary of what it recorded."""
     out = tmp_path / 'out'
-    params = write_params(tmp_path, out, duration=60.0)
+    # One sample a message: the 60 s run lasts ~20 s of wall time, to be cut mid-run.
+    params = write_params(tmp_path, out, duration=60.0, block=1)
     run_dir = out / 'run1'
     with reserved_domain_id() as domain, NodeGraph(install, params, domain, tmp_path) as graph:
         graph.start()

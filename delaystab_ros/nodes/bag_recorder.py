@@ -133,9 +133,13 @@ def position_count(raw: bytes) -> int:
             for _ in range(min(names, len(raw))):
                 size, = struct.unpack_from(order + 'I', raw, at)
                 at = 4 + (at + 4 + size - 4 + 3) // 4 * 4
-            return struct.unpack_from(order + 'I', raw, at)[0]
+            count, = struct.unpack_from(order + 'I', raw, at)
         except struct.error:
-            pass
+            count = None
+        if count is not None:
+            if 8 * count > len(raw) - at - 4:
+                raise ValueError(f'position claims {count} values in a {len(raw)}-byte message')
+            return count
     return len(deserialize_message(raw, JointState).position)
 
 
@@ -284,7 +288,10 @@ class BagRecorder(GraphMember, Node):
         run = tag.run_key
         if topic == topics.STATE and tag.key is not None and tag.step is not None:
             self.taken = (run, tag.step)   # off the wire, whatever becomes of it
-            if tag.step % topics.PROGRESS_EVERY == 0 and (run != self.key or self.bag is None):
+            # Rows (>= samples of a block) only decide whether to speak; the word says
+            # the first step, never more than was taken.
+            if (run != self.key or self.bag is None) and \
+                    topics.reports_progress(tag.step, self._rows(raw)):
                 self._progress()
         if topic == topics.STATE and run != self.key and run in self.announced and \
                 self._may_start():
@@ -306,8 +313,17 @@ class BagRecorder(GraphMember, Node):
     def _samples(self, raw) -> int:
         """Count the samples in a state message of the run (a block in sim mode), at least 1."""
         try:
-            return max(1, position_count(raw) // (int(self.run['batch']) * int(self.run['dim'])))
-        except (MessageError, ValueError, struct.error, TypeError, KeyError):
+            values, width = position_count(raw), int(self.run['batch']) * int(self.run['dim'])
+        except (MessageError, ValueError, RuntimeError, struct.error, TypeError, KeyError):
+            return 1
+        # Not whole samples: the monitor refuses it; here it counts as one, as before blocks.
+        return values // width if values and values % width == 0 else 1
+
+    def _rows(self, raw) -> int:
+        """Count ``position`` values over 3 (the fewest of any system's state), at least 1."""
+        try:
+            return max(1, position_count(raw) // 3)
+        except (MessageError, ValueError, RuntimeError, struct.error):
             return 1
 
     def _may_start(self):

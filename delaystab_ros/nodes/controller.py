@@ -109,10 +109,13 @@ class Controller(GraphMember, Node):
         alphas = self.params['alphas']
         if len(alphas) == 0:
             return self.params['alpha']
-        if rows % len(alphas):
-            raise MessageError(f'parameter alphas has {len(alphas)} values but the state '
-                               f'carries {rows} rows, not whole samples of that many members')
-        return np.tile(np.asarray(alphas, dtype=float), rows // len(alphas))
+        # The members are the run's batch (its start event); until it is known, a
+        # message is one sample.
+        batch = rows if self.batch is None else self.batch
+        if len(alphas) != batch or rows % batch:
+            raise MessageError(f'parameter alphas has {len(alphas)} values but the run has '
+                               f'{batch} member(s) and the state carries {rows} rows')
+        return np.tile(np.asarray(alphas, dtype=float), rows // batch)
 
     def _on_state(self, msg):
         if not self.sole_source(self.sub):

@@ -178,12 +178,17 @@ class DelayRelay(GraphMember, Node):
                                        alpha=self.params['alpha'], delay=total,
                                        order=self.params['order'])
         self.run['upstream'] = max(total - self.params['delay'], 0.0)
-        keep = delay_steps(self.params['max_delay'], self.run['h']) + 2
-        self.run['message_bytes'] = 8 * int(cfg['batch']) * system.dim + 256
-        self.run['refused'] = self._refusal(cfg, keep)
         # Start events from before blocks existed name none: one sample a message.
         self.run['block'] = int(cfg.get('block', 1))
         self.run['block_bytes'] = int(cfg.get('block_bytes', topics.BLOCK_BYTES_DEFAULT))
+        keep = delay_steps(self.params['max_delay'], self.run['h']) + 2
+        if self.side == 'actuator':
+            # Its inputs are the sensor side's blocks: room for the delay and one block
+            # beside it, written before the oldest sample it needs is read.
+            keep += topics.release_count(self.run['block'], self.run['block_bytes'],
+                                         topics.BLOCK_MAX, int(cfg['batch']), system.dim)
+        self.run['message_bytes'] = 8 * int(cfg['batch']) * system.dim + 256
+        self.run['refused'] = self._refusal(cfg, keep)
         width = system.dim if self.side == 'sensor' else system.n_x
         # The inputs of the last ``keep`` steps by step (slot j mod keep), with stamps.
         self.ring = np.empty((keep if self.mode == 'sim' and not self.run['refused'] else 1,

@@ -288,7 +288,10 @@ class Monitor(GraphMember, Node):
         key = tag.run_key
         if sub is self.state_sub and tag.step is not None and tag.key is not None:
             self.taken = (key, tag.step)
-            if key != self.key and tag.step % topics.PROGRESS_EVERY == 0:
+            # A block's size needs its run's batch; rows (>= samples) only decide whether
+            # to speak, and the word says the first step (never more than was taken).
+            rows = len(msg.position) // max(len(msg.name), 1)
+            if key != self.key and topics.reports_progress(tag.step, max(rows, 1)):
                 self._progress()
         # No one-publisher rule here, unlike the loop's nodes: the loop pauses on its
         # own when a topic is crowded, and an observer that refused what the loop

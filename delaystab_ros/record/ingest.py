@@ -122,6 +122,7 @@ class RunIngest:
         # the wall_start event or, failing it, is the first state's stamp.
         self.t0_ns = None if self.wall else 0
         self.next_step = 0        # the state step expected next
+        self.last_block = (0, None)   # (first step, samples) of the block taken last
         self.gaps = []            # steps that never came, between taken states
         self.count_states = 0     # states taken
         self.repeats = 0          # states offered again, unchanged
@@ -190,13 +191,15 @@ class RunIngest:
         tracker = self.tracker
         last = k + b - 1
         if k < self.next_step:
-            if last == self.next_step - 1 and np.array_equal(states[-1], tracker.last_state):
-                self.repeats += 1
-                return Intake(REPEAT)
-            if last == self.next_step - 1:
+            first_kept, kept = self.last_block
+            if last == self.next_step - 1 and k >= first_kept:
+                if np.array_equal(states, kept[k - first_kept:]):
+                    self.repeats += 1
+                    return Intake(REPEAT)
                 # The record cannot tell which of the two was the plant's.
                 self.conflicts += 1
-                return Intake(CONFLICT, f'a second, different state for step {last}: the '
+                steps = f'step {k}' if k == last else f'a step of {k}..{last}'
+                return Intake(CONFLICT, f'a second, different state for {steps}: the '
                                         'record is not to be trusted')
             return Intake(REFUSED, f'stamp went backwards: step {k} after step '
                                    f'{self.next_step - 1}')
@@ -214,6 +217,8 @@ class RunIngest:
             gap = self._gap_entry(self.next_step, k - 1, t)
             self.gaps.append(gap)
         self.next_step = last + 1
+        # What a repeat must equal, whole: a block offered again is the same block.
+        self.last_block = (k, states)   # a view of the message's own buffer, kept alive
         # Each sample's time from its own stamp, as if it had come alone.
         ts = np.array([t]) if b == 1 else \
             (stamp_ns + np.arange(b, dtype=np.int64) * self.step_ns - self.t0_ns) / NS

@@ -204,6 +204,12 @@ class LockstepDriver:
         take = min(len(u), run.n_steps - run.k)
         if plant.hold_at is not None and plant.hold_at > run.k:
             take = min(take, plant.hold_at - run.k)
+        if take > 1 and source_ns + (take - 1) * plant.h_ns > t_ns:
+            # Sample i was computed from the state of source + i h: all must be out already.
+            plant.reject('control', f'a block of {take} controls from source stamp '
+                                    f'{source_ns / NS:.9f} s reaches states after the last one '
+                                    f'published ({t_ns / NS:.9f} s)')
+            return
         if take == 1:   # one sample a message: the same numbers without the block's arrays
             run.hold_applied((t_ns / NS, source_ns / NS, t_ns / NS), u[0])
             if len(run.applied_times) >= plant.params['applied_every']:
