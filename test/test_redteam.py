@@ -432,10 +432,12 @@ def test_alphas_that_do_not_fit_the_batch_refuse_the_run_and_naming_the_paramete
 # -- 9. a second plant, a second graph ---------------------------------------------
 def test_a_second_plant_and_a_second_graph_are_named_and_change_nothing(tmp_path, clean_run):
     out = tmp_path / 'out'
+    # One sample a message: the run must still be on when the second plant is up.
+    one = {'plant': {'block': 1}}
     with reserved_domain_id() as d, Graph(
-            d, tmp_path, write_params(tmp_path / 'p.yaml', out, 4 * DURATION)) as g:
+            d, tmp_path, write_params(tmp_path / 'p.yaml', out, 4 * DURATION, extra=one)) as g:
         # B: a whole second graph recording elsewhere; its plant comes first.
-        other = write_params(tmp_path / 'b.yaml', tmp_path / 'out_b', 4 * DURATION)
+        other = write_params(tmp_path / 'b.yaml', tmp_path / 'out_b', 4 * DURATION, extra=one)
         g.start(*NODES)
         traj = run_dir(out) / 'trajectory.csv'
         wait_for(lambda: traj.exists() and traj.read_bytes().count(b'\n') > 200, 60, 'rows')
