@@ -199,10 +199,12 @@ class ConvergenceTracker:
         changed = signs[first:] != prev
         # A sign leaving 0 is no switch.
         changed &= prev != 0
-        i, m, e = np.nonzero(changed)
-        if len(i):
+        if changed.any():
+            i, m, e = np.nonzero(changed)
             self.switch_count += changed.sum(axis=(0, 2))
             i = i + first
+        else:   # most blocks switch nothing: no index arrays of the whole block
+            i = m = e = np.zeros(0, dtype=np.int64)
         self.prev_signs = signs[-1]
         self.last_state, self.last_t = states[-1], float(ts[-1])
         self.samples += len(ts)

@@ -446,8 +446,12 @@ class DelayRelay(GraphMember, Node):
         first_j = int(j[0])
         # Slices, not an index array: an ensemble's block is megabytes.
         slots = self._slots(first_j, count)
-        values = self.ring[slots[0][0]:slots[0][1]].copy() if len(slots) == 1 else \
-            np.concatenate([self.ring[lo:hi] for lo, hi in slots])
+        if len(slots) > 1:
+            values = np.concatenate([self.ring[lo:hi] for lo, hi in slots])
+        else:   # a view: the message below copies it once (a copy only where history goes in)
+            values = self.ring[slots[0][0]:slots[0][1]]
+            if j[0] < 0:
+                values = values.copy()
         stamp_ns = int(self.ring_stamps[first_j % len(self.ring)])
         for i in np.flatnonzero(j < 0):
             if self.side == 'sensor':

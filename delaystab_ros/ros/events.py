@@ -33,6 +33,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 from std_msgs.msg import String
 
 from .conversions import KEY_DIGITS, MessageError, RUN_ID_MAX
@@ -66,6 +67,9 @@ def _float(lo=None, hi=None, positive=False):
     return check
 
 
+_FINITE = _float()   # the check of a list of plain finite numbers, which has a fast path
+
+
 def _text(choices=None):
     def check(v):
         if not isinstance(v, str) or len(v) > MAX_TEXT:
@@ -87,10 +91,23 @@ def _key(v):
     return None
 
 
+def _finite_numbers(v) -> bool:
+    """Tell whether every entry of the list ``v`` is a finite int or float (not a bool)."""
+    # A start event of a large ensemble holds millions: types by set, finiteness by numpy.
+    if not {type(x) for x in v} <= {int, float}:
+        return False
+    try:
+        return bool(np.isfinite(np.array(v, dtype=float)).all())
+    except OverflowError:   # an int too large for a double
+        return False
+
+
 def _list_of(item_check, max_len=None):
     def check(v):
         if not isinstance(v, list) or (max_len is not None and len(v) > max_len):
             return 'a list' if max_len is None else f'a list of at most {max_len} entries'
+        if item_check is _FINITE and _finite_numbers(v):
+            return None
         for x in v:
             reason = item_check(x)
             if reason:
@@ -125,7 +142,7 @@ SCHEMA = {
               'batch': _int(1, 10_000_000), 'step': _float(positive=True),
               'step_ns': _int(1), 'duration': _float(lo=0.0), 'steps': _COUNT,
               'mode': _text(MODES), 'clock': _text(CLOCKS), 'applied_members': _int(1),
-              'names': _list_of(_text(), 4096), 'initial_state': _list_of(_float()),
+              'names': _list_of(_text(), 4096), 'initial_state': _list_of(_FINITE),
               't0_ns': _int()},
     'end': {'t': _float(), 'steps': _COUNT},
     'parameter': {'name': _text(), 'value': _json_value},
