@@ -44,6 +44,12 @@ def task_graph_f7(cfg):
             'wall_time': run.wall_time, 'steps': run.steps}
 
 
+def task_graph_f7_rates(cfg):
+    """Measure the middle panel's rates through the graph too, at every tau of its grid."""
+    return [rate(alpha=1.0, delay=tau, initial=(1.0, 0.0, 0.3), engine='ros', step=cfg['h'])
+            for tau in cfg['f7_taus']]
+
+
 def task_ref_f7(cfg):
     from ..core.dde import solve_dde
     rates = [rate(alpha=1.0, delay=tau, initial=(1.0, 0.0, 0.3), engine='reference',
@@ -64,6 +70,8 @@ def task_ref_f7(cfg):
 def tasks(cfg):
     return fig06_basin_boundary.basin_tasks(cfg) + [
         Task('graph_f7', task_graph_f7, (cfg,), 20 * graph_cost(cfg)),
+        # tau = 0 is one sample a message (no slack): most of this task's time.
+        Task('graph_f7_rates', task_graph_f7_rates, (cfg,), 20 * graph_cost(cfg)),
         Task('ref_f7', task_ref_f7, (cfg,), 1.5 * len(cfg['f7_taus']) + 2),
     ]
 
@@ -98,6 +106,10 @@ def make(R, cfg, out):
     convr = np.array([d['converged'] for d in rt], dtype=bool)
     ax.plot(tr, rates, 'ko-', ms=4, label='measured rate, reference, from (1, 0, 0.3)')
     ax.plot(tr[~convr], rates[~convr], 'rx', ms=9, label='not converged by T = 20')
+    g_rates = R['graph_f7_rates']
+    gtr = np.array([d['delay'] for d in g_rates])
+    grates = np.array([d['rate'] for d in g_rates], dtype=float)
+    ax.plot(gtr, grates, 'C0s', mfc='none', ms=7, label=f'measured rate, graph (h = {cfg["h"]:g})')
     tt = np.linspace(0, max(tr.max(), 1e-3), 300)
     ax.plot(tt, theory.rho_delay(1.0, tt), 'C3:', label='rho_tau (Lambert W, linear part)')
     gr_rates = g7['rate']
@@ -136,9 +148,12 @@ def make(R, cfg, out):
     numbers = table(['tau', 'C reference', 'C graph'],
                     [[f'{t:g}', c, graph[t]['boundary_coefficient'] if t in graph else '-']
                      for t, c in zip(show, Cs)])
-    numbers += '\n\n' + table(['tau', 'measured rate (reference)', 'converged', 'rho_tau'],
-                              [[f'{d["delay"]:g}', d['rate'], d['converged'], d['rho_delay']]
-                               for d in rt])
+    graph_rate = {float(d['delay']): d for d in g_rates}
+    numbers += '\n\n' + table(['tau', 'measured rate (reference)', 'converged', 'rho_tau',
+                               'measured rate (graph)', 'graph converged'],
+                              [[f'{d["delay"]:g}', d['rate'], d['converged'], d['rho_delay'],
+                                graph_rate[float(d['delay'])]['rate'],
+                                graph_rate[float(d['delay'])]['converged']] for d in rt])
     numbers += '\n\n' + table(
         ['z0', f'graph rate, tau = {cfg["f7_graph_tau"]:g}', 'graph converged',
          'reference rate', 'reference converged'],
@@ -160,4 +175,7 @@ def make(R, cfg, out):
                f'{cfg["f7_graph_tau"]:g} for every z0 tried: {large_fail}.')
     return section(7, png, computed, numbers, verdict, holds,
                    {'nested': nested, 'first_failing_tau': first_fail,
-                    'first_slow_tau': first_slow, 'large_tau_fails': large_fail})
+                    'first_slow_tau': first_slow, 'large_tau_fails': large_fail,
+                    'graph_rates': {f'{d["delay"]:g}': d['rate'] for d in g_rates},
+                    'graph_minus_reference_rate_max': float(np.nanmax(np.abs(
+                        grates - rates))) if len(grates) == len(rates) else None})
