@@ -183,6 +183,15 @@ def matched(pub, n=1, seconds=20):
     while pub.get_subscription_count() < n and time.monotonic() < end:
         ex.spin_once(timeout_sec=0.01)
     return pub.get_subscription_count() >= n
+def first_start():
+    # The first start event on run_event (its key, for tags copied off the wire).
+    starts = []
+    node.create_subscription(String, '/delaystab/run_event',
+                             lambda m: starts.append(json.loads(m.data))
+                             if '"start"' in m.data else None, EVENTS)
+    while not starts:
+        spin(0.01)
+    return starts[0]
 print('intruder up', flush=True)
 """
 ATTACK_EPILOGUE = """

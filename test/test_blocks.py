@@ -100,6 +100,8 @@ def test_the_graph_equals_the_twin_bitwise_at_every_block_size(tmp_path):
     init = [1.0, 0.0, 0.3, 0.5, -0.4, -0.2]
     N = 1000
     params = graph_params(1.0, 0.1, init, step=1e-3, duration=N * 1e-3, out_dir=str(tmp_path))
+    # The relay's ring just holds the delay (102 slots): blocks wrap around its end.
+    params['delay_relay']['max_delay'] = 0.1
     twin = simulate_sampled(planar(), 1.0, 0.1, np.reshape(init, (2, 3)), 1.0, 1e-3)
     expected = np.moveaxis(twin.y, -1, 0).reshape(-1, 3)
     records = {}

@@ -138,13 +138,7 @@ def test_malformed_run_events_kill_no_node_and_a_restarted_monitor_survives_them
 # -- 2. forged end, relay and start events -----------------------------------------
 FORGED_EVENTS = """
 pub = node.create_publisher(String, '/delaystab/run_event', EVENTS)
-starts = []
-node.create_subscription(String, '/delaystab/run_event',
-                         lambda m: starts.append(json.loads(m.data))
-                         if '"start"' in m.data else None, EVENTS)
-while not starts:
-    spin(0.01)
-start = starts[0]
+start = first_start()
 spin(0.3)
 forged = [{'event': 'end', 'run': 1, 't': 0.5, 'steps': 500, 'node': 'plant'},
           {'event': 'relay', 'run': 1, 'node': 'delay_relay', 'delay': 0.5,
@@ -172,13 +166,7 @@ def test_forged_end_relay_and_start_events_change_nothing(tmp_path, clean_run):
 # -- 2b. start events and states naming systems too large to build -----------------
 HUGE_SYSTEMS = """
 pub = node.create_publisher(String, '/delaystab/run_event', EVENTS)
-starts = []
-node.create_subscription(String, '/delaystab/run_event',
-                         lambda m: starts.append(json.loads(m.data))
-                         if '"start"' in m.data else None, EVENTS)
-while not starts:
-    spin(0.01)
-start = starts[0]
+start = first_start()
 state = node.create_publisher(JointState, '/delaystab/state', DATA)
 # a name's n that disagrees, n beyond any system, a name worth 5e9 index pairs
 for system, n in (('sl12', 2), ('sln', 64), ('so100000', 3)):
@@ -200,6 +188,47 @@ def test_start_events_and_states_naming_huge_systems_cost_nothing_and_change_not
     monitor = g.log('monitor')
     assert 'has n = 12, not 2' in monitor and 'from 2 to 16' in monitor, monitor
     assert not (tmp_path / 'out' / 'run9').exists()
+
+
+# -- 2c. a block offered again with its tail true and its head forged --------------
+FORGED_BLOCK = """
+seen = []
+node.create_subscription(JointState, '/delaystab/state', seen.append, DATA)
+while not seen:
+    spin(0.001)
+pub = node.create_publisher(JointState, '/delaystab/state', DATA)
+matched(pub, 2)
+# The loop now waits (two publishers on the topic) and the plant offers its block
+# again: copy the newest, change its first sample, keep its last one as it was.
+spin(1.0)
+real = seen[-1]
+forged = JointState(name=list(real.name), position=list(real.position))
+forged.header.stamp, forged.header.frame_id = real.header.stamp, real.header.frame_id
+forged.position[0] += 1e-3
+pub.publish(forged)
+print('forged', real.header.frame_id, len(real.position), flush=True)
+spin(1.0)
+"""
+
+
+def test_a_block_offered_again_with_a_forged_head_is_a_conflict_on_record(
+        tmp_path, clean_run):
+    """Blocks of two: a repeat must be the whole block, not only its last sample."""
+    out = tmp_path / 'out'
+    with reserved_domain_id() as d, Graph(
+            d, tmp_path, write_params(tmp_path / 'p.yaml', out, DURATION)) as g:
+        g.start(*NODES)
+        g.attack('intruder', FORGED_BLOCK)
+        wait_for(lambda: 'forged' in g.log('intruder'), 60, 'the forged block')
+        summary = finish(g, out)
+        assert_all_alive(g)
+        g.stop()
+        assert_clean_logs(g)
+    assert ' 6\n' in g.log('intruder'), g.log('intruder')   # a block of 2 samples x 3
+    assert summary['conflicts'] >= 1 and summary['complete'] is False, summary
+    assert 'two different states' in g.log('monitor'), g.log('monitor')
+    # What was taken is the plant's: the record equals an undisturbed run's.
+    assert (run_dir(out) / 'trajectory.csv').read_bytes() == clean_run['trajectory']
 
 
 # -- 3. a state with a huge stamp --------------------------------------------------

@@ -412,10 +412,11 @@ class DelayRelay(GraphMember, Node):
             self.ring_first = k if self.ring_first is None else self.ring_first
             self.next_in = k + 1
             return
-        for (lo, hi), part in zip(self._slots(k, b), np.split(block, self._cuts(k, b))):
-            self.ring[lo:hi] = part
-            self.ring_stamps[lo:hi] = stamp_ns + np.arange(hi - lo) * self.run['step_ns']
-            stamp_ns += (hi - lo) * self.run['step_ns']
+        done = 0
+        for lo, hi in self._slots(k, b):
+            self.ring[lo:hi] = block[done:done + hi - lo]
+            self.ring_stamps[lo:hi] = stamp_ns + (done + np.arange(hi - lo)) * self.run['step_ns']
+            done += hi - lo
         if self.ring_first is None:
             self.ring_first = k
         self.next_in = k + b
@@ -425,11 +426,6 @@ class DelayRelay(GraphMember, Node):
         L = len(self.ring)
         lo = k % L
         return [(lo, lo + b)] if lo + b <= L else [(lo, L), (0, lo + b - L)]
-
-    def _cuts(self, k, b):
-        """Where a block of steps k .. k + b - 1 splits across the ring's end."""
-        L = len(self.ring)
-        return [] if k % L + b <= L else [L - k % L]
 
     def _release(self, first, count):
         """Make the message of the samples for steps ``first .. first + count - 1`` (or None)."""
