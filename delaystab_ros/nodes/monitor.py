@@ -26,7 +26,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..record.folder import new_run_dir, RunRecord
-from ..record.ingest import CONFLICT, REFUSED, RunIngest
+from ..record.ingest import CONFLICT, REFUSED, REPEAT, RunIngest
 from ..ros import topics
 from ..ros.common import (Announcements, destroyed_on_error, EarlyBuffer, GraphMember,
                           publisher_names, run_node, steady_ns)
@@ -340,6 +340,10 @@ class Monitor(GraphMember, Node):
             return
         intake = ingest.states(tag, states, stamp_ns, self._now_ns if ingest.wall else None,
                                self.params['record_every'])
+        if intake.verdict == REPEAT:
+            # The plant offering its state again (a loop blocked downstream, e.g. by a
+            # second publisher on a topic) is a plant alive, not a lost one.
+            self.last_seen_ns = steady_ns()
         if not intake.taken:
             if intake.verdict in (CONFLICT, REFUSED):
                 self.reject('state', intake.reason)
