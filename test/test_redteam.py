@@ -194,14 +194,15 @@ def test_start_events_and_states_naming_huge_systems_cost_nothing_and_change_not
 FORGED_BLOCK = """
 seen = []
 node.create_subscription(JointState, '/delaystab/state', seen.append, DATA)
-while not seen:
+# State 0 is one sample alone: wait for the first block of two.
+while not seen or len(seen[-1].position) != 6:
     spin(0.001)
 pub = node.create_publisher(JointState, '/delaystab/state', DATA)
 matched(pub, 2)
 # The loop now waits (two publishers on the topic) and the plant offers its block
 # again: copy the newest, change its first sample, keep its last one as it was.
 spin(1.0)
-real = seen[-1]
+real = [m for m in seen if len(m.position) == 6][-1]
 forged = JointState(name=list(real.name), position=list(real.position))
 forged.header.stamp, forged.header.frame_id = real.header.stamp, real.header.frame_id
 forged.position[0] += 1e-3

@@ -180,15 +180,19 @@ def test_a_killed_loop_node_is_reported_within_2s_and_the_run_continues(install,
         graph.start(LOOP)
         traj = out / 'run1' / 'trajectory.csv'
         graph.wait_for(lambda: traj.exists() and traj.stat().st_size > 200_000, 'a running loop')
-        killed = time.monotonic()
         graph.kill(victim)
 
         def reported():
             # The plant names the peer it misses, or says a live one has stalled.
             return [e for e in _events(out) if e['event'] == 'peer_missing'
                     and (victim in e['peer'] or 'stalled' in e['peer'])]
-        graph.wait_for(reported, 'a peer_missing event', timeout=5.0, expect_exit=(victim,))
-        assert time.monotonic() - killed < 2.0 + 0.5  # + one poll and a file flush
+        # Said by the plant's watchdog, not by DDS dropping the killed endpoints (~20 s
+        # later): within peer_timeout (1 s) + one watchdog tick of the last answer. The
+        # event reaches the file through the monitor, whose queue a loaded machine
+        # lengthens, so the promptness is read from the event, not from this clock.
+        said = graph.wait_for(reported, 'a peer_missing event', timeout=10.0,
+                              expect_exit=(victim,))
+        assert 1.0 < said[0]['silent_for'] < 1.0 + 0.5, said
         t_restart = read_trajectory(str(out / 'run1'))[0][-1]
         graph.start([victim])
         s = summary_of(graph, out)
@@ -210,12 +214,13 @@ def test_a_killed_plant_is_reported_by_the_monitor_and_its_record_kept(install, 
         graph.start(LOOP)
         traj = out / 'run1' / 'trajectory.csv'
         graph.wait_for(lambda: traj.exists() and traj.stat().st_size > 100_000, 'a running loop')
-        killed = time.monotonic()
         graph.kill('plant')
-        graph.wait_for(lambda: [e for e in _events(out) if e['event'] == 'peer_missing'
-                                and e['peer'] == 'plant'], 'the monitor reporting the plant',
-                       timeout=5.0, expect_exit=('plant',))
-        assert time.monotonic() - killed < 2.5
+        said = graph.wait_for(lambda: [e for e in _events(out) if e['event'] == 'peer_missing'
+                                       and e['peer'] == 'plant'],
+                              'the monitor reporting the plant', timeout=10.0,
+                              expect_exit=('plant',))
+        # peer_timeout (1 s) after the last state it took, + one watchdog tick (0.25 s).
+        assert 1.0 < said[0]['silent_for'] < 1.0 + 0.5, said
         t, y = read_trajectory(str(out / 'run1'))
         assert len(t) > 100 and np.all(np.diff(t) > 0) and np.all(np.isfinite(y))
         # A restarted plant starts a new run with a fresh id; the old record stays.

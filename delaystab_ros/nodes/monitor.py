@@ -457,7 +457,8 @@ class Monitor(GraphMember, Node):
                 return  # said once; the state callback says when it is back
             self.lost = True
             self.record.event({'event': 'peer_missing', 'peer': 'plant', 'run': self.run['run'],
-                               't': self.ingest.tracker.last_t})
+                               't': self.ingest.tracker.last_t,
+                               'silent_for': (now - self.last_seen_ns) / NS})
             self.diagnose('ERROR', 'missing peer: plant (no state for peer_timeout)',
                           run=self.run['run'], t=self.ingest.tracker.last_t)
             self._begin_held()   # a restarted plant's run may be waiting

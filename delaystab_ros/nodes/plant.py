@@ -427,7 +427,7 @@ class Plant(GraphMember, Node):
             self.get_logger().error(f'{self.mode} loop at t = {self.t_now():.6f}: missing {text}')
             self.diagnose('ERROR', f'missing peer: {text}', t=self.t_now(), run=self.run_id)
             self.publish_event(event='peer_missing', run=self.run_key, peer=text[:MAX_TEXT],
-                               t=self.t_now())
+                               t=self.t_now(), silent_for=silent_ns / NS)
 
     def peer_answered(self):
         """Say that a peer reported missing is back, now that an answer came."""

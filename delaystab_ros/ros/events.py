@@ -23,7 +23,7 @@ Kinds (who sends them, what they carry beyond ``event``, ``run``, ``key``,
   delay, effective_delay.
 * ``relay_stats`` (wall-mode relay, 1 Hz): released, dropped, prehistory, queued.
 * ``wall_start`` (plant, wall mode): t0_ns.
-* ``peer_missing`` (plant): peer, t.
+* ``peer_missing`` (plant): peer, t; silent_for, the seconds of silence when said.
 * ``refuse`` (any node that cannot take part in the run): reason.
 * ``flow`` (plant, sim mode): paused, waiting_for: the loop waits for an
   observer (its silence is then no lost plant), or goes on again.
@@ -167,6 +167,7 @@ OPTIONAL = {
     'start': {'block': _int(0, 1_000_000), 'block_bytes': _int(1)},
     'relay': {'jitter': _text(), 'jitter_scale': _float(lo=0.0),
               'drop_rate': _float(0.0, 1.0)},
+    'peer_missing': {'silent_for': _float(lo=0.0)},
 }
 
 

@@ -306,7 +306,7 @@ class WallClockDriver:
             plant.diagnose('ERROR', f'missing peer: {text}', t=plant.t_now(),
                            run=plant.run_id)
             plant.publish_event(event='peer_missing', run=plant.run_key,
-                                peer=text[:MAX_TEXT], t=plant.t_now())
+                                peer=text[:MAX_TEXT], t=plant.t_now(), silent_for=silent)
         elif silent <= plant.params['peer_timeout'] and self.monitor_lost:
             self.monitor_lost = False
             plant.diagnose('OK', f'the monitor is back; run {plant.run_id} continues')
