@@ -1,5 +1,6 @@
 """Bad input on the wire is rejected with a reason, counted, and leaves the record intact."""
 import contextlib
+import time
 
 from delaystab_ros.core.sampled import simulate_sampled
 from delaystab_ros.core.systems import planar
@@ -115,3 +116,28 @@ def test_an_exception_in_a_callback_is_logged_counted_and_the_node_goes_on(tmp_p
         assert controller.guarded(lambda m: 2 * m)(21) == 42   # and it still works
         for n in (controller, listener):
             n.destroy_node()
+
+
+def test_a_topic_back_to_one_publisher_is_not_used_until_the_quarantine_is_over():
+    """What an extra publisher sent may still be queued when it leaves: wait it out."""
+    from delaystab_ros.ros.common import QUARANTINE_NS
+    from sensor_msgs.msg import JointState
+    with contextlib.ExitStack() as stack:
+        ctx = new_context(stack)
+        controller = Controller(context=ctx)
+        loop, extra = (Node(name, context=ctx) for name in ('relay_like', 'intruder'))
+        loop.create_publisher(JointState, topics.DELAYED_STATE, topics.DATA_QOS)
+        extra_pub = extra.create_publisher(JointState, topics.DELAYED_STATE, topics.DATA_QOS)
+        ex = SingleThreadedExecutor(context=ctx)
+        for n in (controller, loop, extra):
+            ex.add_node(n)
+        spin_until(ex, lambda: controller.sub.get_publisher_count() == 2, 10)
+        assert not controller.sole_source(controller.sub)
+        extra.destroy_publisher(extra_pub)
+        spin_until(ex, lambda: controller.sub.get_publisher_count() == 1, 10)
+        cleared = time.monotonic()
+        assert not controller.sole_source(controller.sub)   # one again, but in quarantine
+        assert controller.rejected['quarantine'] >= 1
+        spin_until(ex, lambda: controller.sole_source(controller.sub), 5)
+        assert time.monotonic() - cleared >= QUARANTINE_NS / 1e9 - 0.05
+        assert controller.sole_source(controller.sub)       # and it stays usable

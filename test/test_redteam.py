@@ -265,6 +265,10 @@ def test_a_state_stamped_2_31_is_refused_and_the_record_is_whole(tmp_path, clean
 # -- 4. forged controls copying the delayed state's header ---------------------------
 FORGED_CONTROLS = """
 pub = node.create_publisher(JointState, '/delaystab/control', DATA)
+# Known to the plant first: a write within the moment of its own discovery can be
+# taken before the plant's matched count shows it (ros/common.sole_source says so).
+matched(pub)
+spin(0.5)
 def answer(m):
     c = JointState(name=['u', 'v'], effort=[0.0, 0.0])
     c.header = m.header

@@ -27,6 +27,9 @@ LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
 
 SPIN_POLL_S = 0.1   # run_node: longest wait before a Ctrl-C/SIGTERM is acted on
 MAX_REASON = 500    # characters of a reason in a log line or a diagnostic
+# After an extra publisher leaves, what it sent may still wait in this node's queue
+# (taken after the count has dropped): nothing on the topic is used for this long.
+QUARANTINE_NS = 500_000_000
 _DIGITS = re.compile(r'[0-9a-f]{16}|[-+0-9.e]+')
 
 
@@ -100,6 +103,7 @@ class GraphMember:
         self.rejected = {}      # reason kind -> count, reported in diagnostics and summaries
         self._said = {}         # reason kind -> steady ns it was last logged
         self._crowded = {}      # topic -> text naming its publishers, while it has too many
+        self._cleared = {}      # topic -> when it last came back to one publisher
         self._dead = {}         # topic -> matched publishers whose liveliness lapsed
         self._topics = {}       # subscription -> its resolved topic name
         self._sentinels = []    # liveliness sentinels of this node's data publishers
@@ -219,7 +223,12 @@ class GraphMember:
         graph, a second plant, or someone writing into the loop: its messages
         can carry the run's own tags (copied off the wire), so while it is
         there nothing on the topic is used, an ERROR names every publisher,
-        and the sim-mode loop waits; it goes on when the topic is back to one.
+        and the sim-mode loop waits; it goes on when the topic is back to one,
+        QUARANTINE_NS later (messages the extra one sent may still be queued here).
+
+        The count is DDS's matched publishers: a publisher that writes within the
+        moment of its discovery can have a message taken before the count shows it
+        (rclpy's EventsExecutor gives no publisher identity with a message).
         """
         # Matched minus lapsed: a killed publisher stays matched until DDS drops its
         # participant (~20 s), but its sentinel's liveliness lapses within a second.
@@ -228,8 +237,14 @@ class GraphMember:
         if alive <= 1:
             if self._crowded and topic in self._crowded:
                 del self._crowded[topic]
+                self._cleared[topic] = steady_ns()
                 self.get_logger().info(f'{topic} has one publisher again')
                 self.diagnose('OK', f'{topic} has one publisher again')
+            if self._cleared and topic in self._cleared:
+                if steady_ns() - self._cleared[topic] < QUARANTINE_NS:
+                    self.rejected['quarantine'] = self.rejected.get('quarantine', 0) + 1
+                    return False
+                del self._cleared[topic]
             return True
         self.rejected['foreign publisher'] = self.rejected.get('foreign publisher', 0) + 1
         said = self._crowded.get(topic)
