@@ -16,6 +16,8 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
@@ -25,9 +27,16 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- launch/*.launch.py: `ros2 launch delaystab_ros graph.launch.py` -->
+  <exec_depend>ros2launch</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
 
   <!-- bag_recorder also needs the `rosbags` library, which has no rosdep key:
-       `pip install rosbags` (the venv install of requirements.txt has it). -->
+       `pip install rosbags` (the venv install of requirements.txt has it).
+       `distributed` (dask) is optional, imported only for `- -scheduler ADDRESS`:
+       python3-distributed on apt, no rosdep key. -->
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

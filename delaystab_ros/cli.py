@@ -7,6 +7,7 @@
     delaystab replay RECORD_DIR|BAG_DIR [--out PNG] [--json]
     delaystab heatmap|basin-sweep [...] [--jobs N | --scheduler ADDRESS]
     delaystab reproduce --out DIR [--jobs N | --scheduler ADDRESS]
+    delaystab park   [--pose X Y TH] [--goal X Y TH] [--delay T] [--engine ros|twin|reference]
 
 Every number printed with ``--json`` is a plain JSON number or boolean.
 
@@ -645,6 +646,85 @@ def _add_scenario_flags(p):
                         'steady clock')
 
 
+# --------------------------------------------------------------------------
+# park (issue 12: a unicycle parked through cmd_vel and odom under delay)
+# --------------------------------------------------------------------------
+
+PARK_ENGINES = ('ros', 'twin', 'reference')
+LIMIT_FLAGS = ('v_max', 'omega_max', 'accel_max', 'angular_accel_max')
+
+
+def _park_request(args):
+    """``(law, graph params)`` of the park request, every value checked; UsageError if not."""
+    from .core.unicycle import Limits, ParkingLaw
+    try:
+        limits = Limits(**{k: getattr(args, k) for k in LIMIT_FLAGS})
+        law = ParkingLaw(args.alpha, tuple(args.goal), args.order, limits)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.engine == 'reference' and limits.accelerations:
+        raise UsageError('--engine reference has no acceleration limits (they act on the '
+                         'sampled commands): use --engine twin or ros')
+    if args.engine != 'ros':
+        return law, None
+    from .graph.parking import RELAY_DEFAULTS, robot_params, ROBOT_NODES
+    from .ros.parameters import check_values
+    params = robot_params(args.pose, args.goal, alpha=args.alpha, delay=args.delay,
+                          step=args.step, duration=args.duration, order=args.order,
+                          **{k: getattr(args, k) for k in LIMIT_FLAGS})
+    params['topic_relay'] = {**RELAY_DEFAULTS, **params['topic_relay']}
+    for node, values in params.items():
+        for name, reason in check_values(ROBOT_NODES[node], values):
+            flag = {'initial_pose': 'pose', 'goal_pose': 'goal'}.get(name, name)
+            raise UsageError(f'{_flag(flag)}: {node} parameter {reason}')
+    return law, params
+
+
+def check_park(args):
+    if args.delay > 10.0:
+        raise UsageError(f'--delay: expected a delay in [0, 10] s, got {args.delay:g}')
+    _park_request(args)
+
+
+def cmd_park(args):
+    from .experiments.parking import park_scenario
+    law, params = _park_request(args)
+    if args.engine != 'ros':
+        result = park_scenario(args.pose, args.goal, delay=args.delay, alpha=args.alpha,
+                               limits=law.limits, engine=args.engine, step=args.step,
+                               t_final=args.duration, order=args.order, png=args.png)
+    else:
+        result = _park_through_graph(params, args.png)
+    _emit(result, args.json, f'Parking from {args.pose} at {args.goal}, engine {args.engine}')
+
+
+def _park_through_graph(params, png):
+    """Run the sim-mode robot graph; its summary, with the twin's difference beside it."""
+    import dataclasses
+    import numpy as np
+    from .core.unicycle import read_back
+    from .experiments.parking import summarize_parking
+    from .graph.parking import run_parking, twin_of
+    from .graph.runner import RunError
+    try:
+        run = run_parking(params)
+    except (RunError, ValueError) as exc:
+        raise UsageError(f'the robot graph did not run: {exc}') from None
+    twin = twin_of(params)
+    if len(run.poses) != len(twin.poses):
+        raise UsageError(f'the robot graph recorded {len(run.poses)} of '
+                         f'{len(twin.poses)} poses: {run.summary}')
+    # The graph's own record in the twin's result shape (switches and the delay in
+    # steps are the twin's: its poses equal the graph's to 1e-12, checked here).
+    graph = dataclasses.replace(
+        twin, t=run.t, poses=run.poses, commands=run.commands, final_pose=run.poses[-1],
+        engine='ros', max_norm=np.max(np.linalg.norm(twin.brockett(), axis=-1)))
+    out = summarize_parking(graph, png=png)
+    out['graph_minus_twin'] = float(np.max(np.abs(run.poses - read_back(twin.poses))))
+    out['graph'] = run.summary
+    return out
+
+
 def _add_worker_flags(p, jobs_help):
     where = p.add_mutually_exclusive_group()
     where.add_argument('--jobs', type=positive_int, default=None, help=jobs_help)
@@ -745,6 +825,31 @@ def build_parser():
     p.add_argument('--json', action='store_true')
     _add_worker_flags(p, 'local worker processes for the delays (default: this process)')
     p.set_defaults(func=cmd_basin_sweep, check=check_basin_sweep)
+
+    p = sub.add_parser('park', help='park a unicycle (x, y, theta) at a goal pose under a '
+                                    'delayed odometry: the robot graph, its twin or the '
+                                    'reference engine')
+    p.add_argument('--pose', type=finite, nargs=3, default=[-1.5, 0.5, 0.0],
+                   metavar=('X', 'Y', 'THETA'), help='initial pose [m, m, rad]')
+    p.add_argument('--goal', type=finite, nargs=3, default=[0.0, 0.0, 0.0],
+                   metavar=('X', 'Y', 'THETA'), help='goal pose [m, m, rad]')
+    p.add_argument('--alpha', type=positive, default=1.0)
+    p.add_argument('--delay', type=nonnegative, default=0.1,
+                   help='tau [s] on the odometry the controller reads')
+    p.add_argument('--step', type=positive, default=0.01,
+                   help='h [s] of the sampled loop (ros, twin)')
+    p.add_argument('--duration', type=positive, default=20.0)
+    p.add_argument('--order', choices=ORDERS, default='consistent')
+    for name in LIMIT_FLAGS:
+        p.add_argument(_flag(name), type=nonnegative, default=0.0,
+                       help='0: no limit' if name == 'v_max' else None)
+    p.add_argument('--engine', choices=PARK_ENGINES, default='ros',
+                   help='ros: the robot plant, topic_relay and parking_controller in sim '
+                        'mode (default); twin: the sampled loop in numpy; reference: the '
+                        'continuous delayed loop')
+    p.add_argument('--png', type=out_file, help='x-y path with heading arrows')
+    p.add_argument('--json', action='store_true')
+    p.set_defaults(func=cmd_park, check=check_park)
 
     p = sub.add_parser('reproduce', help='regenerate every figure of the paper with REPORT.md')
     p.add_argument('--out', required=True, type=out_dir,

@@ -166,6 +166,14 @@ OTHER_CASES = [
     (['basin-sweep', '--delays', 'nan'], ['--delays', '>= 0']),
     (['reproduce', '--out', 'a_file'], ['--out', 'a_file']),
     (['reproduce', '--out', 'new', '--jobs', '0'], ['--jobs', '>= 1']),
+    (['park', '--alpha', '0'], ['--alpha', '> 0']),
+    (['park', '--pose', '1', 'nan', '0'], ['--pose', 'finite']),
+    (['park', '--delay', '-0.1'], ['--delay', '>= 0']),
+    (['park', '--delay', '50'], ['--delay', '[0, 10]']),
+    (['park', '--v-max', '-1'], ['--v-max', '>= 0']),
+    (['park', '--engine', 'reference', '--accel-max', '1'], ['--engine reference', 'accel']),
+    (['park', '--step', '5'], ['--step', 'step']),
+    (['park', '--png', '.'], ['--png', 'folder']),
 ]
 
 
@@ -197,6 +205,14 @@ NODE_CASES = [
     ('plant', ['--params-file', 'typo.yaml'], ["'alpah'", "'alpha'"]),
     ('plant', ['--params-file', 'mixed.yaml'], ['initial_state', 'one type']),
     ('plant', ['--params-file', 'missing.yaml'], ['missing.yaml']),
+    # system unicycle: the same executable runs the robot plant, with its own parameters
+    ('plant', ['-p', 'system:=unicycle', '-p', 'initial_pose:=[1.0, 0.0]'], ['initial_pose']),
+    ('plant', ['-p', 'system:=unicycle', '-p', 'initial_pos:=[1.0, 0.0, 0.3]'],
+     ["'initial_pos'", "'initial_pose'"]),
+    ('robot_plant', ['-p', 'step:=0.0'], ['step']),
+    ('parking_controller', ['-p', 'alpha:=0.0'], ['alpha']),
+    ('parking_controller', ['-p', 'goal_pose:=[0.0, nan, 0.0]'], ['goal_pose']),
+    ('topic_relay', ['-p', 'input_topic:=odom', '-p', 'output_topic:=odom'], ['output_topic']),
 ]
 
 

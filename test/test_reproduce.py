@@ -74,7 +74,7 @@ def test_every_figure_is_a_non_trivial_png(quick):
     import matplotlib.pyplot as plt
     out, rep = quick
     files = list(rp.FIGURE_FILES.values()) + list(rp.EXTRA_FILES.values())
-    assert len(files) == 13 and rep['figure_files'] == list(rp.FIGURE_FILES.values())
+    assert len(files) == 14 and rep['figure_files'] == list(rp.FIGURE_FILES.values())
     for name in files:
         path = os.path.join(out, name)
         assert os.path.getsize(path) > 20000, name

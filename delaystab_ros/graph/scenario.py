@@ -14,9 +14,13 @@ from ..ros.params_file import closest, ParamsFileError, read_params_file
 NODES = ('plant', 'controller', 'delay_relay', 'monitor')   # what `delaystab run` starts
 
 
-def load_params_file(path, nodes=NODES) -> dict:
+def load_params_file(path, nodes=NODES, classes=None) -> dict:
     """
     ``{node: {parameter: value}}`` the nodes ``nodes`` (root namespace) get from ``path``.
+
+    ``classes`` (``{node name: class}``, default :func:`nodes.node_classes`, the
+    Brockett graph) are the nodes an entry may name; the robot graph passes
+    :func:`nodes.robot_node_classes`.
 
     What rclpy would give each node, with two refusals rclpy does not make:
     an entry that reaches no delaystab node (the bag_recorder's and the split
@@ -30,7 +34,7 @@ def load_params_file(path, nodes=NODES) -> dict:
         With one line naming the file, the node and the parameter.
 
     """
-    classes = node_classes()
+    classes = node_classes() if classes is None else classes
     known = list(dict.fromkeys([*nodes, *classes]))
     declared = {n: [s.name for s in node_specs(classes[n])[1]] for n in known}
     anywhere = sorted({name for names in declared.values() for name in names})

@@ -16,6 +16,8 @@ that the next run replaces.
 """
 from __future__ import annotations
 
+import sys
+
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.node import Node
@@ -64,7 +66,8 @@ class Plant(GraphMember, Node):
         with destroyed_on_error(self):
             self._init_member()
             self.params = ParameterSet(self, [
-                Spec('system', 'string', 'planar', 'planar (x, y, z), so3, son or sln (with n)',
+                Spec('system', 'string', 'planar', 'planar (x, y, z), so3, son or sln (with n); '
+                     'unicycle runs the robot plant (Twist in, Odometry out) instead',
                      choices=tuple(SYSTEMS), read_only=True),
                 Spec('n', 'integer', 2, 'n of so(n) or sl(n) for system son or sln',
                      range=N_RANGE,
@@ -447,7 +450,30 @@ def _whole_nanoseconds(value):
     return None
 
 
+ROBOT_SYSTEM = 'unicycle'
+
+
+def is_robot(argv) -> bool:
+    """
+    Tell whether ``plant`` with ``argv`` is the robot plant (``system: unicycle``).
+
+    The unicycle speaks Twist and Odometry, not the Cartan systems' JointState, so it
+    is its own node (:mod:`.robot_plant`); the choice is made from the parameters
+    rcl will give the node ``/plant``, read before any node exists.  A params file
+    that does not parse is left to ``run_node``, which says why.
+    """
+    from ..ros.params_file import command_line_entries, node_overrides, ParamsFileError
+    try:
+        given = node_overrides(command_line_entries(argv), '/plant').get('system')
+    except ParamsFileError:
+        return False
+    return given is not None and given[0] == ROBOT_SYSTEM
+
+
 def main(args=None):
+    if is_robot(list(args if args is not None else sys.argv)):
+        from . import robot_plant
+        return robot_plant.main(args)
     return run_node(Plant, args)
 
 

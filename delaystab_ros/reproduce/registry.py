@@ -17,10 +17,11 @@ To add a figure, write its module and add it below.
 """
 from __future__ import annotations
 
-from . import (beyond_sl3, extra_dominant_mode, extra_switching_interval, fig01_undelayed_basin,
-               fig02_undelayed_trajectories, fig03_delayed_trajectories, fig04_hybrid_schematic,
-               fig05_switching_points, fig06_basin_boundary, fig07_boundaries_vs_tau,
-               fig08_trajectory_decay, fig09_rate_contour, fig10_so3_heatmap)
+from . import (beyond_sl3, beyond_unicycle, extra_dominant_mode, extra_switching_interval,
+               fig01_undelayed_basin, fig02_undelayed_trajectories, fig03_delayed_trajectories,
+               fig04_hybrid_schematic, fig05_switching_points, fig06_basin_boundary,
+               fig07_boundaries_vs_tau, fig08_trajectory_decay, fig09_rate_contour,
+               fig10_so3_heatmap)
 
 FIGURES = [
     fig01_undelayed_basin,
@@ -36,6 +37,7 @@ FIGURES = [
     extra_switching_interval,
     extra_dominant_mode,
     beyond_sl3,
+    beyond_unicycle,
 ]
 
 BY_KEY = {m.KEY: m for m in FIGURES}

@@ -38,6 +38,11 @@ Layout (documented in the README, "Topics and messages"):
 
 Stamps may be negative (the pre-history lives on [-tau, 0]); they are carried
 as integer nanoseconds to keep the sim-mode arithmetic exact.
+
+The robot graph (the unicycle) speaks the common messages instead: a pose as
+``nav_msgs/Odometry`` (:func:`odometry_msg`, :func:`msg_to_pose`), a command
+as ``geometry_msgs/Twist`` (:func:`twist_msg`, :func:`msg_to_command`); see
+the section at the end.
 """
 from __future__ import annotations
 
@@ -48,6 +53,8 @@ import secrets
 from typing import NamedTuple, Optional
 
 from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
 import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -321,3 +328,109 @@ def system_of(names):
             return make_system(name, n)
     raise MessageError(f'{dim} state components named {", ".join(names[:12])} are not the state '
                        'of any system this package knows (planar, so3, son, sln)')
+
+
+# -- the robot graph: nav_msgs/Odometry and geometry_msgs/Twist ---------------------------
+#
+# A pose (x, y, theta) travels as an Odometry message: position (x, y, 0), orientation the
+# quaternion (0, 0, sin(theta/2), cos(theta/2)) of core.unicycle.yaw_to_quaternion, twist
+# (v, 0, 0; 0, 0, omega) in the child frame.  A reader gets theta back wrapped into
+# (-pi, pi] by core.unicycle.quaternion_to_yaw, the functions the sampled twin reads its
+# poses with (core.unicycle.read_back), so the graph and the twin see the same numbers.
+ODOM_FRAME = 'odom'
+BASE_FRAME = 'base_link'
+# A planar pose's quaternion is (0, 0, qz, qw) of norm 1 up to rounding (~1e-16); a
+# tilted or scaled one is not a pose of a unicycle and is refused.
+QUATERNION_TOLERANCE = 1e-6
+
+
+def _unicycle():
+    # Imported on first use: it brings scipy, which the nodes that never see a pose
+    # (plant, relay, monitor, ...) would otherwise load at every start.
+    from ..core import unicycle
+    return unicycle
+
+
+def odometry_msg(pose, twist, stamp_ns: int, frame_id: str = ODOM_FRAME,
+                 child_frame_id: str = BASE_FRAME, out=None):
+    """
+    Make the Odometry of ``pose`` (x, y, theta) moving at ``twist`` (v, omega), stamped.
+
+    ``out``: an Odometry to fill in place (a node publishing at every step keeps one).
+    """
+    msg = Odometry() if out is None else out
+    sec, nanosec = divmod(int(stamp_ns), NS)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    msg.header.frame_id, msg.child_frame_id = frame_id, child_frame_id
+    x, y, theta = (float(a) for a in pose)
+    qz, qw = _unicycle().yaw_to_quaternion(theta)
+    position, orientation = msg.pose.pose.position, msg.pose.pose.orientation
+    position.x, position.y, position.z = x, y, 0.0
+    orientation.x, orientation.y = 0.0, 0.0
+    orientation.z, orientation.w = float(qz), float(qw)
+    v, omega = (float(a) for a in twist)
+    msg.twist.twist.linear.x, msg.twist.twist.angular.z = v, omega
+    return msg
+
+
+def _vector(v):
+    return (v.x, v.y, v.z)
+
+
+def msg_to_pose(msg):
+    """
+    Read ``(pose, stamp_ns)`` from an Odometry: pose = [x, y, theta], theta in (-pi, pi].
+
+    Raises
+    ------
+    MessageError
+        A NaN or infinite value anywhere in the pose or twist, a quaternion
+        whose norm is not 1 (within QUATERNION_TOLERANCE), or one that turns
+        about x or y (not the pose of a robot on the plane).
+
+    """
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    t = msg.twist.twist
+    values = (*_vector(p), q.x, q.y, q.z, q.w, *_vector(t.linear), *_vector(t.angular))
+    if not all(math.isfinite(a) for a in values):
+        raise MessageError('odometry contains NaN or infinite values: position '
+                           f'{_vector(p)}, orientation {(q.x, q.y, q.z, q.w)}, twist '
+                           f'{_vector(t.linear)} {_vector(t.angular)}')
+    norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+        raise MessageError(f'orientation {(q.x, q.y, q.z, q.w)} is not a unit quaternion '
+                           f'(norm {norm!r})')
+    if math.hypot(q.x, q.y) > QUATERNION_TOLERANCE:
+        raise MessageError(f'orientation {(q.x, q.y, q.z, q.w)} turns about x or y: a pose '
+                           'on the plane is a rotation about z only, (0, 0, qz, qw)')
+    theta = float(_unicycle().quaternion_to_yaw(q.z, q.w))
+    return np.array([p.x, p.y, theta]), time_to_ns(msg.header.stamp)
+
+
+def twist_msg(v, omega, out=None):
+    """Make the Twist of a unicycle command: linear.x = v, angular.z = omega, the rest 0."""
+    msg = Twist() if out is None else out
+    msg.linear.x, msg.angular.z = float(v), float(omega)
+    return msg
+
+
+def msg_to_command(msg):
+    """
+    Read the command ``(v, omega)`` of a Twist.
+
+    Raises
+    ------
+    MessageError
+        A NaN or infinite value, or a motion a differential drive cannot make
+        (linear.y, linear.z, angular.x or angular.y not 0).
+
+    """
+    values = (*_vector(msg.linear), *_vector(msg.angular))
+    if not all(math.isfinite(a) for a in values):
+        raise MessageError(f'twist contains NaN or infinite values: linear '
+                           f'{_vector(msg.linear)}, angular {_vector(msg.angular)}')
+    if msg.linear.y or msg.linear.z or msg.angular.x or msg.angular.y:
+        raise MessageError(f'twist linear {_vector(msg.linear)}, angular '
+                           f'{_vector(msg.angular)}: a differential drive moves along x and '
+                           'turns about z only (the others must be 0)')
+    return float(msg.linear.x), float(msg.angular.z)
