@@ -98,6 +98,95 @@ def test_parking_rates_beside_rho_tau():
     assert abs(row['rate_unicycle'][1]) < 1e-6       # the lateral offset does not decay
     assert row['max_rate_difference'] == pytest.approx(
         abs(row['rate_unicycle'][0] - row['rate_brockett'][0]))
+    # the twins at h = 0.01: the same rates to 1e-3 (measured 1.6e-4 and 8.9e-4), the same
+    # classification
+    twin = pk.parking_rates([PARKS, LATERAL], 1.0, [0.1], engine='twin', step=0.01,
+                            window=(3.0, 8.0))
+    assert twin['engine'] == 'twin' and twin['brockett_engine'] == 'sampled'
+    w = twin['per_delay'][0]
+    assert w['converged_unicycle'] == [True, False] == w['converged_brockett']
+    for key in ('rate_unicycle', 'rate_brockett'):
+        assert w[key][0] == pytest.approx(row[key][0], rel=1e-3)
+        assert w[key][0] != row[key][0]
+
+
+def test_basin_edges_and_grow_on_the_x_y_grid_only():
+    c = np.zeros((2, 3, 3), dtype=bool)
+    c[0, 1:, 1:] = True
+    c[1] = True                    # one heading all parked: no edge, whatever the other does
+    assert pk.basin_edges(c).astype(int).tolist() == [
+        [[0, 1, 1], [1, 1, 1], [1, 1, 0]], [[0, 0, 0], [0, 0, 0], [0, 0, 0]]]
+    m = np.zeros((1, 3, 4), dtype=bool)
+    m[0, 0, 0] = m[0, 2, 2] = True
+    assert pk.grow(m).astype(int).tolist() == [[[1, 1, 0, 0], [1, 0, 1, 0], [0, 1, 1, 1]]]
+
+
+def test_check_sample_draws_next_to_the_disagreement_then_the_edges_then_the_rest():
+    cu = np.zeros((1, 5, 5), dtype=bool)
+    cu[..., 3:] = True
+    cb = cu.copy()
+    cb[0, 2, 2] = True             # the two loops split at the centre only
+    flat = lambda pts: {np.ravel_multi_index((0, y, x), cu.shape) for y, x in pts}  # noqa: E731
+    split = flat([(2, 2), (1, 2), (3, 2), (2, 1), (2, 3)])
+    edges = set(np.flatnonzero(pk.basin_edges(cu) | pk.basin_edges(cb)))
+    idx, near = pk.check_sample(cu, cb, 3, 2, seed=1)
+    assert len(idx) == 5 and list(idx) == sorted(set(idx)) and len(set(idx) & split) >= 3
+    # near: next to the boundary, whichever group drew the pose
+    assert [i in split | edges for i in idx] == list(near) and near.sum() >= 3
+    again, near2 = pk.check_sample(cu, cb, 3, 2, seed=1)
+    assert list(again) == list(idx) and list(near2) == list(near)
+    # more than the split and its neighbours: all of them, topped up from the basin edges
+    idx, near = pk.check_sample(cu, cb, 8, 0, seed=1)
+    assert near.all() and split <= set(idx) and set(idx) - split <= edges and len(idx) == 8
+    # more than the grid: the grid, near-boundary poses flagged as such
+    idx, near = pk.check_sample(cu, cb, 100, 100)
+    assert list(idx) == list(range(25)) and set(idx[near]) == split | edges
+    with pytest.raises(ValueError, match='differ in shape'):
+        pk.check_sample(cu, cb[0], 1, 1)
+
+
+def test_reference_check_counts_against_a_basin_with_planted_errors():
+    goal = (0.2, -0.1, 0.3)
+    xs = np.linspace(-1.2, 1.2, 4)
+    basin = pk.parking_basin(1.0, [0.0, 0.3], xs, xs, [0.0, math.pi / 2], goal=goal, step=0.02,
+                             t_final=8.0)
+    size = 2 * 4 * 4
+    # tau = 0 alone (a closed form, cheap), every pose: the draw does not matter
+    at0 = dict(basin, delays=[0.0], converged_unicycle=basin['converged_unicycle'][:1],
+               converged_brockett=basin['converged_brockett'][:1])
+    whole = pk.reference_check(at0, size, size)
+    r0 = whole['per_delay'][0]
+    assert len(whole['per_delay']) == 1
+    assert r0['checked'] == size and r0['indices'][5] == [0, 1, 1]
+    # at tau = 0 the two loops are one system: the same closed form, the same verdicts
+    assert r0['reference_unicycle'] == r0['reference_brockett'] and r0['reference_differ'] == 0
+    for k, (it, iy, ix) in enumerate(r0['indices']):
+        np.testing.assert_array_equal(
+            r0['poses'][k], pk.pose_grid(xs, xs, basin['thetas'][it], goal)[iy * 4 + ix])
+        assert r0['basin_unicycle'][k] == basin['converged_unicycle'][0][it][iy][ix]
+    assert r0['agree_unicycle'] == sum(a == b for a, b in zip(r0['basin_unicycle'],
+                                                              r0['reference_unicycle']))
+    # plant an error in the basin: the count moves by one, the reference does not
+    planted = json.loads(json.dumps(at0))
+    it, iy, ix = r0['indices'][7]
+    planted['converged_brockett'][0][it][iy][ix] ^= True
+    p0 = pk.reference_check(planted, size, size)['per_delay'][0]
+    assert p0['reference_brockett'] == r0['reference_brockett']
+    assert p0['agree_brockett'] == r0['agree_brockett'] + (-1 if r0['basin_brockett'][7] ==
+                                                           r0['reference_brockett'][7] else 1)
+    assert p0['basin_differ'] == r0['basin_differ'] + (
+        1 if r0['basin_unicycle'][7] == r0['basin_brockett'][7] else -1)
+    # at tau = 0.3, a few poses: the engines' own verdicts, the basin's goal and T
+    small = pk.reference_check(basin, 2, 1, seed=4)
+    r3 = small['per_delay'][1]
+    assert r3['delay'] == 0.3 and r3['checked'] == 3 and sum(r3['near_boundary']) >= 2
+    uni = simulate_parking_reference(r3['poses'], ParkingLaw(1.0, goal), 0.3, 8.0)
+    bro = pk.brockett_run(to_brockett(r3['poses'], goal), 1.0, 0.3, 8.0, engine='reference')
+    assert r3['reference_unicycle'] == uni.converged().tolist()
+    assert r3['reference_brockett'] == bro.converged.tolist()
+    assert r3['reference_only_brockett'] == sum(b and not u for u, b in zip(
+        r3['reference_unicycle'], r3['reference_brockett']))
+    json.dumps(small, allow_nan=False)
 
 
 @pytest.mark.parametrize('engine', pk.ENGINES)
@@ -163,3 +252,16 @@ def test_the_section_reports_what_it_computed(tmp_path):
     assert last['fraction_unicycle'] < last['fraction_brockett']
     assert s['json']['largest_relative_rate_difference'] < 0.01
     assert all(r['only_unicycle'] == 0 for r in rows[1:])
+    # the reference check and the twins' rates: new keys, the verdict's numbers
+    checks, tot = s['json']['reference_check'], s['json']['reference_check_totals']
+    assert [c['delay'] for c in checks] == list(sec.TAUS)
+    assert [c['checked'] for c in checks] == [sum(n) for n in sec.settings(cfg)['check']]
+    assert tot['checked'] == sum(c['checked'] for c in checks)
+    assert tot['agree_unicycle'] == sum(c['agree_unicycle'] for c in checks) <= tot['checked']
+    assert (f"the reference classifies {tot['agree_unicycle']} as the unicycle twin does and "
+            f"{tot['agree_brockett']} as the Brockett twin does") in s['verdict']
+    assert checks[0]['reference_differ'] == 0          # tau = 0: one system
+    twin = s['json']['rates_twin']
+    assert [r['delay'] for r in twin] == list(sec.TAUS)
+    assert 0 < s['json']['largest_relative_twin_rate_difference'] < 0.05
+    assert f"{100 * s['json']['largest_relative_twin_rate_difference']:.2g}%" in s['verdict']

@@ -203,6 +203,136 @@ def parking_basin(alpha, delays, xs, ys, thetas, *, goal=(0.0, 0.0, 0.0), engine
     return to_jsonable(out)
 
 
+def _neighbour_pairs(shape):
+    """Index pairs (a, b) of an array [..][y][x]: a[k] and b[k] are x-y neighbours."""
+    for axis in (-2, -1):
+        a, b = [slice(None)] * len(shape), [slice(None)] * len(shape)
+        a[axis], b[axis] = slice(1, shape[axis]), slice(0, shape[axis] - 1)
+        yield tuple(a), tuple(b)
+
+
+def basin_edges(converged):
+    """
+    Poses of a [theta][y][x] classification with an x-y neighbour classified otherwise.
+
+    The 4-neighbourhood in (y, x) at the same heading; a bool array of the same shape.
+    """
+    c = np.asarray(converged, dtype=bool)
+    out = np.zeros_like(c)
+    for a, b in _neighbour_pairs(c.shape):
+        d = c[a] != c[b]
+        out[a] |= d
+        out[b] |= d
+    return out
+
+
+def grow(mask):
+    """Return ``mask`` [theta][y][x] with its x-y 4-neighbours (same heading) added."""
+    m = np.asarray(mask, dtype=bool)
+    out = m.copy()
+    for a, b in _neighbour_pairs(m.shape):
+        out[a] |= m[b]
+        out[b] |= m[a]
+    return out
+
+
+def check_sample(converged_unicycle, converged_brockett, n_boundary, n_random, seed=0):
+    """
+    Pick the poses of a basin grid [theta][y][x] to check: near the boundary, and a few others.
+
+    Near the boundary: the poses the two loops classify differently and their
+    x-y neighbours (:func:`grow`); if these are fewer than ``n_boundary``,
+    topped up with the poses on either loop's basin edge
+    (:func:`basin_edges`).  Then ``n_random`` of the remaining poses.  Each
+    group is drawn without replacement by ``numpy.random.default_rng(seed)``.
+
+    Returns
+    -------
+    (indices, near): the flat indices into the grid, increasing, and whether
+    each lies next to the boundary (in either tier; a pose of the others may).
+
+    """
+    cu = np.asarray(converged_unicycle, dtype=bool)
+    cb = np.asarray(converged_brockett, dtype=bool)
+    if cu.shape != cb.shape:
+        raise ValueError(f'the two classifications differ in shape: {cu.shape}, {cb.shape}')
+    rng = np.random.default_rng(seed)
+    chosen = np.zeros(cu.size, dtype=bool)
+    tiers = (grow(cu != cb).ravel(), (basin_edges(cu) | basin_edges(cb)).ravel())
+    for tier in tiers:
+        pool = np.flatnonzero(tier & ~chosen)
+        k = min(int(n_boundary) - int(chosen.sum()), pool.size)
+        if k > 0:
+            chosen[rng.choice(pool, k, replace=False)] = True
+    near = tiers[0] | tiers[1]
+    pool = np.flatnonzero(~chosen)
+    k = min(int(n_random), pool.size)
+    if k > 0:
+        chosen[rng.choice(pool, k, replace=False)] = True
+    idx = np.flatnonzero(chosen)
+    return idx, near[idx]
+
+
+def reference_check(basin, n_boundary=12, n_random=4, seed=0) -> dict:
+    """
+    Classify a subsample of a :func:`parking_basin` grid again, by the reference engines.
+
+    For each tau of ``basin``: the poses of :func:`check_sample` (near the
+    boundary, and a few others; ``seed``), both loops on the continuous
+    reference engines (the unicycle loop's and the Brockett DDE's), same
+    alpha, goal, order and T as the basin, the package's convergence rule.
+
+    Returns
+    -------
+    dict with, per tau: the grid ``indices`` ([theta, y, x] each), ``poses``,
+    ``near_boundary`` (per pose), the basin's and the reference's
+    classifications (``basin_unicycle``, ``reference_unicycle``,
+    ``basin_brockett``, ``reference_brockett``), ``agree_unicycle`` and
+    ``agree_brockett`` (how many poses the reference classifies as the basin
+    does), ``basin_differ`` and ``reference_differ`` (how many the two loops
+    classify differently), ``differ_in_both`` (differently in both),
+    ``reference_only_unicycle`` and ``reference_only_brockett`` (parked by one
+    loop only, on the reference), and ``checked``.
+
+    """
+    xs, ys = np.asarray(basin['xs'], dtype=float), np.asarray(basin['ys'], dtype=float)
+    thetas, goal = list(basin['thetas']), tuple(basin['goal'])
+    grid = np.stack([pose_grid(xs, ys, th, goal) for th in thetas]).reshape(-1, 3)
+    shape = (len(thetas), ys.size, xs.size)
+    law = ParkingLaw(basin['alpha'], goal, basin['order'])
+    wall0 = time.perf_counter()
+    rows = []
+    for i, tau in enumerate(basin['delays']):
+        cu = np.asarray(basin['converged_unicycle'][i], dtype=bool)
+        cb = np.asarray(basin['converged_brockett'][i], dtype=bool)
+        idx, near = check_sample(cu, cb, n_boundary, n_random, seed)
+        P = grid[idx]
+        tu, tb = cu.ravel()[idx], cb.ravel()[idx]
+        if idx.size:
+            ru = np.atleast_1d(run_parking(P, law, tau, basin['t_final'],
+                                           engine='reference').converged())
+            rb = np.atleast_1d(brockett_run(to_brockett(P, goal), basin['alpha'], tau,
+                                            basin['t_final'], engine='reference',
+                                            order=basin['order']).converged)
+        else:
+            ru = rb = np.zeros(0, dtype=bool)
+        rows.append({'delay': float(tau), 'checked': int(idx.size),
+                     'indices': np.stack(np.unravel_index(idx, shape), axis=-1).reshape(-1, 3),
+                     'poses': P, 'near_boundary': near,
+                     'basin_unicycle': tu, 'reference_unicycle': ru,
+                     'basin_brockett': tb, 'reference_brockett': rb,
+                     'agree_unicycle': int((tu == ru).sum()),
+                     'agree_brockett': int((tb == rb).sum()),
+                     'basin_differ': int((tu != tb).sum()),
+                     'reference_differ': int((ru != rb).sum()),
+                     'differ_in_both': int(((tu != tb) & (ru != rb)).sum()),
+                     'reference_only_unicycle': int((ru & ~rb).sum()),
+                     'reference_only_brockett': int((rb & ~ru).sum())})
+    return to_jsonable({'basin_engine': basin['engine'], 'seed': int(seed),
+                        'n_boundary': int(n_boundary), 'n_random': int(n_random),
+                        'per_delay': rows, 'wall_time': time.perf_counter() - wall0})
+
+
 def parking_rates(poses, alpha, delays, *, goal=(0.0, 0.0, 0.0), engine='reference',
                   step=DEFAULT_STEP, window=(5.0, 20.0), order='consistent',
                   trajectories=False) -> dict:
