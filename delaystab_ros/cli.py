@@ -651,6 +651,11 @@ def _add_scenario_flags(p):
 # --------------------------------------------------------------------------
 
 PARK_ENGINES = ('ros', 'twin', 'reference')
+POSE_LIMIT = 1e6
+# The graph takes ~500 steps/s in one process (its runner gives up after 600 s); the
+# twin holds every step in memory.
+PARK_MOST_STEPS = {'ros': 200_000, 'twin': 10_000_000}
+PARK_REFERENCE_HORIZON = 10_000.0
 LIMIT_FLAGS = ('v_max', 'omega_max', 'accel_max', 'angular_accel_max')
 
 
@@ -662,6 +667,21 @@ def _park_request(args):
         law = ParkingLaw(args.alpha, tuple(args.goal), args.order, limits)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    for flag in ('pose', 'goal'):
+        if max(abs(a) for a in getattr(args, flag)) > POSE_LIMIT:
+            raise UsageError(f'--{flag}: expected coordinates within +-{POSE_LIMIT:g} (m, m, '
+                             f'rad), got {getattr(args, flag)}')
+    if not 1e-6 <= args.step <= 1.0:
+        raise UsageError(f'--step: expected a step in [1e-06, 1.0] s, got {args.step:g}')
+    from .core.sampled import round_half_up
+    steps = int(round_half_up(args.duration / args.step))
+    most = PARK_MOST_STEPS.get(args.engine)
+    if most is not None and not 1 <= steps <= most:
+        raise UsageError(f'--duration: {args.duration:g} s is {steps:g} steps of '
+                         f'{args.step:g} s; --engine {args.engine} takes 1 to {most:g}')
+    if args.engine == 'reference' and args.duration > PARK_REFERENCE_HORIZON:
+        raise UsageError(f'--duration: the reference engine keeps its whole solution: at most '
+                         f'{PARK_REFERENCE_HORIZON:g} s, got {args.duration:g}')
     if args.engine == 'reference' and limits.accelerations:
         raise UsageError('--engine reference has no acceleration limits (they act on the '
                          'sampled commands): use --engine twin or ros')

@@ -174,6 +174,13 @@ OTHER_CASES = [
     (['park', '--engine', 'reference', '--accel-max', '1'], ['--engine reference', 'accel']),
     (['park', '--step', '5'], ['--step', 'step']),
     (['park', '--png', '.'], ['--png', 'folder']),
+    (['park', '--engine', 'twin', '--step', '1e-300'], ['--step', '[1e-06, 1.0]']),
+    (['park', '--engine', 'twin', '--duration', '1e6', '--step', '1e-6'],
+     ['--duration', '1e+07']),
+    (['park', '--engine', 'reference', '--duration', '1e6'], ['--duration', '10000']),
+    (['park', '--engine', 'twin', '--pose', '1e300', '0', '0'], ['--pose', '1e+06']),
+    (['park', '--step', '1', '--duration', '0.4'], ['--duration', '0 steps']),
+    (['park', '--duration', '5000'], ['--duration', '200000']),
 ]
 
 

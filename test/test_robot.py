@@ -92,12 +92,31 @@ def _odometry(**fields):
     ({'pose__pose__position__x': math.nan}, 'NaN or infinite'),
     ({'twist__twist__angular__z': math.inf}, 'NaN or infinite'),
     ({'pose__pose__orientation__w': 0.5}, 'not a unit quaternion'),
-    ({'pose__pose__orientation__x': 0.1, 'pose__pose__orientation__w': math.sqrt(
-        1.0 - 0.1 ** 2 - math.sin(0.25) ** 2)}, 'turns about x or y'),
+    ({'pose__pose__orientation__x': 0.3, 'pose__pose__orientation__w': math.sqrt(
+        1.0 - 0.3 ** 2 - math.sin(0.25) ** 2)}, 'tilted by 34.9 deg'),
+    ({'pose__pose__position__y': -2e6}, 'more than 1e\\+06 m'),
 ])
 def test_malformed_odometry_is_refused_with_the_reason(fields, why):
     with pytest.raises(MessageError, match=why):
         msg_to_pose(_odometry(**fields))
+
+
+def test_a_slightly_tilted_or_float32_orientation_still_gives_the_heading():
+    # A base on a ramp: roll 2 deg about x, then the heading 0.5 rad about z.
+    roll, yaw = math.radians(2.0), 0.5
+    msg = _odometry()
+    q = msg.pose.pose.orientation
+    q.x = math.cos(yaw / 2) * math.sin(roll / 2)
+    q.y = math.sin(yaw / 2) * math.sin(roll / 2)      # q = q_z(yaw) * q_x(roll)
+    q.z = math.sin(yaw / 2) * math.cos(roll / 2)
+    q.w = math.cos(yaw / 2) * math.cos(roll / 2)
+    pose, _ = msg_to_pose(msg)
+    assert pose[2] == pytest.approx(yaw, abs=1e-12)
+    # Kept in float32 by a driver: off norm 1 by ~1e-7.
+    msg = _odometry()
+    q = msg.pose.pose.orientation
+    q.z, q.w = (float(np.float32(a)) for a in (q.z, q.w))
+    assert msg_to_pose(msg)[0][2] == pytest.approx(0.5, abs=1e-6)
 
 
 def test_twist_conversions_and_their_refusals():
@@ -623,3 +642,16 @@ def test_a_bad_parameter_stops_a_node_with_one_line(tmp_path, module, args, name
     assert len(lines) == 1 and 'Traceback' not in proc.stderr, proc.stderr[-2000:]
     for name in names:
         assert name in lines[0], (name, lines[0])
+
+
+def test_plant_runs_the_robot_plant_for_system_unicycle_under_a_namespace_too(tmp_path):
+    from delaystab_ros.nodes.plant import is_robot
+    path = tmp_path / 'ns.yaml'
+    path.write_text('/r1/plant:\n  ros__parameters:\n    system: unicycle\n')
+    assert is_robot(['plant', '--ros-args', '-p', 'system:=unicycle'])
+    assert is_robot(['plant', '--ros-args', '-r', '__ns:=/r1', '--params-file', str(path)])
+    # The same file for another namespace, or another node name, is not the robot's.
+    assert not is_robot(['plant', '--ros-args', '-r', '__ns:=/r2', '--params-file', str(path)])
+    assert not is_robot(['plant', '--ros-args', '-r', '__ns:=/r1', '-r', '__node:=base',
+                         '--params-file', str(path)])
+    assert not is_robot(['plant', '--ros-args', '-p', 'system:=planar'])

@@ -383,11 +383,9 @@ def lockstep(peer, relay, sent, k, expected_outputs):
                     relay)
 
 
-def test_sim_mode_releases_exactly_the_stamp_rule_through_delay_changes(tmp_path):
-    n = 40
-    # The delay per input: 35 ms (d = 4), then 15 ms (d = 2: three out for one in),
-    # then 55 ms (d = 6: the newest message at least delay old, again).
-    delays = [35_000_000] * 15 + [15_000_000] * 7 + [55_000_000] * (n - 22)
+def test_sim_mode_releases_exactly_the_stamp_rule_and_keeps_its_delay(tmp_path):
+    n = 30
+    delays = [35_000_000] * n       # d = 4: message 0 four times (pre-history), then k - 4
     kinds = []
     rule = stamp_rule([k * H_NS for k in range(n)], delays, kinds)
     with reserved_domain_id() as domain, contextlib.ExitStack() as stack:
@@ -398,16 +396,21 @@ def test_sim_mode_releases_exactly_the_stamp_rule_through_delay_changes(tmp_path
         peer.matched(relay)
         sent, total = [], 0
         for k in range(n):
-            if k and delays[k] != delays[k - 1]:
-                assert peer.set_delay(delays[k] / NS) == (True, '')
+            if k == 15:
+                # Fixed in sim mode: one message out per message in, so a longer delay
+                # would repeat stamps and a shorter one burst (the loop takes a step at a
+                # time): refused, and the rule goes on at 35 ms.
+                for value in (0.015, 0.055):
+                    ok, reason = peer.set_delay(value)
+                    assert not ok and 'fixed in sim mode' in reason, reason
             total += len(rule[k])
             lockstep(peer, relay, sent, k, total)
-        # Refused at runtime: over max_delay, a wrong type, a read-only parameter.
+        # Refused at runtime as well: over max_delay, a wrong type, a read-only parameter.
         ok, reason = peer.set_delay(2.5)
         assert not ok and 'delay' in reason and 'max_delay = 1.0' in reason, reason
         ok, reason = peer.set_delay('long')
         assert not ok and 'delay' in reason, reason
-        assert peer.get_delay() == 0.055
+        assert peer.get_delay() == 0.035
         future = peer.params.set_parameters([Parameter('mode', value='wall')])
         peer.spin_until(future.done, 10, 'the set_parameters answer')
         assert not future.result().results[0].successful
@@ -416,15 +419,59 @@ def test_sim_mode_releases_exactly_the_stamp_rule_through_delay_changes(tmp_path
         log = relay.log()
     got = [g[2] for g in peer.got]
     want = [sent[j] for outs in rule for j in outs]
-    assert len(got) == len(want) == total
+    assert len(got) == len(want) == total == n
     x = lambda data: deserialize_message(data, Odometry).pose.pose.position.x  # noqa: E731
     for i, (g, w) in enumerate(zip(got, want)):
         assert g == w, f'output {i}: message {x(g)}, the rule says {x(w)}'
-    assert rule[15] == [11, 12, 13] and rule[22] == [16]    # the two changes do what they say
     assert kinds.count('prehistory') == int(counts['prehistory']) == 4
-    assert kinds.count('repeat') == int(counts['repeats']) == 4    # inputs 22..25
+    assert int(counts['repeats']) == 0
     assert int(counts['received']) == n and int(counts['rejected']) == 0
     assert 'rejected parameter change' in log and no_traceback(log), log
+
+
+def test_wall_mode_takes_a_delay_change_from_the_next_message(tmp_path):
+    with reserved_domain_id() as domain, contextlib.ExitStack() as stack:
+        peer = Peer(stack, domain, Odometry)
+        relay = stack.enter_context(Relay(
+            tmp_path, domain, input_topic='/in', output_topic='/out', mode='wall', delay=0.05))
+        peer.matched(relay)
+        assert peer.set_delay(0.2) == (True, '')
+        sent_ns = time.monotonic_ns()
+        peer.pub.publish(sim_odometry(1))
+        peer.spin_until(lambda: len(peer.got) == 1, 10, 'the delayed message', relay)
+    carried = (peer.got[0][0] - sent_ns) / NS
+    assert 0.2 <= carried < 0.3, carried
+
+
+def six_steps_through_a_sim_relay(stack, domain, tmp):
+    """Start a sim-mode relay (delay 20 ms: d = 2) and take steps 0..5 through it."""
+    peer = Peer(stack, domain, Odometry)
+    relay = stack.enter_context(Relay(
+        tmp, domain, input_topic='/in', output_topic='/out', mode='sim', delay=0.02))
+    peer.matched(relay)
+    sent = []
+    for k in range(6):
+        lockstep(peer, relay, sent, k, k + 1)
+    return peer, relay
+
+
+def test_a_second_publisher_on_the_input_is_refused_and_forges_no_restart(tmp_path):
+    """A forged odometry stamped 0 would restart the stream with its pose as the history."""
+    with reserved_domain_id() as domain, contextlib.ExitStack() as stack:
+        peer, relay = six_steps_through_a_sim_relay(stack, domain, tmp_path)
+        forger = peer.node.create_publisher(Odometry, '/in', QOS)
+        # Written once the relay has it matched (the moment of discovery is the one
+        # window, ros/common.sole_source).
+        peer.spin_until(lambda: forger.get_subscription_count() >= 1, 10, 'the forger matched')
+        peer.spin_for(0.5)
+        forger.publish(sim_odometry(0, x=100.0))
+        peer.spin_until(lambda: int(peer.counts.get('received', 0)) >= 6 and
+                        'live publishers' in relay.log(), 10, 'the refusal', relay)
+        peer.spin_for(0.3)
+        log = relay.log()
+    xs = [deserialize_message(g[2], Odometry).pose.pose.position.x for g in peer.got]
+    assert xs == [0.0, 0.0, 0.0, 1.0, 2.0, 3.0], xs   # nothing of the forger's went out
+    assert 'a new stream' not in log and no_traceback(log), log
 
 
 def test_sim_mode_refuses_short_garbage_and_out_of_range_stamps(tmp_path):
@@ -470,13 +517,7 @@ def test_sim_mode_refuses_short_garbage_and_out_of_range_stamps(tmp_path):
 
 def test_sim_mode_takes_a_restarted_stream_from_its_new_first_message(tmp_path):
     with reserved_domain_id() as domain, contextlib.ExitStack() as stack:
-        peer = Peer(stack, domain, Odometry)
-        relay = stack.enter_context(Relay(
-            tmp_path, domain, input_topic='/in', output_topic='/out', mode='sim', delay=0.02))
-        peer.matched(relay)
-        sent = []
-        for k in range(6):
-            lockstep(peer, relay, sent, k, k + 1)
+        peer, relay = six_steps_through_a_sim_relay(stack, domain, tmp_path)
         restart = sim_odometry(0, x=100.0)      # the stream begins again at stamp 0
         peer.pub.publish(restart)
         peer.spin_until(lambda: len(peer.got) == 7, 10, 'the new pre-history', relay)
@@ -496,6 +537,8 @@ BAD_START = {
     'no input topic': ({'input_topic': None}, 'input_topic', 'required'),
     'type not pkg/msg/Name': ({'type': 'nav_msgs/Odometry'}, 'type', 'pkg/msg/Name'),
     'type not installed': ({'type': 'no_such_msgs/msg/Thing'}, 'type', 'no_such_msgs'),
+    # a Python package but no interface package: looked up in the ament index, not run
+    'type of a package that is no interface': ({'type': 'this/msg/X'}, 'type', 'ament index'),
     'headerless type in sim mode': ({'type': 'geometry_msgs/msg/Twist', 'mode': 'sim'}, 'type',
                                     'std_msgs/Header'),
     'unknown parameter': ({'dealy': 0.1}, 'dealy', 'delay'),
@@ -527,7 +570,12 @@ while not os.path.exists(sys.argv[2]):
 
 PUBLISH_ODOMETRY = """
 from nav_msgs.msg import Odometry
+from std_msgs.msg import Empty
+from delaystab_ros.ros import topics
 pub = node.create_publisher(Odometry, sys.argv[1], DATA)
+# As the package's publishers have: its liveliness lapses within a second of a kill, so
+# the relay (one publisher per input) takes the next one without waiting for DDS.
+alive = node.create_publisher(Empty, topics.sentinel(sys.argv[1]), topics.SENTINEL_QOS)
 matched(pub)
 while len(sys.argv) > 2 and not os.path.exists(sys.argv[2]):
     spin(0.01)   # until the test says go

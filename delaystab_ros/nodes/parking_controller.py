@@ -37,7 +37,7 @@ from ..core.feedback import ORDERS
 from ..core.unicycle import goal_error, Limits, ParkingLaw
 from ..ros import topics
 from ..ros.common import destroyed_on_error, GraphMember, run_node, steady_ns
-from ..ros.conversions import MessageError, msg_to_pose, NS, twist_msg
+from ..ros.conversions import MessageError, msg_to_pose, NS, POSE_BOUND, twist_msg
 from ..ros.parameters import ParameterSet, Spec
 
 ODOM, CMD_VEL = 'odom', 'cmd_vel'   # relative: namespaced and remapped the usual way
@@ -46,7 +46,6 @@ LIMIT_UNITS = {'v_max': '|v| [m/s]', 'omega_max': '|omega| [rad/s]',
                'accel_max': 'the change of v per second [m/s^2]',
                'angular_accel_max': 'the change of omega per second [rad/s^2]'}
 DIAGNOSTICS_PERIOD_S = 1.0
-POSE_BOUND = 1e6   # m, a goal beyond this is a typo
 
 
 class Answer(NamedTuple):
@@ -165,7 +164,13 @@ class ParkingController(GraphMember, Node):
             return None
         else:
             previous, step = last.command, (stamp - last.stamp_ns) / NS
-        v, omega = self.law.command(pose, previous, step)
+        with np.errstate(over='ignore', invalid='ignore'):
+            v, omega = self.law.command(pose, previous, step)
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            self.reject('odometry', f'the law gives no finite command for the pose '
+                                    f'{pose.tolist()} (v = {float(v)!r}, omega = '
+                                    f'{float(omega)!r})')
+            return None
         return float(v), float(omega)
 
     # -- how close it is ---------------------------------------------------------------
@@ -193,6 +198,11 @@ class ParkingController(GraphMember, Node):
                       heading_tolerance=self.values['heading_tolerance'],
                       answered=self.answered, repeated=self.repeated, restarts=self.restarts,
                       rejected=sum(self.rejected.values()))
+        crowded = self._crowded.get(self.sub.topic_name)
+        if crowded is not None:
+            # Nothing on the topic is used while so: not 'parked', whatever it was.
+            self.diagnose('ERROR', crowded[0], **values)
+            return
         if self.error is None:
             self.diagnose('OK', f'waiting for odometry on {self.sub.topic_name}', **values)
             return

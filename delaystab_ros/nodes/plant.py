@@ -464,10 +464,26 @@ def is_robot(argv) -> bool:
     """
     from ..ros.params_file import command_line_entries, node_overrides, ParamsFileError
     try:
-        given = node_overrides(command_line_entries(argv), '/plant').get('system')
+        given = node_overrides(command_line_entries(argv), _fqn(argv)).get('system')
     except ParamsFileError:
         return False
     return given is not None and given[0] == ROBOT_SYSTEM
+
+
+def _fqn(argv, name='plant', namespace='/') -> str:
+    """Return the node's full name after the ``-r __ns:=`` and ``-r __node:=`` rules."""
+    ros = False
+    for flag, rule in zip(argv, argv[1:]):
+        ros = (ros or flag == '--ros-args') and flag != '--'
+        if not ros or flag not in ('-r', '--remap') or ':=' not in rule:
+            continue
+        key, value = rule.split(':=', 1)
+        key = key.split(':', 1)[1] if key.startswith(f'{name}:') else key
+        if key == '__ns':
+            namespace = value
+        elif key in ('__node', '__name'):
+            name = value
+    return namespace.rstrip('/') + '/' + name
 
 
 def main(args=None):

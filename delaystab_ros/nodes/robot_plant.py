@@ -30,7 +30,10 @@ everything on ``cmd_vel`` while it has more than one live publisher, and for
 a moment after (:meth:`GraphMember.sole_source`, an ERROR naming every
 publisher), except the controller's next answer, told by its DDS publication
 sequence number (the one after that of the answer taken last), so that a
-forged publisher neither moves the robot nor stalls the lockstep.  In sim mode
+forged publisher does not move the robot and, as a rule, does not stall the
+lockstep either (a flood of Twists that pushes the answer out of the reader's
+history does: sim mode never offers a pose again, so the stall is reported as
+a missing answer, and the robot stays where it is).  In sim mode
 a Twist that does not continue that sequence is refused even from a sole
 publisher: one written in the moment of its writer's discovery can arrive
 before the count shows a second publisher.  The sequence numbers come
@@ -54,7 +57,7 @@ from ..core.sampled import round_half_up
 from ..core.unicycle import arc_step, read_back
 from ..ros import topics
 from ..ros.common import destroyed_on_error, GraphMember, publisher_names, run_node, steady_ns
-from ..ros.conversions import MessageError, msg_to_command, NS, odometry_msg
+from ..ros.conversions import MessageError, msg_to_command, NS, odometry_msg, POSE_BOUND
 from ..ros.lockstep import node_name
 from ..ros.parameters import ParameterSet, Spec
 
@@ -73,7 +76,6 @@ DIAGNOSTICS_PERIOD_S = 1.0
 SETTLE_NS = 300_000_000
 BASE_LIMITS = {'v_max': '|v| [m/s]', 'omega_max': '|omega| [rad/s]'}
 LATE_TICK = 1.5     # a wall tick later than this many periods is counted late
-POSE_BOUND = 1e6    # m
 
 
 class RobotPlant(GraphMember, Node):
@@ -111,7 +113,7 @@ class RobotPlant(GraphMember, Node):
                      'sim: the sampling step h; wall: the tick period [s] (whole ns)',
                      range=(1e-6, 1.0), read_only=True, check=_whole_nanoseconds),
                 Spec('duration', 'double', 20.0, 'length of the run [s]; 0: no end',
-                     range=(0.0, 1e6)),
+                     range=(0.0, 1e6), check=self._check_duration),
                 Spec('initial_pose', 'double_array', [1.0, 0.5, 0.0],
                      'the pose at t = 0, [x, y, theta] [m, m, rad]',
                      range=(-POSE_BOUND, POSE_BOUND), max_len=3, read_only=True,
@@ -135,9 +137,12 @@ class RobotPlant(GraphMember, Node):
             self.message_info = bool(message_info)
             self.h = float(self.params['step'])
             self.h_ns = int(round(self.h * NS))
+            self.n_steps = self._steps(self.params['duration'])
             self.pose = np.array(self.params['initial_pose'], dtype=float)
             self.k = 0
-            self.n_steps = self._steps(self.params['duration'])
+            reason = self._check_duration(self.params['duration'])
+            if reason:
+                raise ValueError(f'invalid parameters for node {self.get_name()!r}: {reason}')
             self.command = (0.0, 0.0)       # applied over the last step (sim) / to the next tick
             self.odom_pub = self.data_publisher(Odometry, ODOM)
             self.odom_msg = Odometry()
@@ -179,6 +184,15 @@ class RobotPlant(GraphMember, Node):
             # A live change moves the end of the run (never before the current step).
             self.n_steps = max(self._steps(value), self.k) if value > 0 else 0
         self.get_logger().info(f'{name} = {value!r}')
+        return None
+
+    def _check_duration(self, value):
+        if not hasattr(self, 'h_ns'):
+            return None   # at start-up, before the step is known: checked once it is
+        h_ns = self.h_ns
+        if value > 0 and not int(round_half_up(value / (h_ns / NS))):
+            return (f'duration: {value!r} s is no whole step of {h_ns / NS:g} s (0 means no '
+                    'end: say 0 for that)')
         return None
 
     def _steps(self, duration):
@@ -378,9 +392,10 @@ class RobotPlant(GraphMember, Node):
                     f'{self.t_now:.6f} s) from {", ".join(names) or "anyone"}: a stalled peer')
             refused = sum(self.rejected.get(k, 0) for k in CROWD_COUNTS)
             if refused:
-                text += (f' ({refused} Twists were refused while the topic had a second '
-                         'publisher: the answer may have been among them, and sim mode '
-                         'cannot ask for it again)')
+                # Without the count: the text is said once, and the count keeps moving.
+                text += (' (Twists were refused while the topic had a second publisher: '
+                         'the answer may have been among them, and sim mode cannot ask for '
+                         'it again)')
         if text != self.missing:
             self.missing = text
             self.get_logger().error(f'sim loop at t = {self.t_now:.6f} s: {text}, silent for '

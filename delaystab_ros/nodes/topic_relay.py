@@ -53,8 +53,10 @@ from __future__ import annotations
 from collections import deque
 import heapq
 import importlib
+import os
 import re
 import struct
+import sys
 
 import numpy as np
 from rclpy.exceptions import InvalidTopicNameException
@@ -84,6 +86,30 @@ _STAMP = {b'\x00\x00': struct.Struct('>iII'), b'\x00\x01': struct.Struct('<iII')
 HEADER_BYTES = 16
 
 
+def interface_listed(package: str, name: str) -> bool:
+    """
+    Tell whether the ament index lists ``msg/<name>`` of the interface package ``package``.
+
+    Looked up before anything is imported: a type name comes from a parameter or
+    from the graph, and importing ``<package>.msg`` runs ``<package>`` first, any
+    Python package at all.  The index is under every prefix of AMENT_PREFIX_PATH
+    (an apt install's setup.bash sets it), then this Python's prefix (a venv's
+    ROS wheels install their index there).
+    """
+    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    for prefix in [*prefixes, sys.prefix]:
+        path = os.path.join(prefix, 'share', 'ament_index', 'resource_index',
+                            'rosidl_interfaces', package)
+        try:
+            with open(path, encoding='utf-8') as f:
+                listed = set(f.read().split())
+        except OSError:
+            continue
+        if f'msg/{name}.idl' in listed or f'msg/{name}.msg' in listed:
+            return True
+    return False
+
+
 def message_class(type_name: str):
     """
     Import the message class of ``type_name`` (``pkg/msg/Name``).
@@ -98,6 +124,9 @@ def message_class(type_name: str):
     if match is None:
         raise ValueError(f'{type_name!r} is not a message type of the form pkg/msg/Name')
     package, name = match.groups()
+    if not interface_listed(package, name):
+        raise ValueError(f'{type_name}: no message {name!r} of an interface package '
+                         f'{package!r} in the ament index here')
     try:
         module = importlib.import_module(f'{package}.msg')
     except ImportError as exc:
@@ -106,6 +135,16 @@ def message_class(type_name: str):
     if not isinstance(cls, type) or not hasattr(cls, 'get_fields_and_field_types'):
         raise ValueError(f'{type_name}: {package}.msg has no message {name!r}')
     return cls
+
+
+# What holding a message costs beside its bytes (the bytes object, its tuple, the slot
+# in the queue): measured ~170 bytes; small messages would otherwise overrun the bound.
+ENTRY_OVERHEAD = 200
+
+
+def held_size(data: bytes) -> int:
+    """Bytes of memory holding ``data`` costs, as ``max_buffer_bytes`` counts them."""
+    return len(data) + ENTRY_OVERHEAD
 
 
 def type_name(cls) -> str:
@@ -194,8 +233,9 @@ class TopicRelay(GraphMember, Node):
                 Spec('max_delay', 'double', 1.0, 'largest delay the relay can be set to [s]',
                      range=(0.0, 100.0), read_only=True),
                 Spec('delay', 'double', 0.1,
-                     'delay tau [s], at most max_delay; holds for messages arriving after a '
-                     'change', range=(0.0, 'max_delay')),
+                     'delay tau [s], at most max_delay; wall mode: holds for messages '
+                     'arriving after a change; sim mode: fixed while the node runs',
+                     range=(0.0, 'max_delay'), check=self._check_delay_change),
                 # The typed relay's link model, its specs as it declares them.
                 *(s for s in node_specs(DelayRelay)[1] if s.name in LINK_MODEL),
                 Spec('seed', 'integer', 0, 'wall mode: seed of jitter and drops',
@@ -203,7 +243,7 @@ class TopicRelay(GraphMember, Node):
                 Spec('max_buffer_bytes', 'integer', 1 << 28,
                      'most bytes of messages held (a message beyond it is dropped with a WARN)',
                      range=(1 << 12, 1 << 40), read_only=True),
-                Spec('max_stamp_jump', 'double', 3600.0,
+                Spec('max_stamp_jump', 'double', 60.0,
                      'sim mode: a stamp more than this after the previous one is refused [s]',
                      range=(1e-9, 1e9), read_only=True),
                 Spec('qos_depth', 'integer', 100,
@@ -303,6 +343,17 @@ class TopicRelay(GraphMember, Node):
             self.get_logger().info(f'delay {value:g} s from the next message on')
         return None
 
+    def _check_delay_change(self, value):
+        # Checked for runtime changes only.  In sim mode the lockstep answers one
+        # message per message: a longer delay would send an older stamp again (its
+        # reader refuses stamps going back), a shorter one a burst the loop takes a
+        # step at a time, so the delay it applies would not be the one set.
+        if getattr(self, 'mode', None) == 'sim':
+            return ('delay: fixed in sim mode while the relay runs (the lockstep takes one '
+                    'message per message; a change would repeat or skip stamps): start the '
+                    'relay with the delay wanted')
+        return None
+
     def _unfit(self, cls):
         """Why this relay cannot carry ``cls`` in its mode, or None."""
         if self.mode == 'sim' and not stamped(cls):
@@ -336,8 +387,10 @@ class TopicRelay(GraphMember, Node):
             self._sentinels.append(self.sentinel)
         if self.pub.get_subscription_count() == 0:
             return
+        # One publisher feeds the stream: a second one (a forged odometry stamped 0
+        # would restart the stream with its pose as the pre-history) stops it instead.
         self.sub = self.subscribe(self.msg_class, self.input, self._on_input, self.qos,
-                                  raw=True)
+                                  sole_source=True, raw=True)
         self.discovery.cancel()
         self.destroy_timer(self.discovery)
         self.get_logger().info(
@@ -384,6 +437,8 @@ class TopicRelay(GraphMember, Node):
 
     # -- the data ---------------------------------------------------------------
     def _on_input(self, data):
+        if not self.sole_source(self.sub):
+            return   # counted, and every publisher named, by sole_source
         self.stats['received'] += 1
         if self.mode == 'sim':
             self._sim_input(data)
@@ -392,7 +447,7 @@ class TopicRelay(GraphMember, Node):
         if live['drop_rate'] > 0 and self.rng.random() < live['drop_rate']:
             self.stats['dropped'] += 1
             return
-        if not self._room(len(data)):
+        if not self._room(held_size(data)):
             return
         hold = self.delay_ns
         draw = _DRAWS.get(live['jitter'])
@@ -401,7 +456,7 @@ class TopicRelay(GraphMember, Node):
         self.sequence += 1
         due = steady_ns() + hold
         heapq.heappush(self.queue, (due, self.sequence, data))
-        self.held_bytes += len(data)
+        self.held_bytes += held_size(data)
         if hold <= 0:
             self._release_due()
         elif self.next_due is None or due < self.next_due:
@@ -412,7 +467,7 @@ class TopicRelay(GraphMember, Node):
         limit = self.max_bytes
         while self.kept and self.held_bytes + size > limit:
             # Released messages kept for a grown delay go first, the oldest first.
-            self.held_bytes -= len(self.kept.popleft()[1])
+            self.held_bytes -= held_size(self.kept.popleft()[1])
         if self.held_bytes + size <= limit:
             return True
         self.stats['overflowed'] += 1
@@ -426,7 +481,7 @@ class TopicRelay(GraphMember, Node):
         now = steady_ns()
         while self.queue and self.queue[0][0] <= now:
             data = heapq.heappop(self.queue)[2]
-            self.held_bytes -= len(data)
+            self.held_bytes -= held_size(data)
             self.pub.publish(data)
             self.stats['released'] += 1
         self.next_due = None
@@ -464,13 +519,13 @@ class TopicRelay(GraphMember, Node):
                                      f'one ({self.last_stamp / NS:.9f} s)')
                 return
         self._forget(stamp)
-        if self._room(len(data)):
+        if self._room(held_size(data)):
             entry = (stamp, data)
             if self.first is None:
                 self.first = entry
             self.last_stamp = stamp
             self.waiting.append(entry)
-            self.held_bytes += len(data)
+            self.held_bytes += held_size(data)
         elif self.first is None:
             return
         # Dropped for room or not, the input is answered: a lockstep peer waits for it.
@@ -495,7 +550,7 @@ class TopicRelay(GraphMember, Node):
         """Let go of released messages older than max_delay before ``stamp`` (the newest stays)."""
         horizon = stamp - self.max_delay_ns
         while len(self.kept) > 1 and self.kept[1][0] <= horizon:
-            self.held_bytes -= len(self.kept.popleft()[1])
+            self.held_bytes -= held_size(self.kept.popleft()[1])
 
     def _restart(self, stamp):
         self.stats['restarts'] += 1

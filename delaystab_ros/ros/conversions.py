@@ -339,9 +339,13 @@ def system_of(names):
 # poses with (core.unicycle.read_back), so the graph and the twin see the same numbers.
 ODOM_FRAME = 'odom'
 BASE_FRAME = 'base_link'
-# A planar pose's quaternion is (0, 0, qz, qw) of norm 1 up to rounding (~1e-16); a
-# tilted or scaled one is not a pose of a unicycle and is refused.
-QUATERNION_TOLERANCE = 1e-6
+# A planar pose's quaternion is (0, 0, qz, qw) of norm 1 up to rounding; a driver that
+# keeps it in float32 is off by ~1e-7, one far from 1 is not an orientation at all.
+QUATERNION_TOLERANCE = 1e-3
+# A real base on a ramp or an uneven floor reports some roll and pitch; its heading
+# is still its yaw.  Tilted further it is not a robot on the plane.
+MAX_TILT = 0.2      # rad
+POSE_BOUND = 1e6    # m: a position beyond it is garbage, and the law would overflow on it
 
 
 def _unicycle():
@@ -384,9 +388,10 @@ def msg_to_pose(msg):
     Raises
     ------
     MessageError
-        A NaN or infinite value anywhere in the pose or twist, a quaternion
-        whose norm is not 1 (within QUATERNION_TOLERANCE), or one that turns
-        about x or y (not the pose of a robot on the plane).
+        A NaN or infinite value anywhere in the pose or twist, a position
+        beyond POSE_BOUND, a quaternion whose norm is not 1 (within
+        QUATERNION_TOLERANCE), or one tilted by more than MAX_TILT (roll and
+        pitch: not a robot on the plane; below it the heading is the yaw).
 
     """
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
@@ -396,14 +401,25 @@ def msg_to_pose(msg):
         raise MessageError('odometry contains NaN or infinite values: position '
                            f'{_vector(p)}, orientation {(q.x, q.y, q.z, q.w)}, twist '
                            f'{_vector(t.linear)} {_vector(t.angular)}')
+    if max(abs(p.x), abs(p.y)) > POSE_BOUND:
+        raise MessageError(f'position ({p.x!r}, {p.y!r}) is more than {POSE_BOUND:g} m from '
+                           'the origin of the odometry frame')
     norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
     if abs(norm - 1.0) > QUATERNION_TOLERANCE:
         raise MessageError(f'orientation {(q.x, q.y, q.z, q.w)} is not a unit quaternion '
                            f'(norm {norm!r})')
-    if math.hypot(q.x, q.y) > QUATERNION_TOLERANCE:
-        raise MessageError(f'orientation {(q.x, q.y, q.z, q.w)} turns about x or y: a pose '
-                           'on the plane is a rotation about z only, (0, 0, qz, qw)')
-    theta = float(_unicycle().quaternion_to_yaw(q.z, q.w))
+    x, y, z, w = (a / norm for a in (q.x, q.y, q.z, q.w))
+    if x == 0.0 and y == 0.0:
+        # A pose on the plane, the robot plant's: read as the twin reads it.
+        theta = float(_unicycle().quaternion_to_yaw(q.z, q.w))
+    else:
+        tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
+        if tilt > MAX_TILT:
+            raise MessageError(f'orientation {(q.x, q.y, q.z, q.w)} is tilted by '
+                               f'{math.degrees(tilt):.3g} deg (at most '
+                               f'{math.degrees(MAX_TILT):.3g} deg of roll and pitch): not a '
+                               'robot on the plane')
+        theta = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return np.array([p.x, p.y, theta]), time_to_ns(msg.header.stamp)
 
 
