@@ -24,8 +24,8 @@ Two modes (``mode``, read-only):
     stamped stream (``k h``) gets one message out per message in, message
     ``k - d`` for input ``k``, ``d = ceil(delay / h)``, and message 0 for
     ``k < d``.  Beyond that rule (it never applies to a uniform stream at a
-    constant delay): if a later input releases nothing (the delay grew, or
-    the stamps are uneven), the newest message at least ``delay`` old goes
+    constant delay): if a later input releases nothing (uneven stamps),
+    the newest message at least ``delay`` old goes
     out again, the value at ``t - tau``, so there is still one message out
     per message in; the relay keeps ``max_delay`` of released messages for
     that.  The stamps are the clock: a stamp not after the previous one is
@@ -41,9 +41,16 @@ Two modes (``mode``, read-only):
     from a generator seeded by ``seed``.  No pre-history: nothing goes out
     before tau has passed.
 
-``delay`` can change at runtime, in [0, max_delay]; it holds for the
-messages that arrive after the change.  What is held is bounded by
-``max_buffer_bytes``: a message beyond it is dropped with a WARN and
+In wall mode ``delay`` can change at runtime, in [0, max_delay]; it holds
+for the messages that arrive after the change.  In sim mode it is fixed
+while the relay runs: the lockstep takes one message per message, and a
+longer delay would send older stamps again (their reader refuses stamps
+going back), a shorter one a burst the loop takes a step at a time.  The
+input comes from one publisher (:meth:`GraphMember.sole_source`): a second
+one stops the stream while it lasts, since a message of its stamped 0 would
+begin a new stream with its pose as the pre-history.  What is held is
+bounded by ``max_buffer_bytes``, counting each message's bytes and its
+overhead (``held_size``): a message beyond it is dropped with a WARN and
 counted (in sim mode its input is still answered by the rule).  Counts
 (received, released, pre-history, repeats, dropped, overflowed, rejected,
 restarts, the output's subscribers) go out on /diagnostics every second.
