@@ -331,7 +331,10 @@ def test_sigstop_in_wall_mode_is_a_gap_on_record_and_in_the_bag(tmp_path):
             g.signal(victim, signal.SIGCONT)
         summary = finish(g, out, 60)
         bag = out / 'bags' / 'run1_bag'
-        wait_for(lambda: (bag / 'metadata.yaml').exists(), 20, 'the closed bag')
+        # Closed LOST_NS after the end event, once the recorder is through the backlog
+        # the stop left: on a starved machine (a fresh-clone run beside a linter) that
+        # took over 20 s once.
+        wait_for(lambda: (bag / 'metadata.yaml').exists(), 60, 'the closed bag')
         assert_all_alive(g, (*NODES, 'bag_recorder'))
         g.stop()
         assert_clean_logs(g, (*NODES, 'bag_recorder'))
