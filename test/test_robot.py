@@ -504,7 +504,7 @@ def start_plant_first(graph, listener):
     graph.start_loop(plant=False)
 
 
-def sim_run(tmp_path, plant_extra=None, attack=None, duration=SIM_DURATION):
+def sim_run(tmp_path, plant_extra=None, attack=None, duration=SIM_DURATION, ready='intruder up'):
     """Run the three processes (and an attacker) to the end; return listener, graph logs."""
     params = write_robot_params(tmp_path / 'robot.yaml',
                                 plant=sim_plant_params(duration, **(plant_extra or {})))
@@ -515,7 +515,9 @@ def sim_run(tmp_path, plant_extra=None, attack=None, duration=SIM_DURATION):
         listener = Listener(stack, domain)
         if attack is not None:
             graph.attack('intruder', attack)
-            wait_for(lambda: 'intruder up' in graph.log('intruder'), 30, 'the intruder')
+            # Its readers exist before the plant does: the plant's start waits for every
+            # reader it has found to match, so the attacker sees the run from its start.
+            wait_for(lambda: ready in graph.log('intruder'), 30, 'the intruder')
         start_plant_first(graph, listener)
         listener.spin_until(lambda: len(listener.odometry) >= n + 1, 90,
                             lambda: f'whole run (got {listener.describe()})', graph)
@@ -546,6 +548,7 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 stamps = []
 node.create_subscription(Odometry, 'odom', lambda m: stamps.append(m.header.stamp.sec), 100)
+print('listening', flush=True)
 while not stamps or stamps[-1] < 2:
     spin(0.01)
 pub = node.create_publisher(Twist, 'cmd_vel', 10)
@@ -572,12 +575,14 @@ spin(1.0)   # long enough for the plant to learn this node's name and say it
 
 @pytest.mark.graph
 def test_a_forged_publisher_and_nan_twists_change_nothing_of_a_sim_run(tmp_path):
-    listener, logs = sim_run(tmp_path, attack=FORGER, duration=12.0)
-    recorded_equals_twin(listener, 12.0)
+    # 40 s of sim time are ~6 s of wall time: the forger acts within the run even if its
+    # reader of odom matched late (a busy machine).
+    listener, logs = sim_run(tmp_path, attack=FORGER, duration=40.0, ready='listening')
+    recorded_equals_twin(listener, 40.0)
     plant = logs['plant']
     assert 'forged 26 while the run was at' in logs['intruder'], logs['intruder']
     stamp = int(logs['intruder'].split('while the run was at ')[1].split()[0])
-    assert 2 <= stamp < 12, 'the forger did not act during the run'
+    assert 2 <= stamp < 40, 'the forger did not act during the run'
     # Named, with every publisher; refused; the NaN and sideways ones with their reasons.
     assert '/cmd_vel has 2 live publishers' in plant and '/intruder' in plant and \
         '/parking_controller' in plant, plant[-3000:]
