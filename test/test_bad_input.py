@@ -131,6 +131,9 @@ def test_a_topic_back_to_one_publisher_is_not_used_until_the_quarantine_is_over(
         ex = SingleThreadedExecutor(context=ctx)
         for n in (controller, loop, extra):
             ex.add_node(n)
+            # Gone with the test: a node left to the collector keeps its DDS participant
+            # (a second /controller on the next test that gets this domain id).
+            stack.callback(n.destroy_node)
         spin_until(ex, lambda: controller.sub.get_publisher_count() == 2, 10)
         assert not controller.sole_source(controller.sub)
         extra.destroy_publisher(extra_pub)

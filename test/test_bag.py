@@ -274,10 +274,10 @@ def _raw(msg):
     """
     from rclpy.serialization import serialize_message
 
-    from delaystab_ros.nodes.bag_recorder import ros_type_name
+    from delaystab_ros.ros.common import type_name
     raw = serialize_message(msg)
     store = _store()
-    msgdef = store.get_msgdef(ros_type_name(type(msg)))
+    msgdef = store.get_msgdef(type_name(type(msg)))
     _, pos = msgdef.deserialize_cdr_le(raw[4:], 0, msgdef.cls, store)
     return raw[:4 + pos]
 

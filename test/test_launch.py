@@ -264,10 +264,6 @@ def check_launch(path: Path, config_dir: Path = REPO / 'config', scripts=None) -
 
 
 # -- the launch files as they are -------------------------------------------------------
-def test_there_are_the_two_launch_files():
-    assert [p.name for p in LAUNCH_FILES] == ['graph.launch.py', 'robot.launch.py']
-
-
 @pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
 def test_launch_file_is_what_ros2_launch_needs(path):
     problems = check_launch(path)

@@ -60,7 +60,7 @@ from std_msgs.msg import String
 
 from ..ros import topics
 from ..ros.common import (Announcements, destroyed_on_error, EarlyBuffer, GraphMember, run_node,
-                          steady_ns)
+                          steady_ns, type_name)
 from ..ros.conversions import MessageError, NS, parse_tag, RunKey, time_to_ns
 from ..ros.events import parse_event, progress_msg
 from ..ros.parameters import ParameterSet, Spec
@@ -89,12 +89,6 @@ TOPICS = {
 }
 DEFAULT_TOPICS = list(TOPICS)
 TAGGED = {t for t, (cls, _, _) in TOPICS.items() if cls is JointState}
-
-
-def ros_type_name(msg_class) -> str:
-    """``sensor_msgs.msg.JointState`` -> ``'sensor_msgs/msg/JointState'`` (rosbag2's spelling)."""
-    package, kind = msg_class.__module__.split('.')[:2]
-    return f'{package}/{kind}/{msg_class.__name__}'
 
 
 def header_of(raw: bytes, msg_class=JointState):
@@ -168,7 +162,7 @@ def connection_specs(topic_names):
     specs = {}
     for name in topic_names:
         cls, _, offered = TOPICS[name]
-        msgtype = ros_type_name(cls)
+        msgtype = type_name(cls)
         msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
         specs[name] = (msgtype, msgdef, store.hash_rihs01(msgtype), [_to_rosbags_qos(offered)])
     return specs

@@ -36,7 +36,7 @@ from .robot_plant import check_pose
 from ..core.feedback import ORDERS
 from ..core.unicycle import goal_error, Limits, ParkingLaw
 from ..ros import topics
-from ..ros.common import destroyed_on_error, GraphMember, run_node, steady_ns
+from ..ros.common import destroyed_on_error, GraphMember, run_node
 from ..ros.conversions import MessageError, msg_to_pose, NS, POSE_BOUND, twist_msg
 from ..ros.parameters import ParameterSet, Spec
 
@@ -92,7 +92,6 @@ class ParkingController(GraphMember, Node):
             self.error = None          # (distance, heading error) of the last pose
             self.parked = False
             self.parked_at = None      # stamp [s] the robot last came within the tolerances
-            self.odom_seen_ns = None
             self.watch_types()
             self.wall_timer(DIAGNOSTICS_PERIOD_S, self._diagnostics)
             self.get_logger().info(f'parking at {self._goal_text()} with {self._law_text()}; '
@@ -136,7 +135,6 @@ class ParkingController(GraphMember, Node):
         self.pub.publish(twist_msg(*command, out=self.twist))
         self.answered += 1
         self.last = Answer(stamp, pose, command)
-        self.odom_seen_ns = steady_ns()
         self._track(pose, stamp)
 
     def _command(self, pose, stamp):

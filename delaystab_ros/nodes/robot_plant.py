@@ -54,11 +54,11 @@ import numpy as np
 from rclpy.node import Node
 
 from ..core.sampled import round_half_up
-from ..core.unicycle import arc_step, read_back
+from ..core.unicycle import arc_step, Limits, read_back
 from ..ros import topics
-from ..ros.common import destroyed_on_error, GraphMember, publisher_names, run_node, steady_ns
+from ..ros.common import (destroyed_on_error, GraphMember, node_name, publisher_names, run_node,
+                          steady_ns)
 from ..ros.conversions import MessageError, msg_to_command, NS, odometry_msg, POSE_BOUND
-from ..ros.lockstep import node_name
 from ..ros.parameters import ParameterSet, Spec
 
 ODOM, CMD_VEL = 'odom', 'cmd_vel'   # relative: namespaced and remapped the usual way
@@ -69,6 +69,7 @@ CROWD_COUNTS = ('foreign publisher', 'quarantine')
 SYSTEM = 'unicycle'
 MODES = ('sim', 'wall')
 WATCHDOG_S = 0.02
+START_POLL_NS = 100_000_000
 DIAGNOSTICS_PERIOD_S = 1.0
 # Sim mode starts this long after its own two endpoints matched: DDS matches the
 # controller's writer to this reader about when this reader matched it, and a first
@@ -143,6 +144,7 @@ class RobotPlant(GraphMember, Node):
             reason = self._check_duration(self.params['duration'])
             if reason:
                 raise ValueError(f'invalid parameters for node {self.get_name()!r}: {reason}')
+            self.base_limits = self._base_limits()
             self.command = (0.0, 0.0)       # applied over the last step (sim) / to the next tick
             self.odom_pub = self.data_publisher(Odometry, ODOM)
             self.odom_msg = Odometry()
@@ -165,6 +167,7 @@ class RobotPlant(GraphMember, Node):
             self.start_gate: Optional[Callable[[], bool]] = None
             self.on_finish: Optional[Callable[['RobotPlant'], None]] = None
             self.settle_ns = SETTLE_NS
+            self.silence_checked_ns = 0     # when the graph was last looked up (start, silence)
             self.wall_timer(DIAGNOSTICS_PERIOD_S, self._diagnostics)
             if self.mode == 'sim':
                 self.wall_timer(WATCHDOG_S, self._watchdog)
@@ -180,11 +183,19 @@ class RobotPlant(GraphMember, Node):
                 f'{self.cmd_sub.topic_name} -> {self.odom_pub.topic_name}')
 
     def _on_param(self, name, value):
+        if name in BASE_LIMITS:
+            self.base_limits = self._base_limits({name: value})
         if name == 'duration':
             # A live change moves the end of the run (never before the current step).
             self.n_steps = max(self._steps(value), self.k) if value > 0 else 0
         self.get_logger().info(f'{name} = {value!r}')
         return None
+
+    def _base_limits(self, changed=None):
+        """Return the base's own speed limits (core.unicycle.Limits) from the parameters."""
+        values = {name: self.params[name] for name in BASE_LIMITS}
+        values.update(changed or {})
+        return Limits(**values)
 
     def _check_duration(self, value):
         if not hasattr(self, 'h_ns'):
@@ -209,10 +220,6 @@ class RobotPlant(GraphMember, Node):
         self.odom_pub.publish(odometry_msg(self.pose, self.command, stamp_ns,
                                            out=self.odom_msg))
 
-    def _live_publishers(self) -> int:
-        # As GraphMember.sole_source counts them: matched, less those whose sentinel lapsed.
-        return self.cmd_sub.get_publisher_count() - self._dead.get(self.cmd_sub.topic_name, 0)
-
     # -- what comes in -----------------------------------------------------------------
     def _on_cmd(self, msg, info=None):
         try:
@@ -222,20 +229,16 @@ class RobotPlant(GraphMember, Node):
             return
         seq = None if info is None else info.get('publication_sequence_number')
         known = seq is not None and self.answer_seq is not None
-        counted = {k: self.rejected.get(k) for k in CROWD_COUNTS}
-        if not self.sole_source(self.cmd_sub):
-            if not known or seq != self.answer_seq + 1:
-                return   # refused: sole_source counted it (and named every publisher)
-            # The controller's next answer (its writer's sequence goes on from the last
-            # one taken), not a foreign Twist nor one the extra publisher left queued:
-            # taken, so the loop neither stalls nor moves by a forged command.
-            for kind, count in counted.items():
-                if count is None:
-                    self.rejected.pop(kind, None)
-                else:
-                    self.rejected[kind] = count
+        # The controller's next answer (its writer's sequence goes on from the last one
+        # taken), not a foreign Twist nor one the extra publisher left queued: taken
+        # while the topic is crowded too, so the loop neither stalls nor moves by a
+        # forged command.
+        nxt = known and seq == self.answer_seq + 1
+        if not self.sole_source(self.cmd_sub, exempt=nxt):
+            return   # refused: sole_source counted it (and named every publisher)
+        if nxt and self.live_publishers(self.cmd_sub) > 1:
             self.counts['kept_while_crowded'] += 1
-        elif known and seq != self.answer_seq + 1 and self.mode == 'sim':
+        elif known and not nxt and self.mode == 'sim':
             # One publisher, but not the controller's next answer: a Twist written in the
             # moment of its writer's discovery, before the count showed a second one (the
             # sim loop's controller answers every pose once, so its sequence has no gaps).
@@ -259,9 +262,9 @@ class RobotPlant(GraphMember, Node):
         self._step(v, omega)
 
     def _clip(self, v, omega):
-        v_max, omega_max = self.params['v_max'], self.params['omega_max']
-        clipped = (min(max(v, -v_max), v_max) if v_max > 0 else v,
-                   min(max(omega, -omega_max), omega_max) if omega_max > 0 else omega)
+        if not self.base_limits.active:
+            return v, omega
+        clipped = tuple(map(float, self.base_limits.apply(v, omega)))
         if clipped != (v, omega):
             self.counts['clipped'] += 1
         return clipped
@@ -279,7 +282,11 @@ class RobotPlant(GraphMember, Node):
         if self.finished:
             return
         if not self.started:
-            self._try_start()
+            now = steady_ns()
+            # Graph queries: ten times a second is prompt enough for a start.
+            if now - self.silence_checked_ns >= START_POLL_NS:
+                self.silence_checked_ns = now
+                self._try_start()
         elif self.waiting:
             self._report_silence()
 
@@ -317,7 +324,7 @@ class RobotPlant(GraphMember, Node):
         odom, cmd = self.odom_pub.topic_name, self.cmd_sub.topic_name
         if self.odom_pub.get_subscription_count() == 0:
             missing.append(f'the relay (or controller) subscribed to {odom}')
-        live = self._live_publishers()
+        live = self.live_publishers(self.cmd_sub)
         if live == 0:
             missing.append(f'the controller publishing on {cmd}')
         elif live > 1 and starting:
@@ -380,9 +387,13 @@ class RobotPlant(GraphMember, Node):
             self.on_finish(self)
 
     def _report_silence(self):
-        silent = (steady_ns() - self.sent_ns) / NS
-        if silent <= self.params['peer_timeout']:
+        now = steady_ns()
+        silent = (now - self.sent_ns) / NS
+        # The graph queries below cost: once a second while the loop is silent, not at
+        # every watchdog tick.
+        if silent <= self.params['peer_timeout'] or now - self.silence_checked_ns < NS:
             return
+        self.silence_checked_ns = now
         missing = self._peers_missing(starting=False)
         if missing:
             text = 'missing ' + '; '.join(missing)

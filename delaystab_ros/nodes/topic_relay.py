@@ -58,6 +58,7 @@ restarts, the output's subscribers) go out on /diagnostics every second.
 from __future__ import annotations
 
 from collections import deque
+import functools
 import heapq
 import importlib
 import os
@@ -74,7 +75,8 @@ from std_msgs.msg import Empty
 
 from .delay_relay import DelayRelay
 from ..ros import topics
-from ..ros.common import destroyed_on_error, GraphMember, run_node, steady_ns
+from ..ros.common import (destroyed_on_error, GraphMember, node_name, run_node, steady_ns,
+                          type_name)
 from ..ros.conversions import MessageError, NS
 from ..ros.parameters import node_specs, ParameterError, ParameterSet, Spec
 
@@ -117,9 +119,10 @@ def interface_listed(package: str, name: str) -> bool:
     return False
 
 
-def message_class(type_name: str):
+@functools.lru_cache(maxsize=64)
+def message_class(spelled: str):
     """
-    Import the message class of ``type_name`` (``pkg/msg/Name``).
+    Import the message class of ``spelled`` (``pkg/msg/Name``).
 
     Raises
     ------
@@ -127,20 +130,20 @@ def message_class(type_name: str):
         Naming why: not of that form, no such package or message here.
 
     """
-    match = TYPE_NAME.match(type_name)
+    match = TYPE_NAME.match(spelled)
     if match is None:
-        raise ValueError(f'{type_name!r} is not a message type of the form pkg/msg/Name')
+        raise ValueError(f'{spelled!r} is not a message type of the form pkg/msg/Name')
     package, name = match.groups()
     if not interface_listed(package, name):
-        raise ValueError(f'{type_name}: no message {name!r} of an interface package '
+        raise ValueError(f'{spelled}: no message {name!r} of an interface package '
                          f'{package!r} in the ament index here')
     try:
         module = importlib.import_module(f'{package}.msg')
     except ImportError as exc:
-        raise ValueError(f'{type_name}: no message package {package!r} here ({exc})') from None
+        raise ValueError(f'{spelled}: no message package {package!r} here ({exc})') from None
     cls = getattr(module, name, None)
     if not isinstance(cls, type) or not hasattr(cls, 'get_fields_and_field_types'):
-        raise ValueError(f'{type_name}: {package}.msg has no message {name!r}')
+        raise ValueError(f'{spelled}: {package}.msg has no message {name!r}')
     return cls
 
 
@@ -152,11 +155,6 @@ ENTRY_OVERHEAD = 200
 def held_size(data: bytes) -> int:
     """Bytes of memory holding ``data`` costs, as ``max_buffer_bytes`` counts them."""
     return len(data) + ENTRY_OVERHEAD
-
-
-def type_name(cls) -> str:
-    """``pkg/msg/Name`` of a message class."""
-    return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
 
 
 def stamped(cls) -> bool:
@@ -416,8 +414,7 @@ class TopicRelay(GraphMember, Node):
                           f'{own}: waiting for one') if others else None
         types = {}
         for i in infos:
-            types.setdefault(i.topic_type, []).append(
-                f'{i.node_namespace.rstrip("/")}/{i.node_name}')
+            types.setdefault(i.topic_type, []).append(node_name(i))
         if not types:
             return None, None
         if len(types) > 1:

@@ -214,7 +214,13 @@ class GraphMember:
         run.__name__ = getattr(callback, '__name__', 'callback')
         return run
 
-    def sole_source(self, sub) -> bool:
+    def live_publishers(self, sub) -> int:
+        """Count the publishers of ``sub``'s topic that are alive (as sole_source counts)."""
+        # Matched minus lapsed: a killed publisher stays matched until DDS drops its
+        # participant (~20 s), but its sentinel's liveliness lapses within a second.
+        return sub.get_publisher_count() - self._dead.get(self._topics[sub], 0)
+
+    def sole_source(self, sub, exempt=False) -> bool:
         """
         Tell whether ``sub``'s topic has at most one matched publisher (True while so).
 
@@ -229,11 +235,13 @@ class GraphMember:
         The count is DDS's matched publishers: a publisher that writes within the
         moment of its discovery can have a message taken before the count shows it
         (rclpy's EventsExecutor gives no publisher identity with a message).
+
+        ``exempt``: the caller knows this message is its own loop peer's (the robot
+        plant tells its controller by DDS sequence numbers): the topic's state is
+        followed and said as always, but the message is used and not counted.
         """
-        # Matched minus lapsed: a killed publisher stays matched until DDS drops its
-        # participant (~20 s), but its sentinel's liveliness lapses within a second.
         topic = self._topics[sub]
-        alive = sub.get_publisher_count() - self._dead.get(topic, 0)
+        alive = self.live_publishers(sub)
         if alive <= 1:
             if self._crowded and topic in self._crowded:
                 del self._crowded[topic]
@@ -242,11 +250,14 @@ class GraphMember:
                 self.diagnose('OK', f'{topic} has one publisher again')
             if self._cleared and topic in self._cleared:
                 if steady_ns() - self._cleared[topic] < QUARANTINE_NS:
+                    if exempt:
+                        return True
                     self.rejected['quarantine'] = self.rejected.get('quarantine', 0) + 1
                     return False
                 del self._cleared[topic]
             return True
-        self.rejected['foreign publisher'] = self.rejected.get('foreign publisher', 0) + 1
+        if not exempt:
+            self.rejected['foreign publisher'] = self.rejected.get('foreign publisher', 0) + 1
         said = self._crowded.get(topic)
         # A publisher seen before its node's name is said again once the name is known
         # (graph queries cost: at most every half second while the topic is crowded).
@@ -259,7 +270,7 @@ class GraphMember:
                 self.get_logger().error(text)
                 self.diagnose('ERROR', text, topic=topic)
             self._crowded[topic] = (text, steady_ns())
-        return False
+        return exempt
 
     def watch_types(self, period_s: float = 1.0):
         """
@@ -273,7 +284,7 @@ class GraphMember:
 
     def _check_types(self):
         for sub in self.subscriptions:
-            expected = _type_name(sub.msg_type)
+            expected = type_name(sub.msg_type)
             for info in self.get_publishers_info_by_topic(sub.topic_name):
                 key = (sub.topic_name, info.node_namespace, info.node_name, info.topic_type)
                 if info.topic_type != expected and key not in self._foreign_seen:
@@ -296,15 +307,20 @@ class GraphMember:
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'   # rmw's name of a node whose name has not arrived yet
 
 
+def node_name(info) -> str:
+    """Return ``/ns/name`` of a graph endpoint's node."""
+    return f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+
+
 def publisher_names(node, topic, msg_type=None):
     """``/ns/name`` of every publisher on ``topic`` (of ``msg_type`` only, if given)."""
-    wanted = None if msg_type is None else _type_name(msg_type)
-    return [f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-            for i in node.get_publishers_info_by_topic(topic)
+    wanted = None if msg_type is None else type_name(msg_type)
+    return [node_name(i) for i in node.get_publishers_info_by_topic(topic)
             if wanted is None or i.topic_type == wanted]
 
 
-def _type_name(msg_type) -> str:
+def type_name(msg_type) -> str:
+    """``sensor_msgs.msg.JointState`` -> ``'sensor_msgs/msg/JointState'`` (ROS's spelling)."""
     module = msg_type.__module__.split('.')
     return f'{module[0]}/{module[1]}/{msg_type.__name__}'
 

@@ -28,7 +28,7 @@ from typing import Optional
 import numpy as np
 
 from . import topics
-from .common import steady_ns
+from .common import node_name, steady_ns
 from .conversions import NS
 from .events import MAX_TEXT
 from .plant_run import PlantRun
@@ -337,8 +337,3 @@ class LockstepDriver:
                    'they catch up, so the record loses nothing')
         plant.get_logger().warning(message)
         plant.diagnose('WARN', message, t=plant.t_now(), run=plant.run_id)
-
-
-def node_name(info) -> str:
-    """Return ``/ns/name`` of a graph endpoint's node."""
-    return f'{info.node_namespace.rstrip("/")}/{info.node_name}'
