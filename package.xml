@@ -27,6 +27,9 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- core/dde_kernel.py: the reference engine's compiled pass (optional at run time:
+       without numba the engine runs its numpy path) -->
+  <exec_depend>python3-numba</exec_depend>
   <!-- launch/*.launch.py: `ros2 launch delaystab_ros graph.launch.py` -->
   <exec_depend>ros2launch</exec_depend>
   <exec_depend>launch</exec_depend>

@@ -1,7 +1,7 @@
 """
 Cost and accuracy of the reference DDE engine and the sampled twin against batch size.
 
-Run:  python benchmarks/bench_engine.py            (about 15 seconds)
+Run:  python benchmarks/bench_engine.py            (about 30 seconds, 10 of them numba compiling)
       python benchmarks/bench_engine.py --quick    (batches up to 1000)
 
 Prints three tables, all numbers measured in this run:
@@ -20,7 +20,11 @@ Prints three tables, all numbers measured in this run:
    (compiled C, adaptive, the settings of test_dde.py) at rtol 1e-10 and
    1e-12 -- best wall time of a few runs, jitcdde's compile time apart, and
    each one's error (sup over the outputs) against a tight engine solve
-   (steps_per_delay = 32, degree = 7) -- see :func:`reference_vs_jitcdde`.
+   (steps_per_delay = 32, degree = 7) -- see :func:`reference_vs_jitcdde`;
+   and, apart like jitcdde's, the compile time of the engine's compiled pass
+   (numba, core/dde_kernel.py: a fresh process with an empty cache) and its
+   first call in a fresh process once cached (what a test run pays) -- see
+   :func:`kernel_compile_time`.
 
 BLAS threads are pinned to 1: the engine's matrix products are small
 (q + 1 by 2q + 2), where threading costs more than it gains.
@@ -28,7 +32,9 @@ BLAS threads are pinned to 1: the engine's matrix products are small
 import argparse
 import os
 from pathlib import Path
+import subprocess
 import sys
+import tempfile
 import time
 import warnings
 
@@ -38,6 +44,7 @@ os.environ.setdefault('MKL_NUM_THREADS', '1')
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from delaystab_ros.core import dde as core_dde  # noqa: E402
 from delaystab_ros.core.dde import solve_dde  # noqa: E402
 from delaystab_ros.core.history import make_history  # noqa: E402
 from delaystab_ros.core.sampled import simulate_sampled  # noqa: E402
@@ -145,7 +152,40 @@ def _run_jitcdde(dde, p0, times, rtol):
     return np.array([dde.integrate(tt) for tt in times])
 
 
-def reference_vs_jitcdde(t_final=20.0, p0=(1.0, 0.0, 0.3), rtols=(1e-10, 1e-12), repeats=5):
+ROOT = Path(__file__).resolve().parents[1]
+_FIRST_CALL = (
+    'import sys, time; sys.path.insert(0, sys.argv[1]); '
+    'from delaystab_ros.core import dde; from delaystab_ros.core.systems import planar; '
+    't = time.perf_counter(); dde.solve_dde(planar(), 1.0, 0.1, (1.0, 0.0, 0.3), 0.3); '
+    'print(time.perf_counter() - t, dde.USE_KERNEL)')
+
+
+def kernel_compile_time():
+    """
+    Compile time of the engine's compiled pass (numba), measured in fresh processes.
+
+    Returns ``(compile_s, cached_first_call_s)``: the first solve_dde call
+    of a process with an empty numba cache (the compile, once per install)
+    and of a second process with that cache (loading the compiled code, what
+    every later process pays); or ``(None, reason)`` without numba.
+    """
+    if not core_dde.USE_KERNEL:
+        return None, 'numba not available: the engine runs its numpy path'
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        out = []
+        for _ in range(2):
+            run = subprocess.run([sys.executable, '-c', _FIRST_CALL, str(ROOT)], env=env,
+                                 capture_output=True, text=True, check=True)
+            seconds, used = run.stdout.split()
+            if used != 'True':
+                return None, 'the compiled pass is off in a fresh process'
+            out.append(float(seconds))
+    return out[0], out[1]
+
+
+def reference_vs_jitcdde(t_final=20.0, p0=(1.0, 0.0, 0.3), rtols=(1e-10, 1e-12), repeats=5,
+                         kernel_compile=True):
     """
     One trajectory: the reference engine at its default accuracy against jitcdde.
 
@@ -153,13 +193,18 @@ def reference_vs_jitcdde(t_final=20.0, p0=(1.0, 0.0, 0.3), rtols=(1e-10, 1e-12),
     ``repeats`` runs (the engine and each jitcdde tolerance interleaved, so
     that a change of the machine's load hits all alike), jitcdde's compile
     time is measured apart, and every error is the sup over the outputs
-    against a tight engine solve (steps_per_delay = 32, degree = 7).
+    against a tight engine solve (steps_per_delay = 32, degree = 7).  So is
+    the compile of the engine's compiled pass (``kernel_compile``, two fresh
+    processes, :func:`kernel_compile_time`); this process has run it before
+    timing.
 
     Returns
     -------
     dict
         ``engine_s``, ``engine_err``, ``engine_steps_per_delay``,
-        ``engine_degree``, ``switches``, ``jitcdde_compile_s`` and, per rtol,
+        ``engine_degree``, ``engine_compiled`` (whether the compiled pass ran),
+        ``kernel_compile_s`` and ``kernel_first_call_s`` (or
+        ``kernel_skipped``, the reason), ``switches``, ``jitcdde_compile_s`` and, per rtol,
         ``jitcdde[rtol] = {'s', 'err', 'engine_share'}`` (engine time / jitcdde
         time); ``jitcdde`` is empty and ``jitcdde_skipped`` says why if
         jitcdde cannot run.
@@ -185,7 +230,14 @@ def reference_vs_jitcdde(t_final=20.0, p0=(1.0, 0.0, 0.3), rtols=(1e-10, 1e-12),
     res = {'t_final': t_final, 'outputs': times.size, 'engine_s': best['engine'],
            'engine_err': float(np.abs(out['engine'] - tight.y[0].T).max()),
            'engine_steps_per_delay': ref.steps_per_delay, 'engine_degree': ref.degree,
-           'switches': len(ref.zero_times[0]), 'jitcdde': {}}
+           'switches': len(ref.zero_times[0]), 'engine_compiled': bool(core_dde.USE_KERNEL),
+           'jitcdde': {}}
+    if kernel_compile:
+        kc, first = kernel_compile_time()
+        if kc is None:
+            res['kernel_skipped'] = first
+        else:
+            res['kernel_compile_s'], res['kernel_first_call_s'] = kc, first
     if dde is None:
         res['jitcdde_skipped'] = compile_s
     else:
@@ -198,8 +250,9 @@ def reference_vs_jitcdde(t_final=20.0, p0=(1.0, 0.0, 0.3), rtols=(1e-10, 1e-12),
           f'{times.size} outputs, {res["switches"]} zero crossings of z; error = sup over the '
           f'outputs against steps_per_delay=32, degree=7; best of {repeats} runs:')
     print(f'  {"":28s} {"wall":>9} {"error":>9} {"engine/this":>11}')
-    print(f'  {"reference engine (m=%d, q=%d)" % (ref.steps_per_delay, ref.degree):28s} '
-          f'{res["engine_s"] * 1e3:7.1f}ms {res["engine_err"]:9.1e}')
+    label = 'reference engine (m=%d, q=%d)%s' % (ref.steps_per_delay, ref.degree,
+                                                 '' if core_dde.USE_KERNEL else ' numpy')
+    print(f'  {label:28s} {res["engine_s"] * 1e3:7.1f}ms {res["engine_err"]:9.1e}')
     if dde is None:
         print(f'  jitcdde skipped: {compile_s}')
     else:
@@ -207,6 +260,12 @@ def reference_vs_jitcdde(t_final=20.0, p0=(1.0, 0.0, 0.3), rtols=(1e-10, 1e-12),
             print(f'  {"jitcdde rtol %g" % rtol:28s} {r["s"] * 1e3:7.1f}ms {r["err"]:9.1e} '
                   f'{r["engine_share"]:11.2f}')
         print(f'  jitcdde compile (once, not in the times above): {compile_s:.2f} s')
+    if 'kernel_compile_s' in res:
+        print(f'  engine compiled pass (numba) compile, empty cache (once per install, not in the '
+              f'times above): {res["kernel_compile_s"]:.2f} s; first call of a process with the '
+              f'cache: {res["kernel_first_call_s"]:.2f} s')
+    elif kernel_compile:
+        print(f'  engine compiled pass: {res["kernel_skipped"]}')
     return res
 
 

@@ -265,3 +265,96 @@ def test_jitcdde_trajectory_with_switches(jit_model):
     assert len(ours.zero_times[0]) >= 10
     # Measured: 6e-13 (jitcdde crosses the jumps by step rejection, rtol 1e-12).
     np.testing.assert_allclose(ours.y[0].T, yj, rtol=0, atol=1e-10)
+
+
+# --------------------------------------------------------------------------
+# The compiled pass (dde_kernel, numba) against the numpy path it copies
+# --------------------------------------------------------------------------
+
+def _both_paths(monkeypatch, *args, **kwargs):
+    from delaystab_ros.core import dde
+    compiled = solve_dde(*args, **kwargs)
+    monkeypatch.setattr(dde, 'USE_KERNEL', False)
+    reference = solve_dde(*args, **kwargs)
+    monkeypatch.undo()
+    return compiled, reference
+
+
+@pytest.mark.parametrize('system', [son(2), son(3), son(4), sln(3)], ids=str)
+def test_the_compiled_law_is_the_feedback_law_to_the_last_bit(system):
+    kernel = pytest.importorskip('delaystab_ros.core.dde_kernel')
+    if not kernel.AVAILABLE:
+        pytest.skip('numba not available')
+    rng = np.random.default_rng(system.dim + 1)
+    x = rng.normal(size=(7, system.n_x, 6))
+    signs = np.sign(rng.normal(size=(7, system.n_y)))
+    signs[0, 0] = 0.0
+    gain = law_gain(system, rng.uniform(-2, 2, 7))
+    expected = switching_law(system, x, signs, gain, axis=-2)
+    np.testing.assert_array_equal(kernel.switching_law(system, x, signs, gain), expected)
+
+
+@pytest.mark.parametrize('case', ['planar T=20', 'planar batch', 'so3', 'sl3', 'z0=0', 'capped'])
+def test_compiled_pass_agrees_with_the_numpy_path(monkeypatch, case):
+    """
+    The compiled pass sums its products in index order (numpy's BLAS and einsum do not).
+
+    So the two agree to rounding, not to the last bit: states within 1e-15
+    of the trajectory's scale, the same zeros within a few ulp of t.  (One
+    ulp in z0 moves this T = 20 run by 4e-14 relative to r(t)^2 late on: the
+    differences are the problem's own sensitivity to rounding.)
+    """
+    from delaystab_ros.core import dde
+    if not dde.USE_KERNEL:
+        pytest.skip('numba not available')
+    rng = np.random.default_rng(3)
+    if case == 'planar T=20':
+        args = (SP, ALPHA, TAU, SWITCH_CASE, 20.0)
+        kw = {'t_eval': np.linspace(0, 20, 201)}
+    elif case == 'planar batch':
+        args = (SP, rng.uniform(0.5, 1.5, 12), TAU, rng.uniform(-1, 1, (12, 3)), 3.03)
+        kw = {}
+    elif case == 'so3':
+        state = so3_to_state(np.array([0.2, 1.1, 1.1]), np.array([3.0, -0.2, 0.1]))
+        args, kw = (so3(), ALPHA, TAU, state, 3.0), {'history': 'iota'}
+    elif case == 'sl3':
+        system = sln(3)
+        args = (system, ALPHA, TAU, rng.normal(size=(3, system.dim)) * 0.5, 2.0)
+        kw = {'history': 'constant', 't_eval': np.linspace(0, 2, 57)}
+    elif case == 'capped':
+        args, kw = (SP, ALPHA, TAU, SWITCH_CASE, 3.0), {'steps_per_delay': 2, 'max_breakpoints': 1}
+    else:
+        args, kw = (SP, ALPHA, TAU, (1.0, 0.0, 0.0), 1.0), {}
+    compiled, reference = _both_paths(monkeypatch, *args, **kw)
+    scale = np.abs(reference.y).max()
+    assert np.abs(compiled.y - reference.y).max() <= 1e-15 * scale
+    np.testing.assert_allclose(compiled.final_state, reference.final_state, rtol=0,
+                               atol=1e-15 * scale)
+    assert compiled.max_pieces == reference.max_pieces
+    assert compiled.dropped_breakpoints == reference.dropped_breakpoints
+    for a, b, ea, eb in zip(compiled.zero_times, reference.zero_times, compiled.zero_entries,
+                            reference.zero_entries):
+        assert len(a) == len(b)
+        np.testing.assert_array_equal(ea, eb)
+        np.testing.assert_allclose(a, b, rtol=0, atol=16 * np.spacing(args[4]))
+    if case == 'planar T=20':
+        assert len(reference.zero_times[0]) >= 80
+    if case == 'z0=0':                     # a zero on the grid, found from Y(t_k) = 0
+        assert compiled.zero_times[0][0] == reference.zero_times[0][0] == 0.0
+    if case == 'capped':
+        assert reference.dropped_breakpoints > 0
+
+
+def test_a_patched_law_runs_the_numpy_path(monkeypatch):
+    """The compiled pass carries a copy of the law: a law patched in feedback is not it."""
+    from delaystab_ros.core import feedback as fb
+    calls = []
+    law = fb.switching_law
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs.get('axis'))
+        return law(*args, **kwargs)
+
+    monkeypatch.setattr(fb, 'switching_law', counted)
+    solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 0.5)
+    assert calls.count(-2) == 5            # the engine's layout, once per delay interval

@@ -9,7 +9,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 # rosdep keys of the Python libraries (Ubuntu 24.04's python3-* packages).
 PYTHON_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
-               'matplotlib': 'python3-matplotlib', 'mpl_toolkits': 'python3-matplotlib'}
+               'matplotlib': 'python3-matplotlib', 'mpl_toolkits': 'python3-matplotlib',
+               'numba': 'python3-numba'}
 # Imported, but with no rosdep key; package.xml says so in a comment beside the others.
 NO_KEY = {'rosbags', 'distributed', 'dask', 'jitcdde'}
 

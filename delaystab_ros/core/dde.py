@@ -93,14 +93,25 @@ the order is claimed for the dense output.  An independent adaptive solver
 (jitcdde, rtol 1e-12) agrees to 6e-13 on that run.
 
 The cost is one pass per delay interval (t_final / tau passes), vectorised
-over members, steps and pieces: a pass is a fixed number of small array
-operations, so for one member it costs about 0.16 ms whatever m and q are.
-One trajectory of the run above to t = 20 (200 passes, 82 switches) takes
-about 32 ms (the loop over steps it replaced took 0.45 s), against 24 ms for
-jitcdde at rtol 1e-10 and 54 ms at rtol 1e-12 (compiled C; same run,
+over members, steps and pieces.  In numpy a pass is a fixed number (about a
+hundred) of small array operations, so for one member it costs about 0.15 ms
+whatever m and q are: the per-call overhead, not the arithmetic.  The
+compiled pass (:mod:`.dde_kernel`, numba; used when numba is installed,
+``USE_KERNEL``) does the same pass -- the interval, its zeros and the
+breakpoints it hands on -- as loops in one call, about 25 us for one member.
+It agrees with the numpy path to rounding, not to the last bit (its products
+sum in index order; test_dde.py checks the agreement), and the numpy path
+stays the reference (``USE_KERNEL = False`` selects it; so does a law
+patched in :func:`feedback.switching_law`, since the compiled pass carries a
+copy of the law, checked to the last bit against it).  One trajectory of the
+run above to t = 20 (200 passes, 82 switches) takes about 5 ms compiled and
+30 ms in numpy (the loop over steps it replaced took 0.45 s), against 25 ms
+for jitcdde at rtol 1e-10 and 55 ms at rtol 1e-12 (compiled C; same run,
 benchmarks/bench_engine.py), with errors 7e-16 against 8e-11 and 5e-13.  A
-batch shares the passes: about 0.6 ms per trajectory to t = 5 from 100
-members up.  Small delays still mean many passes (tau = 0.001 is m = 1 and
+batch shares the passes: about 0.3 ms per trajectory to t = 5 from 1000
+members up compiled (0.6 ms in numpy).  numba compiles the pass once per
+install (about 9 s, cached next to the module); a later process loads it in
+about 0.3 s.  Small delays still mean many passes (tau = 0.001 is m = 1 and
 20000 passes to t = 20).
 
 tau = 0
@@ -135,7 +146,7 @@ import time as _time
 import numpy as np
 from numpy.polynomial import chebyshev as _cheb
 
-from . import feedback
+from . import dde_kernel, feedback
 from .feedback import check_order, law_gain
 from .history import History, make_history
 
@@ -143,6 +154,13 @@ DEFAULT_DEGREE = 5
 DEFAULT_MAX_STEP = 0.0125
 DEFAULT_MAX_BREAKPOINTS = 8
 _NEWTON_ITERATIONS = 60
+# Run each delay interval through the compiled pass (dde_kernel, numba) when
+# it is available; False selects the numpy path, the reference it is tested
+# against.
+USE_KERNEL = dde_kernel.AVAILABLE
+# The law the compiled pass carries a copy of (dde_kernel._law, checked to the
+# last bit against it): a law patched in feedback runs the numpy path.
+_COMPILED_LAW = feedback.switching_law
 
 
 # --------------------------------------------------------------------------
@@ -297,23 +315,46 @@ class _Interval:
         of ``edges`` each one continues (_ZERO_ORIGIN for a zero).
     """
 
-    __slots__ = ('edges', 'half', 'centre', 'scale', 'gens', 'vx', 'vY', 'ymid', 'steps',
-                 'ends', 'next_t', 'next_g', 'next_o')
+    __slots__ = ('edges', 'half', '_centre', '_scale', 'gens', 'vx', 'vY', 'ymid', 'steps',
+                 '_ends', 'next_t', 'next_g', 'next_o', 'found', 'grid_zero')
 
     def __init__(self, edges, half, gens, vx, vY, ymid, steps, ends):
         self.edges, self.half, self.gens = edges, half, gens
-        self.centre = (edges[:, :-1] + half).ravel()
-        self.scale = 1.0 / np.maximum(half.ravel(), _TINY)
+        self._centre = (edges[:, :-1] + half).ravel()
+        self._scale = 1.0 / np.maximum(half.ravel(), _TINY)
         self.vx, self.vY, self.ymid = vx, vY, ymid
-        self.steps, self.ends = steps, ends
-        self.next_t = self.next_g = self.next_o = None
+        self.steps, self._ends = steps, ends
+        self.next_t = self.next_g = self.next_o = self.found = self.grid_zero = None
+
+    # An interval from the compiled pass (``_advance_kernel``) has no
+    # ``gens`` (its breakpoints are handed on already) and computes these
+    # three only when they are asked for, by the same formulas.
+    @property
+    def centre(self):
+        if self._centre is None:
+            self._centre = (self.edges[:, :-1] + self.half).ravel()
+        return self._centre
+
+    @property
+    def scale(self):
+        if self._scale is None:
+            self._scale = 1.0 / np.maximum(self.half.ravel(), _TINY)
+        return self._scale
+
+    @property
+    def ends(self):
+        if self._ends is None:
+            # The last column of ``edges`` is the row's end t1; real edges are before it.
+            self._ends = (self.edges < self.edges[:, -1:]).sum(axis=1, keepdims=True)
+        return self._ends
 
     def first_steps(self, steps):
         """Restrict the interval to its first ``steps`` steps (for a last, partial interval)."""
         B = self.edges.shape[0] // self.steps
         rows = (np.arange(B)[:, None] * self.steps + np.arange(steps)).ravel()
         P, ny = self.half.shape[1], self.ymid.shape[1]
-        part = _Interval(self.edges[rows], self.half[rows], self.gens[rows], self.vx[rows],
+        gens = None if self.gens is None else self.gens[rows]
+        part = _Interval(self.edges[rows], self.half[rows], gens, self.vx[rows],
                          self.vY[rows], self.ymid.reshape(-1, P, ny)[rows].reshape(-1, ny), steps,
                          self.ends[rows])
         part.next_t, part.next_g, part.next_o = (self.next_t[rows], self.next_g[rows],
@@ -364,7 +405,8 @@ def _history_interval(system, phi, hist_t, ops):
     edges = np.tile(hist_t, (B, 1))
     iv = _Interval(edges, 0.5 * (edges[:, 1:] - edges[:, :-1]),
                    np.zeros((B * m, 0), dtype=np.int64), vx, vY,
-                   Ys[:, ops['middle']].reshape(B * m, -1), m, np.ones((B * m, 1), dtype=np.int64))
+                   np.ascontiguousarray(Ys[:, ops['middle']].reshape(B * m, -1)), m,
+                   np.ones((B * m, 1), dtype=np.int64))
     return iv, Ys
 
 
@@ -550,9 +592,15 @@ def _cap_breakpoints(t, g, o, cap):
     return (*_trim(t, g, o), int(drop.sum()))
 
 
-def advance_interval(system, past: _Interval, tau, t0, t1, state, gain, ops, cap):
+def advance_interval(system, past: _Interval, tau, t0, t1, state, gain, ops, cap,
+                     generations=None):
     """
     Compute one delay interval from the interval before it.
+
+    With ``generations`` given and the compiled pass available
+    (``USE_KERNEL``), the interval's zeros are found and its breakpoints
+    handed on in the same call (:func:`_advance_kernel`): the samples of Y
+    returned are then None and the zeros are ``iv.found``.
 
     ``t0``, ``t1`` (R, 1) are each row's step; ``state`` (B, dim) the state
     at the interval's start; ``gain`` (R, 1).  Arrays are laid out (row,
@@ -567,6 +615,10 @@ def advance_interval(system, past: _Interval, tau, t0, t1, state, gain, ops, cap
     dropped = 0
     if nt.shape[1] > cap + 2:
         nt, ng, no, dropped = _cap_breakpoints(nt, ng, no, cap)
+    if generations is not None and USE_KERNEL and feedback.switching_law is _COMPILED_LAW:
+        iv, D = _advance_kernel(system, past, nt, ng, no, tau, t0, t1, state, gain, ops,
+                                generations)
+        return iv, None, D, dropped
     # The -inf and +inf columns become the row's ends.
     edges = nt + tau
     np.maximum(edges, t0, out=edges)
@@ -636,6 +688,46 @@ def advance_interval(system, past: _Interval, tau, t0, t1, state, gain, ops, cap
                    Ys[:, ops['middle']].reshape(R * P, ny), R // B,
                    real.sum(axis=1, keepdims=True))
     return iv, Ys, D, dropped
+
+
+@lru_cache(maxsize=None)
+def _kernel_terms(pair):
+    """Return the structure constants of ``pair`` as the compiled pass takes them (cached)."""
+    return dde_kernel.term_arrays(pair)
+
+
+def _kernel_ops(ops):
+    """Return the operators of ``ops`` as the compiled pass takes them (once per degree)."""
+    kops = ops.get('kernel')
+    if kops is None:
+        kops = ops['kernel'] = tuple(np.ascontiguousarray(ops[key]) for key in (
+            'k', 'to_coef', 'nodes_mid', 'integrate', 'fine_to_store', 'to_samples',
+            'to_newton', 'samples', 'sample_gap', 'derivative')) + (int(ops['middle']),)
+    return kops
+
+
+def _advance_kernel(system, past, nt, ng, no, tau, t0, t1, state, gain, ops, generations):
+    """
+    :func:`advance_interval`, :func:`_find_zeros` and :func:`_hand_on` in one compiled call.
+
+    Returns the interval (its zeros in ``iv.found``, its breakpoints handed
+    on, ``iv.grid_zero`` whether Y is exactly 0 at a step's start) and D, as
+    :func:`advance_interval`.
+    """
+    con = np.ascontiguousarray
+    (edges, half, vx, vY, ymid, D, z_int, z_time, next_t, next_go,
+     grid_zero) = dde_kernel.interval(
+        con(nt), con(ng), con(no), float(tau), con(t0), con(t1), con(past.edges), con(past.half),
+        con(past.vx), con(past.vY), con(past.ymid), con(state), con(gain), past.steps,
+        *_kernel_ops(ops), *_kernel_terms(system.pair), float(NEWTON_TOL), _NEWTON_ITERATIONS,
+        int(generations), int(_PAD_GEN), _ZERO_ORIGIN, _TINY)
+    iv = _Interval.__new__(_Interval)
+    iv.edges, iv.half, iv.vx, iv.vY, iv.ymid, iv.steps = edges, half, vx, vY, ymid, past.steps
+    iv._centre = iv._scale = iv._ends = iv.gens = None
+    iv.next_t, iv.next_g, iv.next_o = next_t, next_go[0], next_go[1]
+    iv.found = (z_int[0], z_int[1], z_time) if z_time.size else None
+    iv.grid_zero = grid_zero
+    return iv, D
 
 
 # --------------------------------------------------------------------------
@@ -898,17 +990,19 @@ def _solve_members(system, phi, initial_states, gain, tau, hist_t, grid, plan, o
             t0, t1 = g[:-1, None], g[1:, None]
         else:
             t0, t1 = (zB + g[:-1]).reshape(-1, 1), (zB + g[1:]).reshape(-1, 1)
-        iv, Ys, D, drop = advance_interval(system, past, tau, t0, t1, state, gain_rows, ops, cap)
+        iv, Ys, D, drop = advance_interval(system, past, tau, t0, t1, state, gain_rows, ops, cap,
+                                           generations)
         dropped += drop
         P = iv.half.shape[1]
         max_pieces = max(max_pieces, P)
-        found = _find_zeros(iv, Ys, ops)
+        found = iv.found if Ys is None else _find_zeros(iv, Ys, ops)
         if found is not None:
             zeros.append((found[0] // steps, found[1], found[2]))
-        starts = D[:, :-1:P, n:]                  # Y at each step's start
-        if not starts.all():
-            zeros.append(_grid_zeros(iv, prev, starts, grid, k0, ops))
-        _hand_on(iv, found, generations)
+        # Y exactly 0 at a step's start (the compiled pass checks it itself)?
+        if iv.grid_zero if Ys is None else not D[:, :-1:P, n:].all():
+            zeros.append(_grid_zeros(iv, prev, D[:, :-1:P, n:], grid, k0, ops))
+        if Ys is not None:
+            _hand_on(iv, found, generations)
         plan.record(y, j, iv, D, ops)
         state = D[:, -1]
         past = iv
