@@ -76,3 +76,89 @@ def test_bad_applied_records_are_refused_with_the_reason():
     late = applied_to_msg([0.1, np.nan, 0.1], np.zeros((1, 1, 2)), ['u', 'v'], 1)
     with pytest.raises(MessageError, match='times contain NaN'):
         msg_to_applied(late, ['u', 'v'], 1)
+
+
+# -- JointState as CDR bytes (the loop's nodes read and write these in place) ------------
+def _random_joint_state(rng):
+    from sensor_msgs.msg import JointState
+    m = JointState()
+    m.header.stamp.sec = int(rng.integers(-2 ** 31, 2 ** 31))
+    m.header.stamp.nanosec = int(rng.integers(0, NS))
+    alphabet = list('abz@.0é')
+    m.header.frame_id = ''.join(rng.choice(alphabet, int(rng.integers(0, 30))))
+    m.name = [''.join(rng.choice(alphabet, int(rng.integers(0, 7))))
+              for _ in range(int(rng.integers(0, 6)))]
+    m.position = rng.normal(size=int(rng.integers(0, 8))).tolist()
+    m.velocity = rng.normal(size=int(rng.integers(0, 4))).tolist()
+    m.effort = rng.normal(size=int(rng.integers(0, 5))).tolist()
+    return m
+
+
+def test_cdr_bytes_are_rclpys_both_ways():
+    # rclpy's own serializer is the independent side: every length of every field,
+    # every alignment of the sequences after strings of every length.
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    from delaystab_ros.ros.conversions import decode_joint_state, encode_joint_state
+    rng = np.random.default_rng(11)
+    for _ in range(2000):
+        m = _random_joint_state(rng)
+        ns = m.header.stamp.sec * NS + m.header.stamp.nanosec
+        ours = encode_joint_state(ns, m.header.frame_id, m.name, m.position, m.velocity,
+                                  m.effort)
+        assert deserialize_message(ours, JointState) == m
+        view = decode_joint_state(serialize_message(m))
+        assert tuple(view.header.stamp) == (m.header.stamp.sec, m.header.stamp.nanosec)
+        assert view.header.frame_id == m.header.frame_id and list(view.name) == list(m.name)
+        for field in ('position', 'velocity', 'effort'):
+            assert getattr(view, field).tolist() == list(getattr(m, field))
+
+
+def test_cdr_that_is_not_a_whole_joint_state_is_refused_with_the_reason():
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from delaystab_ros.ros.conversions import decode_joint_state, vectors_to_cdr
+    data = vectors_to_cdr(np.arange(6.0).reshape(2, 3), NAMES, 5, RunKey(3, '0' * 16), step=2)
+    for cut in range(len(data)):     # every truncation: refused, or one rclpy reads too
+        try:
+            decode_joint_state(data[:cut])
+        except MessageError:
+            continue
+        deserialize_message(data[:cut], JointState)
+    cases = [
+        (b'\x00\x06' + data[2:], 'not plain CDR'),
+        (data[:12] + b'\xff\xff\xff\x7f' + data[16:], 'runs past the end'),
+        (data[:16] + b'\xff' + data[17:], 'not UTF-8'),
+        (data[:-4] + b'\xff\xff\xff\x0f', 'effort claims 268435455 values'),
+        (data[:20], 'too few'),
+    ]
+    for bad, why in cases:
+        with pytest.raises(MessageError, match=why):
+            decode_joint_state(bad)
+    tag = 'run3.' + '0' * 16 + '@2'
+    no_nul = data.replace((tag + '\x00').encode(), (tag + 'x').encode())
+    with pytest.raises(MessageError, match='NUL'):
+        decode_joint_state(no_nul)
+
+
+def test_a_state_read_in_place_is_what_was_sent():
+    from delaystab_ros.ros.conversions import (applied_to_cdr, decode_joint_state, msg_to_block,
+                                               retag_cdr, vectors_to_cdr)
+    run = RunKey(7, '0123456789abcdef')
+    block = np.random.default_rng(5).normal(size=(4, 3, 3))
+    view = decode_joint_state(vectors_to_cdr(block.reshape(-1, 3), NAMES, -3 * NS + 5, run,
+                                             step=40))
+    back, stamp, tag = msg_to_block(view, NAMES, 'position', 3)
+    assert np.array_equal(back, block) and stamp == -3 * NS + 5 and tag == (7, run.key, 40)
+    again = decode_joint_state(retag_cdr(view, run, step=41))
+    assert again.header.frame_id == 'run7.0123456789abcdef@41'
+    assert again.header.stamp == view.header.stamp and np.array_equal(again.position,
+                                                                      view.position)
+    times = np.array([[0.1, 0.0, 0.1], [0.2, 0.1, 0.2]])
+    u = np.random.default_rng(6).normal(size=(2, 3, 2))
+    t, controls, _ = msg_to_applied(decode_joint_state(
+        applied_to_cdr(times, u, ['u', 'v'], run, step=2)), ['u', 'v'], 3)
+    assert np.array_equal(t, times) and np.array_equal(controls, u)
+    with pytest.raises(MessageError, match='NaN'):
+        msg_to_block(decode_joint_state(vectors_to_cdr(np.full((1, 3), np.nan), NAMES, 0, run)),
+                     NAMES, 'position', 1)

@@ -23,8 +23,7 @@ from std_msgs.msg import String
 from ..core.feedback import feedback, ORDERS
 from ..ros import topics
 from ..ros.common import Announcements, destroyed_on_error, GraphMember, run_node
-from ..ros.conversions import (MessageError, msg_to_vectors, NS, outgoing, RunKey, system_of,
-                               vectors_to_msg)
+from ..ros.conversions import MessageError, msg_to_vectors, NS, RunKey, system_of, vectors_to_cdr
 from ..ros.parameters import ParameterSet, Spec
 
 
@@ -48,11 +47,10 @@ class Controller(GraphMember, Node):
                      'printed: the order printed in eq:so3_control', choices=ORDERS),
             ], on_change=self._on_param)
             self.announced = Announcements()
-            self.sub = self.subscribe(JointState, topics.DELAYED_STATE, self._on_state,
-                                      topics.DATA_QOS, sole_source=True)
+            self.sub = self.subscribe_joint_states(topics.DELAYED_STATE, self._on_state,
+                                                   topics.DATA_QOS, 'state', sole_source=True)
             self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
             self.pub = self.data_publisher(JointState, topics.CONTROL)
-            self.control_msg = outgoing()
             self.watch_types()
             self.systems = {}
             self.changed = []        # parameter changes waiting for their first use
@@ -135,10 +133,9 @@ class Controller(GraphMember, Node):
             self.reject('state', str(exc))
             return
         u = feedback(system, states, alpha, self.params['order'])
-        out = vectors_to_msg(u, system.control_names, stamp_ns, tag.run_key, field='effort',
-                             out=self.control_msg)
-        out.header.frame_id = msg.header.frame_id  # the run tag (and lockstep step) it answers
-        self.pub.publish(out)
+        # Under the tag it answers: the run and the lockstep step.
+        self.pub.publish(vectors_to_cdr(u, system.control_names, stamp_ns, tag.run_key,
+                                        field='effort', frame_id=msg.header.frame_id))
         self.computed += 1
         for name, value in self.changed:
             # Effective from this control on; the monitor maps the source stamp

@@ -32,8 +32,8 @@ from ..core.systems import system_from_config
 from ..ros import topics
 from ..ros.common import (Announcements, clock_name, destroyed_on_error, EarlyBuffer, GraphMember,
                           run_node, steady_ns)
-from ..ros.conversions import (MessageError, msg_to_block, msg_to_vectors, NS, outgoing, parse_tag,
-                               PRIME, retag, RunKey, vectors_to_msg)
+from ..ros.conversions import (MessageError, msg_to_block, msg_to_vectors, NS, parse_tag, PRIME,
+                               retag_cdr, RunKey, vectors_to_cdr)
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_PENDING = 64
@@ -104,9 +104,8 @@ class DelayRelay(GraphMember, Node):
             in_topic, out_topic = ((topics.STATE, topics.DELAYED_STATE) if self.side == 'sensor'
                                    else (topics.CONTROL, topics.DELAYED_CONTROL))
             self.pub = self.data_publisher(JointState, out_topic)
-            self.out_msg = outgoing()
-            self.sub = self.subscribe(JointState, in_topic, self._on_input, topics.DATA_QOS,
-                                      sole_source=True)
+            self.sub = self.subscribe_joint_states(in_topic, self._on_input, topics.DATA_QOS,
+                                                   'input', sole_source=True)
             self.events_sub = self.subscribe(String, topics.RUN_EVENT, self._on_event,
                                              topics.EVENT_QOS)
             self.watch_types()
@@ -337,9 +336,9 @@ class DelayRelay(GraphMember, Node):
                 pre = feedback(cfg['system'], cfg['phi'](pre_t), self.params['alpha'],
                                self.params['order'])
             self.stats['prehistory'] += 1
-            self._enqueue(vectors_to_msg(pre, names, cfg['t0_ns'] + int(round(pre_t * NS)),
+            self._enqueue(vectors_to_cdr(pre, names, cfg['t0_ns'] + int(round(pre_t * NS)),
                                          cfg['key'], field=field), stamp_ns)
-        self._enqueue(retag(msg, cfg['key'], field, step=step),
+        self._enqueue(retag_cdr(msg, cfg['key'], field, step=step),
                       stamp_ns + int(round(delay * NS)))
         self._release_due()
 
@@ -356,7 +355,7 @@ class DelayRelay(GraphMember, Node):
         else:
             values = feedback(cfg['system'], cfg['phi'](-self.params['delay'] - cfg['upstream']),
                               self.params['alpha'], self.params['order'])
-        self.pub.publish(vectors_to_msg(values, names, stamp_ns, cfg['key'], field=field,
+        self.pub.publish(vectors_to_cdr(values, names, stamp_ns, cfg['key'], field=field,
                                         step=PRIME))
 
     def _enqueue(self, msg, due_sys_ns):
@@ -462,10 +461,8 @@ class DelayRelay(GraphMember, Node):
             if i == 0:
                 stamp_ns = int(stamp)
         names, field = self._names()
-        # One outgoing message for every answer: self.last is re-sent only before
-        # the next release.
-        return vectors_to_msg(values.reshape(-1, values.shape[-1]), names, stamp_ns, cfg['key'],
-                              field=field, step=first, out=self.out_msg)
+        return vectors_to_cdr(values.reshape(-1, values.shape[-1]), names, stamp_ns, cfg['key'],
+                              field=field, step=first)
 
 
 def main(args=None):

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import numpy as np
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..record.folder import new_run_dir, RunRecord
@@ -70,10 +69,10 @@ class Monitor(GraphMember, Node):
                      'most bytes of messages held for a run not (yet) started (more are dropped '
                      'with a WARN)', range=(0, 1 << 36), read_only=True),
             ])
-            self.state_sub = self.subscribe(JointState, topics.STATE, self._on_state,
-                                            topics.DATA_QOS)
-            self.applied_sub = self.subscribe(JointState, topics.APPLIED, self._on_applied,
-                                              topics.DATA_QOS)
+            self.state_sub = self.subscribe_joint_states(topics.STATE, self._on_state,
+                                                         topics.DATA_QOS, 'state')
+            self.applied_sub = self.subscribe_joint_states(topics.APPLIED, self._on_applied,
+                                                           topics.DATA_QOS, 'applied')
             self.subscribe(String, topics.RUN_EVENT, self._on_event, topics.EVENT_QOS)
             self.progress_pub = self.create_publisher(String, topics.PROGRESS, topics.PROGRESS_QOS)
             self.run = None          # start event of the run being recorded

@@ -30,8 +30,8 @@ from ..core.systems import make_system, N_RANGE, SYSTEMS
 from ..record.jsonfile import to_jsonable
 from ..ros import topics
 from ..ros.common import clock_name, destroyed_on_error, GraphMember, run_node, steady_ns
-from ..ros.conversions import (applied_to_msg, clock_msg, MessageError, msg_to_block, new_key, NS,
-                               outgoing, RUN_ID_MAX, RunKey, vectors_to_msg)
+from ..ros.conversions import (applied_to_cdr, clock_msg, MessageError, msg_to_block, new_key, NS,
+                               RUN_ID_MAX, RunKey, vectors_to_cdr)
 from ..ros.events import MAX_TEXT, parse_progress
 from ..ros.lockstep import LockstepDriver
 from ..ros.parameters import ParameterSet, Spec
@@ -119,11 +119,11 @@ class Plant(GraphMember, Node):
             self.h = float(self.params['step'])
             self.h_ns = int(round(self.h * NS))
             self.state_pub = self.data_publisher(JointState, topics.STATE)
-            self.state_msg = outgoing()
             self.applied_pub = self.data_publisher(JointState, topics.APPLIED)
             self.clock_pub = self.create_publisher(Clock, '/clock', CLOCK_QOS)
-            self.control_sub = self.subscribe(JointState, topics.CONTROL, self._on_control,
-                                              topics.DATA_QOS, sole_source=True)
+            self.control_sub = self.subscribe_joint_states(topics.CONTROL, self._on_control,
+                                                           topics.DATA_QOS, 'control',
+                                                           sole_source=True)
             self.serve(Trigger, '~/reset', self._on_reset)
             self.subscribe(String, topics.PROGRESS, self._on_progress, topics.PROGRESS_QOS)
             self.watch_types()
@@ -278,9 +278,8 @@ class Plant(GraphMember, Node):
             self.clock_pub.publish(clock_msg(newest))
             self.clock_sent_ns = now
         values = run.state if states is None else states.reshape(-1, self.system.dim)
-        self.state_pub.publish(vectors_to_msg(values, self.system.component_names, t_ns,
-                                              run.key, step=run.k if step is None else step,
-                                              out=self.state_msg))
+        self.state_pub.publish(vectors_to_cdr(values, self.system.component_names, t_ns,
+                                              run.key, step=run.k if step is None else step))
 
     def flush_applied(self):
         """Send the applied-control records not sent yet, in one message."""
@@ -288,7 +287,7 @@ class Plant(GraphMember, Node):
             self.run.flush_applied(self._send_applied)
 
     def _send_applied(self, times, controls, step):
-        self.applied_pub.publish(applied_to_msg(times, controls, self.system.control_names,
+        self.applied_pub.publish(applied_to_cdr(times, controls, self.system.control_names,
                                                 self.run.key, step=step))
 
     def end_run(self, **extra):

@@ -215,6 +215,7 @@ def write_summary(directory, summary):
 _OPEN_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, 'O_CLOEXEC', 0)
 # Pending lines are written again in batches of about this many bytes.
 _RETRY_BATCH = 1 << 20
+TIME_TEXTS_KEPT = 1 << 14   # texts of times kept by a record (about 3 delays of steps)
 
 
 def _write_all(fd, data, offset):
@@ -286,6 +287,7 @@ class RunRecord:
         self.lost_lines = 0     # lines dropped for good (max_pending_bytes, or left at close)
         self._closed = False
         self._dropping = False  # max_pending_bytes reached: drop until nothing waits
+        self._time_text = {}    # time value -> its repr (RunRecord._rows)
         contents = [  # formatted first: a config that is not JSON raises before any file exists
             (RUN_CONFIG, jsonfile.dumps(cfg)),
             (TRAJECTORY, ','.join(trajectory_header(self.system)) + '\n'),
@@ -438,26 +440,36 @@ class RunRecord:
 
         One line a member a sample: ``times..., member, values...``, floats as
         ``repr`` (the shortest text that reads back exactly), all in one write.
-        One ``repr`` pass over all the floats, then one join a line: ~5x faster
-        than formatting line by line.
+        ``repr`` is most of the cost, and the time columns repeat (a control's
+        application time is its state's time, its source time an earlier
+        state's, the carried delay a few values): their text is looked up.
         """
         n, members, k = values.shape
         if not n or not members:
             return
-        if n == 1:   # one sample (a message a step): the table costs more than the rows
-            head = ','.join(repr(float(col[0])) for col in times)
-            lines = [f'{head},{m},' + ','.join(map(repr, row))
-                     for m, row in enumerate(values[0].tolist())]
-            self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
-            return
-        table = np.column_stack([*(np.repeat(col, members) for col in times),
-                                 values.reshape(n * members, k)])
-        width = table.shape[1]
-        text = list(map(repr, table.reshape(-1).tolist()))
-        columns = [text[j::width] for j in range(width)]
-        columns.insert(len(times), [str(m) for m in range(members)] * n)
-        lines = list(map(','.join, zip(*columns)))
+        heads = [','.join(cells) for cells in zip(*(self._time_texts(col) for col in times))]
+        text = list(map(repr, values.reshape(-1).tolist()))
+        if members == 1:
+            lines = [f'{head},0,' + ','.join(text[i * k:(i + 1) * k])
+                     for i, head in enumerate(heads)]
+        else:
+            lines = [f'{heads[j // members]},{j % members},' + ','.join(text[j * k:(j + 1) * k])
+                     for j in range(n * members)]
         self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
+
+    def _time_texts(self, col):
+        cache = self._time_text
+        if len(cache) > TIME_TEXTS_KEPT:
+            cache.clear()
+        out = []
+        for v in np.asarray(col, dtype=float).tolist():
+            text = cache.get(v)
+            if text is None:
+                text = repr(v)
+                if v != 0.0:   # 0.0 == -0.0 as keys, not as text
+                    cache[v] = text
+            out.append(text)
+        return out
 
     def state(self, t, states):
         """Write the states ``(batch, dim)`` at run time ``t`` of the first members."""

@@ -16,10 +16,11 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty, String
 
 from . import topics
-from .conversions import MessageError, NS
+from .conversions import decode_joint_state, MessageError, NS
 from .events import event_msg, parse_event
 
 LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
@@ -181,6 +182,25 @@ class GraphMember:
                     liveliness=self.guarded(
                         lambda e: self._dead.__setitem__(resolved, e.not_alive_count))))
         return sub
+
+    def subscribe_joint_states(self, topic, callback, qos, what, sole_source=False):
+        """
+        Subscribe to a JointState topic of the loop raw, handing ``callback`` a JointStateView.
+
+        Read in place from the CDR bytes (ros.conversions.decode_joint_state):
+        no message object per step.  Bytes that are not a JointState are
+        refused as ``what``.
+        """
+        def on_bytes(data):
+            try:
+                msg = decode_joint_state(data)
+            except MessageError as exc:
+                self.reject(what, str(exc))
+                return
+            callback(msg)
+        on_bytes.__name__ = getattr(callback, '__name__', 'callback')
+        return self.subscribe(JointState, topic, on_bytes, qos, sole_source=sole_source,
+                              raw=True)
 
     def data_publisher(self, msg_type, topic):
         """Create a publisher on a topic of the loop (DATA_QOS) with its liveliness sentinel."""

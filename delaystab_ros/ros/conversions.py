@@ -47,9 +47,11 @@ the section at the end.
 from __future__ import annotations
 
 import array
+import functools
 import math
 import re
 import secrets
+import struct
 from typing import NamedTuple, Optional
 
 from builtin_interfaces.msg import Time
@@ -304,6 +306,224 @@ def msg_to_applied(msg: JointState, names, members: int):
                            f'{m} record(s) x {members} member(s) x {k}')
     u, _, run = msg_to_vectors(msg, names, 'effort')
     return pos.reshape(m, 3), u.reshape(m, members, len(names)), run
+
+
+# -- JointState as CDR bytes, read and written in place -------------------------------------
+#
+# The loop's nodes subscribe raw and publish bytes: rclpy's typed path builds a
+# Python object per message (Header, Time, lists) and converts it back on publish,
+# the larger part of a hop's cost for a message a step.  The bytes are the ones
+# rclpy writes (plain CDR, XCDR1: what every ROS 2 RMW puts on the wire), so
+# ROS tools, bags and typed subscribers read the topics as before.  Layout after
+# the 4-byte encapsulation header, aligned from the byte after it: int32 sec,
+# uint32 nanosec, frame_id as uint32 length (with its NUL) and bytes; name as
+# uint32 count and strings, each 4-aligned; position, velocity, effort as uint32
+# count, 8-aligned doubles (no padding for an empty sequence).
+_ENDIAN = {b'\x00\x01': '<', b'\x00\x00': '>'}   # CDR_LE, CDR_BE
+_ENCAPSULATION_LE = b'\x00\x01\x00\x00'
+_HEAD = {e: struct.Struct(e + 'iII') for e in '<>'}
+_U32 = {e: struct.Struct(e + 'I') for e in '<>'}
+_F8 = {'<': np.dtype('<f8'), '>': np.dtype('>f8')}
+_INT32 = (-(1 << 31), (1 << 31) - 1)
+_EMPTY = np.zeros(0)
+_EMPTY.flags.writeable = False
+_NAMES_SEEN: list = []    # (CDR bytes of a name sequence, names): most recent first
+_NAMES_KEPT = 8
+
+
+class Stamp(NamedTuple):
+    sec: int
+    nanosec: int
+
+
+class HeaderView(NamedTuple):
+    stamp: Stamp
+    frame_id: str
+
+
+class JointStateView(NamedTuple):
+    """
+    A JointState read from its CDR bytes (:func:`decode_joint_state`), as the nodes read one.
+
+    ``position``, ``velocity`` and ``effort`` are read-only float64 arrays over
+    the message's own bytes (no copy); ``name`` is a tuple.  Every function of
+    this module that reads a JointState takes one.
+    """
+
+    header: HeaderView
+    name: tuple
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+def _cdr_string(data: bytes, off: int, u32) -> tuple:
+    if off + 4 > len(data):
+        raise MessageError(f'the message ends at byte {len(data)}, inside a string length')
+    length, = u32.unpack_from(data, off)
+    off += 4
+    if length == 0:     # some writers send an empty string without its NUL
+        return '', off
+    if length > len(data) - off:
+        raise MessageError(f'a string of {length} bytes at byte {off} runs past the end of the '
+                           f'{len(data)}-byte message')
+    if data[off + length - 1] != 0:
+        raise MessageError(f'the string at byte {off} does not end with a NUL')
+    try:
+        text = data[off:off + length - 1].decode('utf-8')
+    except UnicodeDecodeError as exc:
+        raise MessageError(f'the string at byte {off} is not UTF-8 ({exc.reason})') from None
+    return text, off + length
+
+
+def _cdr_names(data: bytes, off: int, u32) -> tuple:
+    for blob, names in _NAMES_SEEN:
+        if data.startswith(blob, off):  # the same bytes at the same alignment: the same names
+            return names, off + len(blob)
+    start = off
+    if off + 4 > len(data):
+        raise MessageError(f'the message ends at byte {len(data)}, before the name count')
+    count, = u32.unpack_from(data, off)
+    off += 4
+    if count * 4 > len(data) - off:
+        raise MessageError(f'{count} names do not fit in the {len(data)}-byte message')
+    names = []
+    for _ in range(count):
+        off = (off + 3) & ~3
+        text, off = _cdr_string(data, off, u32)
+        names.append(text)
+    names = tuple(names)
+    if count <= 64 and off - start <= 4096:   # the loop's names: worth remembering
+        _NAMES_SEEN.insert(0, (data[start:off], names))
+        del _NAMES_SEEN[_NAMES_KEPT:]
+    return names, off
+
+
+def _cdr_doubles(data: bytes, off: int, e: str, what: str) -> tuple:
+    off = (off + 3) & ~3
+    if off + 4 > len(data):
+        raise MessageError(f'the message ends at byte {len(data)}, before the {what} count')
+    count, = _U32[e].unpack_from(data, off)
+    off += 4
+    if not count:
+        return _EMPTY, off
+    if (off - 4) % 8:
+        off += 4
+    if count > (len(data) - off) // 8:
+        raise MessageError(f'{what} claims {count} values; the {len(data)}-byte message holds '
+                           f'at most {max(len(data) - off, 0) // 8} from byte {off}')
+    return np.frombuffer(data, dtype=_F8[e], count=count, offset=off), off + 8 * count
+
+
+def decode_joint_state(data) -> JointStateView:
+    """
+    Read a serialized ``sensor_msgs/JointState`` (the bytes of a raw subscription).
+
+    Raises
+    ------
+    MessageError
+        Bytes that are not a whole JointState in plain CDR: an unknown
+        encapsulation, a length or count past the end, a string without its
+        NUL or not UTF-8.  Bytes after the message are ignored, as the RMW does.
+
+    """
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    if len(data) < 36:   # encapsulation, stamp, an empty frame_id, four empty sequences
+        raise MessageError(f'{len(data)} bytes are too few for a JointState')
+    e = _ENDIAN.get(data[:2])
+    if e is None:
+        raise MessageError(f'CDR encapsulation 0x{data[:2].hex()} is not plain CDR '
+                           '(0x0001 little endian or 0x0000 big endian)')
+    u32 = _U32[e]
+    sec, nanosec, _ = _HEAD[e].unpack_from(data, 4)
+    frame_id, off = _cdr_string(data, 12, u32)
+    names, off = _cdr_names(data, (off + 3) & ~3, u32)
+    position, off = _cdr_doubles(data, off, e, 'position')
+    velocity, off = _cdr_doubles(data, off, e, 'velocity')
+    effort, off = _cdr_doubles(data, off, e, 'effort')
+    return JointStateView(HeaderView(Stamp(sec, nanosec), frame_id), names, position,
+                          velocity, effort)
+
+
+def _pad4(b: bytes) -> bytes:
+    return b + b'\x00' * (-len(b) % 4)
+
+
+@functools.lru_cache(maxsize=64)
+def _names_cdr(names: tuple) -> bytes:
+    # Starts 4-aligned and every string length is 4-aligned within it, so it is the
+    # same bytes wherever in a message it goes.
+    parts = [struct.pack('<I', len(names))]
+    for i, name in enumerate(names):
+        text = name.encode('utf-8') + b'\x00'
+        last = i == len(names) - 1
+        parts.append(struct.pack('<I', len(text)) + (text if last else _pad4(text)))
+    return b''.join(parts)
+
+
+def encode_joint_state(stamp_ns: int, frame_id: str, names, position=None, velocity=None,
+                       effort=None) -> bytes:
+    """
+    Serialize a ``sensor_msgs/JointState`` (little-endian plain CDR, as rclpy does).
+
+    ``names`` a sequence of str; ``position``, ``velocity``, ``effort`` anything
+    numpy reads as float64 (None: empty).  The bytes publish as they are
+    (``Publisher.publish(bytes)``).
+    """
+    sec, nanosec = divmod(int(stamp_ns), NS)
+    if not _INT32[0] <= sec <= _INT32[1]:
+        raise MessageError(f'stamp {stamp_ns} ns is outside the int32 seconds of a ROS Time')
+    text = frame_id.encode('utf-8') + b'\x00'
+    parts = [_ENCAPSULATION_LE, struct.pack('<iII', sec, nanosec, len(text)), _pad4(text),
+             _names_cdr(tuple(names))]
+    off = 12 + len(parts[2]) + len(parts[3])   # from the byte after the encapsulation
+    for values in (position, velocity, effort):
+        pad = -off % 4
+        if values is None or not len(values):
+            parts.append(b'\x00' * (pad + 4))
+            off += pad + 4
+            continue
+        a = np.ascontiguousarray(values, dtype='<f8').reshape(-1)
+        head = b'\x00' * pad + struct.pack('<I', a.size)
+        off += pad + 4
+        if off % 8:
+            head += b'\x00\x00\x00\x00'
+            off += 4
+        parts += [head, memoryview(a).cast('B')]
+        off += a.nbytes
+    return b''.join(parts)
+
+
+def vectors_to_cdr(values, names, stamp_ns: int, run_id, field: str = 'position',
+                   extra_position=None, step: int | None = None, frame_id: str | None = None
+                   ) -> bytes:
+    """
+    :func:`vectors_to_msg` as CDR bytes, to publish raw.
+
+    ``frame_id``: the tag as it is (the controller answers with the tag it was
+    sent) instead of ``run_tag(run_id, step)``.
+    """
+    tag = run_tag(run_id, step) if frame_id is None else frame_id
+    if field == 'position':
+        return encode_joint_state(stamp_ns, tag, names, position=values)
+    return encode_joint_state(stamp_ns, tag, names, position=extra_position, effort=values)
+
+
+def retag_cdr(msg: JointStateView, run_id, field: str = 'position',
+              step: int | None = None) -> bytes:
+    """:func:`retag` as CDR bytes: the same stamp, names and ``field`` values, a new tag."""
+    stamp = msg.header.stamp
+    return vectors_to_cdr(getattr(msg, field), msg.name, stamp.sec * NS + stamp.nanosec, run_id,
+                          field, step=step)
+
+
+def applied_to_cdr(times, controls, names, run_id, step: int | None = None) -> bytes:
+    """:func:`applied_to_msg` as CDR bytes."""
+    times = np.asarray(times, dtype=np.float64).reshape(-1, 3)
+    return vectors_to_cdr(np.asarray(controls, dtype=np.float64).reshape(-1), names,
+                          seconds_to_ns(times[-1, 0]), run_id, field='effort',
+                          extra_position=times, step=step)
 
 
 def system_of(names):
