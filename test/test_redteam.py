@@ -95,8 +95,8 @@ def attacked_run(tmp, clean, script, *args, before=False, extra=None, expect=Non
             g.attack('intruder', script, *args)
         summary = finish(g, out)
         assert_all_alive(g, (*NODES, *observers))
-        if expect is not None:
-            node, text = expect
+        for node, text in ([] if expect is None else
+                           [expect] if isinstance(expect[0], str) else expect):
             try:
                 wait_for(lambda: text in g.log(node), 10, f'{text!r} in the log of {node}')
             except AssertionError:
@@ -260,6 +260,44 @@ def test_a_state_stamped_2_31_is_refused_and_the_record_is_whole(tmp_path, clean
                               expect=('delay_relay', 'live publishers'))
     assert '/intruder' in g.log('delay_relay') + g.log('monitor'), {n: g.log(n) for n in g.logs}
     assert summary['t_end'] == pytest.approx(DURATION)
+
+
+# -- 3b. bytes that are not a JointState, on every JointState topic of the loop -------
+# The loop's nodes read JointStates from their CDR bytes in place (no rclpy message
+# object): a raw publisher can put anything there.  Each node must refuse each
+# message with its reason, and the record must be what it would have been.
+MALFORMED_CDR = """
+from delaystab_ros.ros.conversions import vectors_to_cdr, RunKey
+good = vectors_to_cdr([[1.0, 0.0, 0.3]], ['x', 'y', 'z'], 0, RunKey(1, '0' * 16), step=0)
+# (No empty message: Fast DDS delivers nothing of a writer's after one, ours included.)
+bad = [b'\\x00\\x01', b'\\x00\\x01\\x00\\x00', good[:20], good[:-1], good[:-9],
+       b'\\x00\\x06' + good[2:],
+       good[:12] + b'\\xff\\xff\\xff\\x7f' + good[16:], good[:16] + b'\\xff' + good[17:],
+       good[:-4] + b'\\xff\\xff\\xff\\x0f', bytes(range(256)) * 4]
+topics = ('/delaystab/state', '/delaystab/applied', '/delaystab/delayed_state',
+          '/delaystab/control')
+pubs = [node.create_publisher(JointState, t, DATA) for t in topics]
+for pub in pubs:
+    matched(pub)
+spin(0.3)
+for pub in pubs:
+    for data in bad:
+        pub.publish(data)
+print('sent', len(bad), flush=True)
+spin(1.0)
+"""
+
+
+def test_bytes_that_are_no_joint_state_are_refused_on_every_loop_topic(tmp_path, clean_run):
+    # Every node of the loop says why (each reason once a second at most); the monitor,
+    # which reads two of the topics, says every reason.  (Counts are not asserted: the
+    # bytes may come before or after the short run ends, to this record or the next.)
+    reasons = ('too few for a JointState', 'not plain CDR', 'runs past the end', 'not UTF-8',
+               'claims 268435455 values')
+    _, g = attacked_run(tmp_path, clean_run, MALFORMED_CDR, before=True,
+                        expect=[*((n, reasons[0]) for n in NODES),
+                                *(('monitor', why) for why in reasons)])
+    assert 'sent 10' in g.log('intruder'), g.log('intruder')
 
 
 # -- 4. forged controls copying the delayed state's header ---------------------------
