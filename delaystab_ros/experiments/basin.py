@@ -311,23 +311,41 @@ def basin_along_ray(system, x_direction, y_direction, scales, alpha, delay, T, *
     prefix.  Where ``engine`` cannot run the problem (the reference engine at
     tau = 0 beyond the planar system) the sampled twin runs it.
     """
-    x = np.asarray(x_direction, dtype=float)
-    x = x / np.linalg.norm(x)
-    y = np.asarray(y_direction, dtype=float)
-    y = y / np.linalg.norm(y)
     c = np.asarray(scales, dtype=float)
-    P = np.concatenate([np.tile(x, (c.size, 1)), c[:, None] * y], axis=1)
+    P = ray_states(x_direction, y_direction, c)
     options = {'record_members': 1, 'record_every': 1000, 'read': False} if engine == 'ros' \
         else {'record_every': 10 ** 9}
     problem = Problem(system, P, alpha, delay, T, history=history, step=step, options=options)
     used = engine if not get_engine(engine).limits(problem) else 'sampled'
     sol = simulate(problem, used)
-    conv = np.asarray(sol.converged, dtype=bool)
+    with np.errstate(divide='ignore'):
+        log_norm = np.log(np.linalg.norm(system.y_part(sol.final_state), axis=-1))
+    return ray_result(system, alpha, delay, T, used, c, sol.converged, log_norm)
+
+
+def ray_states(x_direction, y_direction, scales):
+    """Return the members (x_dir, c y_dir) of :func:`basin_along_ray`, directions made unit."""
+    x = np.asarray(x_direction, dtype=float)
+    x = x / np.linalg.norm(x)
+    y = np.asarray(y_direction, dtype=float)
+    y = y / np.linalg.norm(y)
+    c = np.asarray(scales, dtype=float)
+    return np.concatenate([np.tile(x, (c.size, 1)), c[:, None] * y], axis=1)
+
+
+def ray_result(system, alpha, delay, T, engine, scales, converged, log_norm_y):
+    """
+    :func:`basin_along_ray`'s result from its members' converged flags and log ||Y(T)||.
+
+    So that members of the ray run along in another run (``heatmap``'s
+    ``extra_members``) give the same result as a run of their own.
+    """
+    c = np.asarray(scales, dtype=float)
+    conv = np.asarray(converged, dtype=bool)
     prefix = int(np.argmin(conv)) if not conv.all() else c.size
     boundary = [float(c[prefix - 1]), float(c[prefix])] if 0 < prefix < c.size else None
     return to_jsonable({
         'system': system.name, 'alpha': float(alpha), 'delay': float(delay), 'T': float(T),
-        'engine': used, 'scales': c, 'converged': conv, 'boundary': boundary,
+        'engine': engine, 'scales': c, 'converged': conv, 'boundary': boundary,
         'monotone': bool(np.all(np.diff(conv.astype(int)) <= 0)),
-        'final_log_norm_y': np.log(np.maximum(np.linalg.norm(system.y_part(sol.final_state),
-                                                             axis=-1), 1e-300))})
+        'final_log_norm_y': np.maximum(np.asarray(log_norm_y, dtype=float), np.log(1e-300))})

@@ -29,7 +29,7 @@ ORDERS = ('consistent', 'printed', 'both')
 
 def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
             history='constant', step=DEFAULT_STEP, x=SO3_X, y=SO3_Y, png=None,
-            max_step=None, system=None, initial_state=None, jobs=None,
+            max_step=None, system=None, initial_state=None, extra_members=None, jobs=None,
             scheduler=None) -> dict:
     """
     Compute log ||Y(T)|| over (alpha, tau) from one initial state.
@@ -61,6 +61,13 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
     system, initial_state : optional
         Default: the so(3) example of Section VI-A, from the paper's
         coordinates ``x``, ``y`` (y = (Y_23, -Y_13, Y_12)).
+    extra_members : (states, gains), optional
+        More members that ride along in every delay's run (law order
+        ``order``, or 'consistent' for 'both'): members do not interact, so
+        they get the numbers of a run of their own, for what they add to a run
+        whose cost is its steps (the sampled twin, the graph at tau = 0).
+        Their log ||Y(T)|| and converged flags are under ``extra`` (rows =
+        delays); the heatmap's numbers do not change.
     jobs, scheduler : optional
         Each delay's run is one cell (:func:`heatmap_row`); with ``jobs`` > 1
         or a dask scheduler address the cells run on workers
@@ -86,6 +93,12 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
     gains = np.concatenate([alphas, -alphas]) if order == 'both' else alphas
     run_order = 'consistent' if order == 'both' else order
     P = np.tile(state, (gains.size, 1))
+    n_heat = gains.size
+    if extra_members is not None:
+        xs, xg = extra_members
+        xs = np.atleast_2d(np.asarray(xs, dtype=float))
+        xg = np.broadcast_to(np.asarray(xg, dtype=float), (xs.shape[0],))
+        P, gains = np.vstack([P, xs]), np.concatenate([gains, xg])
     L = np.full((delays.size, gains.size), np.nan)
     conv = np.zeros((delays.size, gains.size), dtype=bool)
     sampled_delays = []
@@ -106,6 +119,8 @@ def heatmap(alphas, delays, T=20.0, order='consistent', engine='reference', *,
         out.update(system=system.name, initial_state=state.tolist())
     out.update(orders=list(orders), sampled_cells_delays=sampled_delays, log_norm_y={},
                converged={}, stats={})
+    if extra_members is not None:
+        out['extra'] = {'log_norm_y': L[:, n_heat:], 'converged': conv[:, n_heat:]}
     n = alphas.size
     for k, o in enumerate(orders):
         Lk = L[:, k * n:(k + 1) * n]

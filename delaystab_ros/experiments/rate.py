@@ -86,33 +86,77 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
     system = planar()
     alpha, delay = float(alpha), float(delay)
     p = np.asarray(initial, dtype=float).reshape(3)
-    t0, t1 = map(float, window)
     wall0 = time.perf_counter()
     problem = rate_problem(system, [p], alpha, delay, window, engine=engine, history=history,
                            step=step, max_step=max_step, n_points=n_points,
                            record=png is not None or trajectory)
     sol = simulate(problem, engine)
-    rates, rms = measured_rates(sol, window)
-    fs = sol.final_state[0]
+    out = member_rate(sol, 0, alpha, delay, p, window, history, engine)
+    out['wall_time'] = time.perf_counter() - wall0
     norms = None if sol.t is None else np.linalg.norm(sol.y[0], axis=0)
-    out = {'rate': float(rates[0]), 'fit_rms': None if rms is None else float(rms[0]),
-           'converged': bool(sol.converged[0]), 'final_state': fs.tolist(),
-           'final_norm': float(np.linalg.norm(fs)), 'n_switches': int(sol.n_switches[0]),
-           'step': None if sol.step is None else float(sol.step),
-           'effective_delay': effective_delay(sol, delay)}
-    rho = float(theory.rho_delay(alpha, delay))
-    rho0 = float(theory.rho_0(alpha))
-    out.update(alpha=alpha, delay=delay, initial=p.tolist(), window=[t0, t1], history=history,
-               engine=engine, rho_delay=rho, rho_0=rho0,
-               speedup_measured=bool(out['rate'] > rho0),
-               speedup_spectral=bool(rho > rho0),
-               wall_time=time.perf_counter() - wall0)
     if png is not None and norms is not None:
         plot_rate(sol.t, norms, out, png)
         out['png'] = png
     if trajectory and norms is not None:
         out['t'], out['norm'] = np.asarray(sol.t).tolist(), np.asarray(norms).tolist()
     return to_jsonable(out)
+
+
+def member_rate(sol, k, alpha, delay, initial, window, history, engine):
+    """:func:`rate`'s numbers for member ``k`` of the Solution ``sol`` (no wall time)."""
+    rates, rms = measured_rates(sol, window)
+    fs = sol.final_state[k]
+    out = {'rate': float(rates[k]), 'fit_rms': None if rms is None else float(rms[k]),
+           'converged': bool(sol.converged[k]), 'final_state': fs.tolist(),
+           'final_norm': float(np.linalg.norm(fs)), 'n_switches': int(sol.n_switches[k]),
+           'step': None if sol.step is None else float(sol.step),
+           'effective_delay': effective_delay(sol, delay)}
+    rho = float(theory.rho_delay(alpha, delay))
+    rho0 = float(theory.rho_0(alpha))
+    out.update(alpha=float(alpha), delay=float(delay),
+               initial=np.asarray(initial, dtype=float).tolist(),
+               window=[float(window[0]), float(window[1])], history=history, engine=engine,
+               rho_delay=rho, rho_0=rho0, speedup_measured=bool(out['rate'] > rho0),
+               speedup_spectral=bool(rho > rho0))
+    return out
+
+
+def rate_members(alphas, delay, initials, window=(5.0, 20.0), *, history='iota+',
+                 engine='ros', step=DEFAULT_STEP, max_step=None, trajectories=0) -> list:
+    """
+    :func:`rate` of several (alpha, initial state) members, from ONE run of ``engine``.
+
+    The members of a run do not interact, so member k's result is the one
+    :func:`rate` gives for it alone (the same numbers), for the cost of one run:
+    where a run's cost is its steps or messages, not its members (the graph at
+    tau = 0: one message a step), several figures' members share it.  The
+    first ``trajectories`` members also get ``t`` and ``norm`` (every 0.01 s,
+    as :func:`rate` with ``trajectory=True``).  Through the graph distinct
+    alphas need history 'constant' (the engine table says why); at tau = 0 no
+    history is read.
+    """
+    alphas = np.asarray(alphas, dtype=float).ravel()
+    P = np.asarray(initials, dtype=float).reshape(-1, 3)
+    if alphas.size != P.shape[0]:
+        raise ValueError(f'{alphas.size} alphas for {P.shape[0]} initial states')
+    wall0 = time.perf_counter()
+    problem = rate_problem(planar(), P, alphas, float(delay), window, engine=engine,
+                           history=history, step=step, max_step=max_step,
+                           record=trajectories > 0)
+    if engine == 'ros' and trajectories > 0:
+        problem = problem.with_options(options={**problem.options,
+                                                'record_members': int(trajectories)})
+    sol = simulate(problem, engine)
+    wall = time.perf_counter() - wall0
+    out = []
+    for k in range(P.shape[0]):
+        r = member_rate(sol, k, alphas[k], delay, P[k], window, history, engine)
+        r['wall_time'] = wall
+        if k < trajectories and sol.t is not None:
+            r['t'] = np.asarray(sol.t).tolist()
+            r['norm'] = np.linalg.norm(sol.y[k], axis=0).tolist()
+        out.append(to_jsonable(r))
+    return out
 
 
 def effective_delay(solution, delay):

@@ -19,9 +19,10 @@ import os
 
 import numpy as np
 
-from .common import fmt, graph_cost, pyplot, ref_opts, save, section, table, Task
+from .common import (fmt, graph_run_cost, pyplot, ref_opts, ref_run_cost, save, section, table,
+                     Task)
 from ..core.systems import sln
-from ..experiments.basin import basin_along_ray
+from ..experiments.basin import basin_along_ray, ray_result, ray_states
 from ..experiments.heatmap import cell_edges, heatmap, heatmap_stats
 from ..experiments.switching import band_at_switches
 
@@ -43,32 +44,67 @@ T = 20.0
 def settings(cfg):
     """Return this figure's grid, coarser in quick mode (derived from the shared config)."""
     quick = cfg['h'] > 1e-3
-    return {'ray_taus': [0.0, 0.05, 0.1, 0.2], 'ray_graph_tau': 0.1,
+    return {'ray_taus': [0.0, 0.05, 0.1, 0.2],
             'ray_scales': np.geomspace(0.02, 20.0, 16 if quick else 40).tolist(),
             'band_taus': [0.05, 0.1] if quick else [0.02, 0.05, 0.1, 0.2], 'band_T': 10.0}
 
 
-def task_ref_heatmap(cfg, taus):
-    return heatmap(cfg['f10_alphas'], taus, T=T, engine='reference', step=cfg['tau0_step'],
-                   max_step=cfg['ref_max_step'], system=sln(3), initial_state=STATE)
+def _riders(cfg, tau):
+    """
+    Return the ray members that ride along in the heatmap row at ``tau`` (None: apart).
 
-
-def task_graph_heatmap(cfg, tau):
-    return heatmap(cfg['f10_alphas'], [tau], T=T, engine='ros', step=cfg['h'], system=sln(3),
-                   initial_state=STATE)
-
-
-def task_ref_rays(cfg):
+    At tau = 0 a run costs its steps (the sampled twin, the graph: one message a
+    step) whatever its members, so both rays join the row's run; members do not
+    interact, so each gets the numbers of its own run.  At tau > 0 they run apart:
+    there the reference engine's cost grows faster than its member count.
+    """
     s = settings(cfg)
-    return [basin_along_ray(sln(3), X_DIR, Y_DIR, s['ray_scales'], a, tau, T,
-                            step=cfg['tau0_step'])
-            for a in RAY_ALPHAS for tau in s['ray_taus']]
+    if tau != 0.0 or tau not in s['ray_taus']:
+        return None
+    P = ray_states(X_DIR, Y_DIR, s['ray_scales'])
+    return (np.vstack([P] * len(RAY_ALPHAS)),
+            np.repeat(np.asarray(RAY_ALPHAS, dtype=float), P.shape[0]))
 
 
-def task_graph_rays(cfg):
-    s = settings(cfg)
-    return [basin_along_ray(sln(3), X_DIR, Y_DIR, s['ray_scales'], a, s['ray_graph_tau'], T,
-                            engine='ros', step=cfg['h']) for a in RAY_ALPHAS]
+def _row(cfg, tau, engine):
+    """{'row': the heatmap at ``tau`` (one delay), 'rays': the rays riding along, if any}."""
+    riders = _riders(cfg, tau)
+    if engine == 'ros':
+        hm = heatmap(cfg['f10_alphas'], [tau], T=T, engine='ros', step=cfg['h'], system=sln(3),
+                     initial_state=STATE, extra_members=riders)
+    else:
+        hm = heatmap(cfg['f10_alphas'], [tau], T=T, engine='reference', step=cfg['tau0_step'],
+                     max_step=cfg['ref_max_step'], system=sln(3), initial_state=STATE,
+                     extra_members=riders)
+    rays = []
+    if riders is not None:
+        extra = hm.pop('extra')
+        n = len(settings(cfg)['ray_scales'])
+        used = 'sampled' if hm['sampled_cells_delays'] else hm['engine']
+        for k, a in enumerate(RAY_ALPHAS):
+            sl = slice(k * n, (k + 1) * n)
+            rays.append(ray_result(sln(3), a, tau, T, used, settings(cfg)['ray_scales'],
+                                   np.asarray(extra['converged'][0])[sl],
+                                   np.asarray(extra['log_norm_y'][0], dtype=float)[sl]))
+    return {'row': hm, 'rays': rays}
+
+
+def task_ref_row(cfg, tau):
+    return _row(cfg, tau, 'reference')
+
+
+def task_graph_row(cfg, tau):
+    return _row(cfg, tau, 'ros')
+
+
+def task_ref_ray(cfg, alpha, tau):
+    return basin_along_ray(sln(3), X_DIR, Y_DIR, settings(cfg)['ray_scales'], alpha, tau, T,
+                           step=cfg['tau0_step'])
+
+
+def task_graph_ray(cfg, alpha, tau):
+    return basin_along_ray(sln(3), X_DIR, Y_DIR, settings(cfg)['ray_scales'], alpha, tau, T,
+                           engine='ros', step=cfg['h'])
 
 
 def task_ref_band(cfg):
@@ -79,20 +115,51 @@ def task_ref_band(cfg):
 
 
 def tasks(cfg):
-    out = [Task(f'graph_sl3_{tau:g}', task_graph_heatmap, (cfg, tau), 20 * graph_cost(cfg) * 1.3)
-           for tau in cfg['f10_graph_taus']]
-    tt = cfg['f10_taus']
-    for k in range(0, len(tt), 4):
-        out.append(Task(f'ref_sl3_{k // 4}', task_ref_heatmap, (cfg, tt[k:k + 4]),
-                        3.0 * len(tt[k:k + 4])))
-    out.append(Task('ref_sl3_rays', task_ref_rays, (cfg,), 30.0))
-    out.append(Task('graph_sl3_rays', task_graph_rays, (cfg,), 2 * T * graph_cost(cfg) * 1.3))
-    out.append(Task('ref_sl3_band', task_ref_band, (cfg,), 20.0))
+    """
+    One task per heatmap row and per ray (alpha, tau), on each engine.
+
+    Every tau of the heatmap grid and of the ray grid goes through the graph as well
+    as the reference engine; the rays at tau = 0 ride along in the row at tau = 0
+    (:func:`_riders`).
+    """
+    s = settings(cfg)
+    n_ray = len(s['ray_scales'])
+    out = []
+    for tau in cfg['f10_graph_taus']:
+        riders = 1 + (_riders(cfg, tau) is not None) * len(RAY_ALPHAS) * n_ray * 2e-3
+        out.append(Task(f'graph_sl3_{tau:g}', task_graph_row, (cfg, tau),
+                        graph_run_cost(cfg, T, tau) * riders))
+    for tau in cfg['f10_taus']:
+        out.append(Task(f'ref_sl3_row_{tau:g}', task_ref_row, (cfg, tau),
+                        ref_run_cost(cfg, T, tau, 'sl3') * (1.2 if tau == 0 else 1.0)))
+    for a in RAY_ALPHAS:
+        for tau in s['ray_taus']:
+            if _riders(cfg, tau) is None or tau not in cfg['f10_taus']:
+                out.append(Task(f'ref_sl3_ray_{a:g}_{tau:g}', task_ref_ray, (cfg, a, tau),
+                                ref_run_cost(cfg, T, tau, 'sl3')))
+            if _riders(cfg, tau) is None or tau not in cfg['f10_graph_taus']:
+                out.append(Task(f'graph_sl3_ray_{a:g}_{tau:g}', task_graph_ray, (cfg, a, tau),
+                                graph_run_cost(cfg, T, tau) * 1.5))
+    out.append(Task('ref_sl3_band', task_ref_band, (cfg,),
+                    ref_run_cost(cfg, s['band_T'], 0.1, 'sl3', runs=len(s['band_taus']))))
     return out
 
 
-def _heatmap_rows(R):
-    parts = [R[n] for n in sorted(R) if n.startswith('ref_sl3_') and n[8:].isdigit()]
+def _collect(R):
+    """Return (reference rows, graph rows, reference rays, graph rays) of the task results."""
+    ref = [R[n]['row'] for n in R if n.startswith('ref_sl3_row_')]
+    graph = [R[n]['row'] for n in R if n.startswith('graph_sl3_') and 'ray' not in n]
+    rays = [r for n in R if n.startswith('ref_sl3_row_') for r in R[n]['rays']]
+    rays += [R[n] for n in R if n.startswith('ref_sl3_ray_')]
+    graph_rays = [r for n in R if n.startswith('graph_sl3_') and 'ray' not in n
+                  for r in R[n]['rays']]
+    graph_rays += [R[n] for n in R if n.startswith('graph_sl3_ray_')]
+    order = (lambda r: (RAY_ALPHAS.index(r['alpha']), r['delay']))
+    return (sorted(ref, key=lambda g: g['delays'][0]), sorted(graph, key=lambda g: g['delays'][0]),
+            sorted(rays, key=order), sorted(graph_rays, key=order))
+
+
+def _heatmap_rows(parts):
     alphas = np.asarray(parts[0]['alphas'], dtype=float)
     delays = np.concatenate([np.asarray(p['delays'], dtype=float) for p in parts])
     order = np.argsort(delays)
@@ -114,12 +181,11 @@ def _graph_vs_reference(graph, delays, L):
 
 def make(R, cfg, out):
     s = settings(cfg)
-    alphas, delays, L, C = _heatmap_rows(R)
+    ref, graph, rays, graph_rays = _collect(R)
+    alphas, delays, L, C = _heatmap_rows(ref)
     stats = heatmap_stats(alphas, delays, L, C)
-    graph = sorted((R[n] for n in R if n.startswith('graph_sl3_') and n != 'graph_sl3_rays'),
-                   key=lambda g: g['delays'][0])
     versus = _graph_vs_reference(graph, delays, L)
-    rays, graph_rays, bands = R['ref_sl3_rays'], R['graph_sl3_rays'], R['ref_sl3_band']
+    bands = R['ref_sl3_band']
     log_y0 = float(np.log(np.linalg.norm(Y_DIR)))
 
     plt = pyplot()
@@ -150,14 +216,18 @@ def make(R, cfg, out):
     ax.set_title(f"node graph, every tau (h = {cfg['h']:g}), the alphas as one ensemble; "
                  f"median |graph - reference| {versus['median_abs_diff']:.2g}", fontsize=8)
     ax = axes[1, 0]
-    for r in rays:
-        ax.semilogx(r['scales'], r['final_log_norm_y'], '-',
+    colour = {}
+    for i, r in enumerate(rays):
+        colour[(r['alpha'], r['delay'])] = f'C{i % 10}'
+        ax.semilogx(r['scales'], r['final_log_norm_y'], '-', color=f'C{i % 10}',
                     label=f"alpha {r['alpha']:g}, tau {r['delay']:g} ({r['engine']})")
     for g in graph_rays:
-        ax.semilogx(g['scales'], g['final_log_norm_y'], 'k.', ms=4)
+        ax.semilogx(g['scales'], g['final_log_norm_y'], '.', ms=4,
+                    color=colour.get((g['alpha'], g['delay']), 'k'))
     ax.set_xlabel('c = |Y(0)| along the ray (x(0) = x_dir, unit)')
     ax.set_ylabel('log ||Y(20)||')
-    ax.set_title(f"basin along a ray (dots: graph at tau = {s['ray_graph_tau']:g})", fontsize=9)
+    ax.set_title('basin along a ray (lines: reference; dots: graph, every tau, same colour)',
+                 fontsize=9)
     ax.legend(fontsize=6, ncol=2)
     ax = axes[1, 1]
     for b in bands:
@@ -196,10 +266,13 @@ def make(R, cfg, out):
                                  'n/a' if g['boundary'] is None else
                                  f"[{g['boundary'][0]:.3g}, {g['boundary'][1]:.3g}]",
                                  fmt(g['monotone'])])
-    ray_match = all(g['converged'] == next(r['converged'] for r in rays
-                                           if r['alpha'] == g['alpha'] and
-                                           r['delay'] == g['delay'])
-                    for g in graph_rays if any(r['delay'] == g['delay'] for r in rays))
+    ref_ray = {(r['alpha'], r['delay']): r for r in rays}
+    # (alpha, tau, members whose verdict differs) where graph and reference disagree
+    ray_mismatch = [(g['alpha'], g['delay'],
+                     int(np.sum(np.asarray(g['converged']) != np.asarray(r['converged']))))
+                    for g in graph_rays for r in [ref_ray.get((g['alpha'], g['delay']))]
+                    if r is not None and g['converged'] != r['converged']]
+    ray_match = not ray_mismatch
     band_rows = [[f"{b['delay']:g}", b.get('count', 0), b.get('isolated_count', 0),
                   b.get('median_relative_deviation_isolated'),
                   b.get('median_relative_deviation_not_isolated'),
@@ -256,8 +329,12 @@ def make(R, cfg, out):
         'impossible with the one entry of the planar z -- break it. '
         f"The graph reproduces the reference rows to a median {versus['median_abs_diff']:.2g} "
         '(it is the sampled loop, delay tau + h/2 on average)'
-        + ('' if ray_match else '; on the ray the graph and the reference differ in '
-           'which members converge near the edge') + '.')
+        + ('' if ray_match else '; on the ray (every tau of its grid through both) the graph '
+           'and the reference differ in which members converge at '
+           + ', '.join(f'alpha = {a:g}, tau = {t:g} ({k} of {len(s["ray_scales"])} members)'
+                       for a, t, k in ray_mismatch)
+           + ' (the sampled loop, delay tau + h/2 on average, where the converged set is not '
+           'an interval)') + '.')
     return section(KEY, PNG,
                    'sl(3) (X traceless symmetric in an orthonormal basis, Y in so(3), the law '
                    'U = -X - (alpha/2)[sign(Y), X]): the so(3) heatmap experiment, the basin '
@@ -266,6 +343,8 @@ def make(R, cfg, out):
                    {'stats': stats, 'graph_vs_reference': versus, 'helps': helps_heatmap,
                     'ray_edges': {f"{r['alpha']:g}/{r['delay']:g}": r['boundary'] for r in rays},
                     'ray_graph_matches_reference': bool(ray_match),
+                    'ray_graph_mismatches': [{'alpha': a, 'delay': t, 'members': k}
+                                             for a, t, k in ray_mismatch],
                     'band_isolated_median': iso_dev, 'band_first_order': band_first_order},
                    note=('delay ' + ('helps in part' if helps_heatmap else 'does not help')
                          + '; first-order band ' + ('carries over' if band_first_order

@@ -90,14 +90,15 @@ def task_paths(tau):
 
 def tasks(cfg):
     s = settings(cfg)
-    # the twin basin (~2-4 s), then the reference check: its pieces, hence its cost per pose,
-    # go as T / tau (~0.3 s at tau = 0.1; tau = 0 is a closed form)
+    # the twin basin (~4 s), then the reference check: its pieces, hence its cost per pose,
+    # go as T / tau (~0.1 s at tau = 0.1; tau = 0 is a closed form)
     out = [Task(f'unicycle_basin_{tau:g}', task_basin, (cfg, tau),
-                3.0 + (0.03 / tau * sum(s['check'][i]) if tau > 0 else 0.0))
+                4.0 + (0.012 / tau * sum(s['check'][i]) if tau > 0 else 0.0))
            for i, tau in enumerate(TAUS)]
-    out.append(Task('unicycle_rates', task_rates, (), 4.0))
-    out.append(Task('unicycle_rates_twin', task_twin_rates, (cfg,), 1.5))
-    out += [Task(f'unicycle_paths_{tau:g}', task_paths, (tau,), 1.0) for tau in (0.0, TAUS[-1])]
+    out.append(Task('unicycle_rates', task_rates, (), 3.0))
+    out.append(Task('unicycle_rates_twin', task_twin_rates, (cfg,), 2.4))
+    out += [Task(f'unicycle_paths_{tau:g}', task_paths, (tau,), 1.0 if tau > 0 else 0.05)
+            for tau in (0.0, TAUS[-1])]
     return out
 
 

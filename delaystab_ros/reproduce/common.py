@@ -26,7 +26,8 @@ RATE_P = (1.0, 0.0, 0.25)
 RATE_WINDOW = (5.0, 20.0)
 
 # Full: the graph runs every tau of each figure's grid beside the engine (the basin's
-# tau = 0 is the closed form alpha/2; figure 7's z0 sweep and the sl(3) rays at one tau).
+# tau = 0 is the closed form alpha/2 on both sides; figure 7's z0 sweep is at one tau on
+# both sides).
 CONFIGS = {
     'full': {
         'h': 1e-3, 'ref_max_step': None, 'tau0_step': 1e-3, 'verify': True,
@@ -84,9 +85,27 @@ def every(h, dt):
     return max(1, int(round(dt / h)))
 
 
-def graph_cost(cfg):
-    """Rough seconds of a graph run per simulated second (~1 ms per step)."""
-    return 1.1e-3 / cfg['h']
+# Rough task costs, for the driver's packing only (it prefers the times a previous
+# report.json measured, :func:`.driver.task_costs`): seconds on the 2-core machine of
+# docs/reproduce, fitted to its task times.
+GRAPH_RUN_S = 0.15          # a graph run's fixed part (reset, matching, the record)
+GRAPH_STEP_S = 1e-5         # per plant step (the plant's and monitor's arithmetic)
+GRAPH_MESSAGE_S = 4e-4      # per control message: one a step at tau = 0, one a tau after
+REF_ROW_S = {'planar': 0.1, 'so3': 1.0, 'sl3': 1.2}   # a T = 20 reference row, tau > 0
+TWIN_STEP_S = 1.2e-4        # a step of the sampled twin (the tau = 0 rows beyond planar)
+
+
+def graph_run_cost(cfg, T, tau, runs=1):
+    """Rough seconds of ``runs`` graph runs of length ``T`` at delay ``tau``, step h."""
+    h = cfg['h']
+    return runs * (GRAPH_RUN_S + T / h * GRAPH_STEP_S + T / max(tau, h) * GRAPH_MESSAGE_S)
+
+
+def ref_run_cost(cfg, T, tau, system='planar', runs=1):
+    """Rough seconds of ``runs`` reference rows (beyond planar, tau = 0: the sampled twin)."""
+    if tau == 0 and system != 'planar':
+        return runs * T / cfg['tau0_step'] * TWIN_STEP_S
+    return runs * REF_ROW_S[system] * T / 20.0
 
 
 def ref_opts(cfg, tau):

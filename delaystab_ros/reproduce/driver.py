@@ -2,7 +2,8 @@
 Run the figures: their tasks in a worker pool, each figure drawn once its tasks are done.
 
 :func:`reproduce` collects every figure's tasks (:data:`.registry.FIGURES`; a
-task two figures list is run once), runs them dearest first on ``jobs``
+task two figures list is run once), runs them dearest first (by the task times
+of the previous report.json where it has them: :func:`task_costs`) on ``jobs``
 spawned worker processes or on the workers of a dask scheduler
 (``scheduler``; the seam is :func:`..experiments.executor.executor`), draws
 each figure in the main process as soon as the tasks it listed are done,
@@ -50,6 +51,54 @@ def collect_tasks(cfg, figures=FIGURES):
             names.add(t.name)
         needs[m.KEY] = names
     return tasks, needs
+
+
+def task_costs(tasks, old=None, mode=None):
+    """
+    Return {task name: expected seconds}, the order the driver starts the tasks in.
+
+    A task's own estimate (:attr:`.common.Task.cost`) unless ``old`` (a previous
+    report.json of the same ``mode``) measured it: then its time there.  The
+    estimates of the tasks it did not measure are scaled by the median ratio of
+    measured to estimated time over those it did, so both kinds stay comparable
+    on a machine faster or slower than the estimates' (and after an engine got
+    faster, the next run packs by the new times).
+    """
+    measured = {}
+    if old is not None and old.get('mode') == mode and isinstance(old.get('task_times_s'), dict):
+        measured = {n: float(v) for n, v in old['task_times_s'].items()
+                    if isinstance(v, (int, float)) and v >= 0}
+    ratios = sorted(measured[t.name] / t.cost for t in tasks if t.name in measured and t.cost > 0)
+    scale = ratios[len(ratios) // 2] if ratios else 1.0
+    return {t.name: measured.get(t.name, t.cost * scale) for t in tasks}
+
+
+#: the BLAS/OpenMP thread counts a local worker starts with (unless the caller set them)
+BLAS_THREADS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
+
+
+@contextlib.contextmanager
+def _one_blas_thread():
+    """
+    Start the local workers with one BLAS thread each (the spawned workers inherit it).
+
+    The pool has one worker a core and a worker runs one task at a time, so a BLAS
+    thread pool per worker only oversubscribes the cores: OpenBLAS then spends about
+    as much CPU again spinning as the reference rows compute (measured: ~0.85 s CPU
+    for 0.45 s of wall time), CPU the other worker needed.  A value the caller set
+    is kept; this process's own BLAS (loaded already) is not affected.
+    """
+    saved = {k: os.environ.get(k) for k in BLAS_THREADS}
+    for k in BLAS_THREADS:
+        os.environ.setdefault(k, '1')
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _timed(func, args):
@@ -194,7 +243,10 @@ def reproduce(out, quick=False, jobs=None, progress=True, keep_logs=False, cache
         with open(cache, 'rb') as f:
             cached = pickle.load(f)
     tasks, needs = collect_tasks(cfg, FIGURES)
-    ordered = sorted(tasks, key=lambda t: -t.cost)
+    # dearest first (longest processing time first: the last to start are the shortest,
+    # so the workers finish together), by the times the previous report measured
+    costs = task_costs(tasks, old, mode)
+    ordered = sorted(tasks, key=lambda t: -costs[t.name])
     results, task_times = {}, {}
     sections = {}
 
@@ -218,6 +270,8 @@ def reproduce(out, quick=False, jobs=None, progress=True, keep_logs=False, cache
         # The pool before --out: a scheduler that cannot be used stops the run with
         # nothing written.
         if cached is None and (jobs > 1 or scheduler is not None):
+            if scheduler is None:
+                stack.enter_context(_one_blas_thread())
             pool = stack.enter_context(executor(jobs, scheduler, log_dir=log_dir))
             jobs = pool.workers
         os.makedirs(out, exist_ok=True)

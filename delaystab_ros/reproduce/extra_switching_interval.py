@@ -37,7 +37,7 @@ def task_ref_e1(cfg):
 
 
 def e1_task(cfg):
-    return Task('ref_e1', task_ref_e1, (cfg,), 1.0 * len(cfg['e1_taus']))
+    return Task('ref_e1', task_ref_e1, (cfg,), 0.05 * len(cfg['e1_taus']))
 
 
 def tasks(cfg):

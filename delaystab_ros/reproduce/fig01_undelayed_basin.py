@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 
-from .common import every, FIG2_IN, FIG2_OUT, graph_cost, pyplot, save, section, table, Task
+from .common import every, FIG2_IN, FIG2_OUT, graph_run_cost, pyplot, save, section, table, Task
 from ..core import theory
 from ..graph.ensembles import run_ensemble
 
@@ -49,7 +49,8 @@ def task_graph_undelayed(cfg):
 
 def undelayed_tasks(cfg):
     """List the graph run at tau = 0 that figures 1 and 2 share."""
-    return [Task('graph_undelayed', task_graph_undelayed, (cfg,), cfg['f1_T'] * graph_cost(cfg))]
+    return [Task('graph_undelayed', task_graph_undelayed, (cfg,),
+                 graph_run_cost(cfg, cfg['f1_T'], 0.0) * 1.3)]
 
 
 def tasks(cfg):

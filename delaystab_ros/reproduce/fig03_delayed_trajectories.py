@@ -13,8 +13,9 @@ import os
 import numpy as np
 
 from . import fig06_basin_boundary
-from .common import (dominant_switch_ratio, every, FIG3_IN, FIG3_OUT, graph_cost,
-                     guard_coefficient, pyplot, ref_opts, save, section, table, Task)
+from .common import (dominant_switch_ratio, every, FIG3_IN, FIG3_OUT, graph_run_cost,
+                     guard_coefficient, pyplot, ref_opts, ref_run_cost, save, section, table,
+                     Task)
 from .fig06_basin_boundary import basin_data
 from ..core import theory
 from ..core.convergence import converged
@@ -75,11 +76,11 @@ def task_ref_f35(cfg):
 
 
 def graph_f35_task(cfg):
-    return Task('graph_f35', task_graph_f35, (cfg,), cfg['f35_T'] * graph_cost(cfg) * 1.5)
+    return Task('graph_f35', task_graph_f35, (cfg,), graph_run_cost(cfg, cfg['f35_T'], 0.1) * 2)
 
 
 def ref_f35_task(cfg):
-    return Task('ref_f35', task_ref_f35, (cfg,), 4.0)
+    return Task('ref_f35', task_ref_f35, (cfg,), ref_run_cost(cfg, cfg['f35_T'], 0.1, runs=6))
 
 
 def tasks(cfg):

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from .common import fmt, graph_cost, pyplot, ref_opts, save, section, table, Task
+from .common import fmt, graph_run_cost, pyplot, ref_opts, ref_run_cost, save, section, table, Task
 from ..core import theory
 from ..experiments.basin import basin_boundary, basin_bracket, basin_duration
 
@@ -57,7 +57,8 @@ def task_ref_basin_check(cfg, tau, dtau=0.005):
 
 def graph_basin_task(cfg, tau):
     T = basin_duration(1.0, tau)
-    return Task(f'graph_basin_{tau:g}', task_graph_basin, (cfg, tau), 2 * T * graph_cost(cfg))
+    return Task(f'graph_basin_{tau:g}', task_graph_basin, (cfg, tau),
+                graph_run_cost(cfg, T, tau, runs=2))
 
 
 def graph_basin_tasks(cfg):
@@ -70,11 +71,13 @@ def basin_tasks(cfg):
     tasks = []
     for tau in cfg['basin_taus_graph']:
         tasks.append(graph_basin_task(cfg, tau))
-        tasks.append(Task(f'ref_basin_check_{tau:g}', task_ref_basin_check, (cfg, tau), 6.0))
+        tasks.append(Task(f'ref_basin_check_{tau:g}', task_ref_basin_check, (cfg, tau),
+                          ref_run_cost(cfg, 20.0, tau, runs=5)))
     taus = list(cfg['basin_taus_ref'])
     for k in range(0, len(taus), 4):
         chunk = taus[k:k + 4]
-        tasks.append(Task(f'ref_basin_{k // 4}', task_ref_basin, (cfg, chunk), 1.5 * len(chunk)))
+        tasks.append(Task(f'ref_basin_{k // 4}', task_ref_basin, (cfg, chunk),
+                          ref_run_cost(cfg, 20.0, 0.1, runs=len(chunk))))
     return tasks
 
 

@@ -10,8 +10,9 @@ import os
 
 import numpy as np
 
-from . import fig06_basin_boundary
-from .common import every, graph_cost, pyplot, RATE_WINDOW, ref_opts, save, section, table, Task
+from . import fig06_basin_boundary, fig09_rate_contour
+from .common import (every, graph_run_cost, pyplot, RATE_WINDOW, ref_opts, ref_run_cost, save,
+                     section, table, Task)
 from .fig06_basin_boundary import basin_data
 from ..core import theory
 from ..core.convergence import converged
@@ -45,9 +46,17 @@ def task_graph_f7(cfg):
 
 
 def task_graph_f7_rates(cfg):
-    """Measure the middle panel's rates through the graph too, at every tau of its grid."""
-    return [rate(alpha=1.0, delay=tau, initial=(1.0, 0.0, 0.3), engine='ros', step=cfg['h'])
-            for tau in cfg['f7_taus']]
+    """Measure the middle panel's rates through the graph too, at every tau > 0 of its grid."""
+    return [rate(alpha=fig09_rate_contour.F7_ALPHA, delay=tau, initial=fig09_rate_contour.F7_P,
+                 engine='ros', step=cfg['h']) for tau in cfg['f7_taus'] if tau != 0.0]
+
+
+def graph_f7_rates(R, cfg):
+    """Return the graph's rates at every tau of the grid, in order (tau = 0: figure 9's run)."""
+    by = {float(d['delay']): d for d in R['graph_f7_rates']}
+    if 'f7' in R.get('graph_rates_tau0', {}):
+        by[0.0] = R['graph_rates_tau0']['f7']
+    return [by[float(tau)] for tau in cfg['f7_taus']]
 
 
 def task_ref_f7(cfg):
@@ -68,12 +77,20 @@ def task_ref_f7(cfg):
 
 
 def tasks(cfg):
-    return fig06_basin_boundary.basin_tasks(cfg) + [
-        Task('graph_f7', task_graph_f7, (cfg,), 20 * graph_cost(cfg)),
-        # tau = 0 is one sample a message (no slack): most of this task's time.
-        Task('graph_f7_rates', task_graph_f7_rates, (cfg,), 20 * graph_cost(cfg)),
-        Task('ref_f7', task_ref_f7, (cfg,), 1.5 * len(cfg['f7_taus']) + 2),
+    T = RATE_WINDOW[1]
+    out = fig06_basin_boundary.basin_tasks(cfg) + [
+        Task('graph_f7', task_graph_f7, (cfg,), graph_run_cost(cfg, T, cfg['f7_graph_tau'])),
+        Task('graph_f7_rates', task_graph_f7_rates, (cfg,),
+             sum(graph_run_cost(cfg, T, tau) for tau in cfg['f7_taus'] if tau != 0.0)),
+        Task('ref_f7', task_ref_f7, (cfg,),
+             sum(ref_run_cost(cfg, T, tau) for tau in cfg['f7_taus'])
+             + ref_run_cost(cfg, T, cfg['f7_graph_tau'])),
     ]
+    # tau = 0 is one message a step (no slack to fill a block): it rides in figure 9's
+    # tau = 0 graph run with that figure's members
+    if 0.0 in cfg['f7_taus']:
+        out.append(fig09_rate_contour.graph_rates_tau0_task(cfg))
+    return out
 
 
 def make(R, cfg, out):
@@ -106,7 +123,7 @@ def make(R, cfg, out):
     convr = np.array([d['converged'] for d in rt], dtype=bool)
     ax.plot(tr, rates, 'ko-', ms=4, label='measured rate, reference, from (1, 0, 0.3)')
     ax.plot(tr[~convr], rates[~convr], 'rx', ms=9, label='not converged by T = 20')
-    g_rates = R['graph_f7_rates']
+    g_rates = graph_f7_rates(R, cfg)
     gtr = np.array([d['delay'] for d in g_rates])
     grates = np.array([d['rate'] for d in g_rates], dtype=float)
     ax.plot(gtr, grates, 'C0s', mfc='none', ms=7, label=f'measured rate, graph (h = {cfg["h"]:g})')

@@ -9,7 +9,9 @@ import os
 
 import numpy as np
 
-from .common import fmt, graph_cost, pyplot, RATE_P, RATE_WINDOW, save, section, table, Task
+from . import fig09_rate_contour
+from .common import (fmt, graph_run_cost, pyplot, RATE_P, RATE_WINDOW, ref_run_cost, save,
+                     section, table, Task)
 from ..core import theory
 from ..core.systems import planar
 from ..experiments.fitting import fit_rate
@@ -25,8 +27,8 @@ CAPTION = ('A log plot of ||T_t(iota+(p))|| versus time. As |alpha| < 1, the rat
 
 
 def task_graph_f8(cfg, tau):
-    return rate(alpha=0.5, delay=tau, initial=RATE_P, window=RATE_WINDOW, engine='ros',
-                step=cfg['h'], trajectory=True)
+    return rate(alpha=fig09_rate_contour.F8_ALPHA, delay=tau, initial=RATE_P, window=RATE_WINDOW,
+                engine='ros', step=cfg['h'], trajectory=True)
 
 
 def task_ref_f8(cfg):
@@ -44,11 +46,15 @@ def task_ref_f8(cfg):
 
 
 def tasks(cfg):
-    h = cfg['h']
-    out = [Task(f'graph_f8_{tau:g}', task_graph_f8, (cfg, tau), 20 * graph_cost(cfg))
-           for tau in cfg['f8_taus_graph']]
+    T = RATE_WINDOW[1]
+    # tau = 0 rides in figure 9's tau = 0 graph run (graph_rates_tau0)
+    out = [Task(f'graph_f8_{tau:g}', task_graph_f8, (cfg, tau), graph_run_cost(cfg, T, tau))
+           for tau in cfg['f8_taus_graph'] if tau != 0.0]
+    if 0.0 in cfg['f8_taus_graph']:
+        out.append(fig09_rate_contour.graph_rates_tau0_task(cfg))
     out.append(Task('ref_f8', task_ref_f8, (cfg,),
-                    1.5 * len(cfg['f8_taus_ref']) + 20 * 0.1 / h * 1e-3))
+                    sum(ref_run_cost(cfg, T, tau) for tau in cfg['f8_taus_ref'])
+                    + T / cfg['h'] * 2e-5))
     return out
 
 
@@ -56,6 +62,8 @@ def make(R, cfg, out):
     rf = R['ref_f8']
     ref = {float(d['delay']): d for d in rf['rates']}
     graph = {float(R[n]['delay']): R[n] for n in R if n.startswith('graph_f8')}
+    if 'f8' in R.get('graph_rates_tau0', {}):
+        graph[0.0] = R['graph_rates_tau0']['f8']
     plt = pyplot()
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.8), gridspec_kw={'width_ratios': [1.6, 1]})
     for i, t in enumerate(sorted(ref)):

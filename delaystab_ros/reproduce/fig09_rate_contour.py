@@ -1,8 +1,10 @@
 """
 Figure 9: contour of the measured convergence rate over (tau, alpha) from (1, 0, 0.25).
 
-Reference engine over the grid (iota+ history), and the graph at a few tau beside the
-reference engine under the same (constant) history.
+Reference engine over the grid (iota+ history), and the graph at every tau beside the
+reference engine under the same (constant) history.  Owns ``graph_rates_tau0``: the
+planar graph run at tau = 0 that carries this grid's row and the tau = 0 members of
+figures 7 and 8 (:func:`task_graph_rates_tau0`).
 """
 from __future__ import annotations
 
@@ -10,9 +12,15 @@ import os
 
 import numpy as np
 
-from .common import fmt, graph_cost, pyplot, RATE_P, RATE_WINDOW, save, section, table, Task
+from .common import (fmt, graph_run_cost, pyplot, RATE_P, RATE_WINDOW, ref_run_cost, save,
+                     section, table, Task)
 from ..core import theory
-from ..experiments.rate import rate_grid
+from ..experiments.rate import rate_grid, rate_members
+
+#: figure 7's rate experiment: alpha = 1 from (1, 0, 0.3) (its graph_f7_rates, ref_f7)
+F7_ALPHA, F7_P = 1.0, (1.0, 0.0, 0.3)
+#: figure 8's: alpha = 0.5 from RATE_P (its graph_f8_<tau>, ref_f8)
+F8_ALPHA = 0.5
 
 KEY = 9
 PNG = 'fig09_rate_contour.png'
@@ -27,20 +35,80 @@ def task_graph_f9(cfg, tau):
                      engine='ros', step=cfg['h'])
 
 
+def _tau0_members(cfg):
+    """(figure, alpha, initial state) of the tau = 0 graph members, figure 8's first."""
+    m = []
+    if 0.0 in cfg['f8_taus_graph']:
+        m.append(('f8', F8_ALPHA, RATE_P))
+    if 0.0 in cfg['f7_taus']:
+        m.append(('f7', F7_ALPHA, F7_P))
+    if 0.0 in cfg['f9_graph_taus']:
+        m += [('f9', a, RATE_P) for a in cfg['f9_alphas']]
+    return m
+
+
+def task_graph_rates_tau0(cfg):
+    """
+    Run the tau = 0 graph runs of figures 7, 8 and 9 as ONE: {'f7', 'f8': rates, 'f9'}.
+
+    At tau = 0 the graph exchanges one message a step (no delay to fill a block),
+    so a run costs its 20 000 steps whatever its members: the members of the three
+    figures (same h, T = 20 and fit window; each its own alpha and initial state)
+    share one.  Members do not interact, so each gets the numbers of a run of its
+    own (:func:`~..experiments.rate.rate_members`); with no delay no history is
+    read, so figures 7 and 8 (iota+ elsewhere) share the constant history of the
+    alpha ensemble.  'f9' has the shape of :func:`task_graph_f9`'s result.
+    """
+    members = _tau0_members(cfg)
+    res = rate_members([a for _, a, _ in members], 0.0, [p for _, _, p in members],
+                       RATE_WINDOW, history='constant', engine='ros', step=cfg['h'],
+                       trajectories=1 if members[0][0] == 'f8' else 0)
+    out = {who: r for (who, _, _), r in zip(members, res) if who != 'f9'}
+    f9 = [r for (who, _, _), r in zip(members, res) if who == 'f9']
+    if f9:
+        alphas = np.asarray(cfg['f9_alphas'], dtype=float)
+        out['f9'] = {'alphas': alphas.tolist(), 'delays': [0.0], 'initial': list(RATE_P),
+                     'window': list(RATE_WINDOW), 'history': 'constant', 'engine': 'ros',
+                     'rate': [[r['rate'] for r in f9]],
+                     'converged': [[r['converged'] for r in f9]],
+                     'rho_delay': theory.rho_delay(alphas[None, :], np.zeros((1, 1))).tolist(),
+                     'step': cfg['h'], 'wall_time': f9[0]['wall_time']}
+    return out
+
+
+def graph_rates_tau0_task(cfg):
+    """Return the shared tau = 0 run's Task (None when no figure has tau = 0 on its grid)."""
+    if not _tau0_members(cfg):
+        return None
+    return Task('graph_rates_tau0', task_graph_rates_tau0, (cfg,),
+                graph_run_cost(cfg, RATE_WINDOW[1], 0.0))
+
+
+def graph_f9_rows(R):
+    """Return this figure's graph results (task_graph_f9's shape), one a tau, tau = 0 too."""
+    rows = [R[n] for n in sorted(R) if n.startswith('graph_f9')]
+    if 'f9' in R.get('graph_rates_tau0', {}):
+        rows.append(R['graph_rates_tau0']['f9'])
+    return rows
+
+
 def task_ref_f9(cfg, taus, history):
     return rate_grid(cfg['f9_alphas'], taus, RATE_P, RATE_WINDOW, history=history,
                      engine='reference', max_step=cfg['ref_max_step'])
 
 
 def tasks(cfg):
-    out = [Task(f'graph_f9_{tau:g}', task_graph_f9, (cfg, tau), 20 * graph_cost(cfg) * 1.1)
-           for tau in cfg['f9_graph_taus']]
+    T = RATE_WINDOW[1]
+    out = [Task(f'graph_f9_{tau:g}', task_graph_f9, (cfg, tau), graph_run_cost(cfg, T, tau))
+           for tau in cfg['f9_graph_taus'] if tau != 0.0]
+    if 0.0 in cfg['f9_graph_taus']:
+        out.append(graph_rates_tau0_task(cfg))
     ft = cfg['f9_taus']
     for k in range(0, len(ft), 4):
         out.append(Task(f'ref_f9_{k // 4}', task_ref_f9, (cfg, ft[k:k + 4], 'iota+'),
-                        2.0 * len(ft[k:k + 4])))
+                        sum(ref_run_cost(cfg, T, t) for t in ft[k:k + 4])))
     out.append(Task('ref_f9_constant', task_ref_f9, (cfg, cfg['f9_graph_taus'], 'constant'),
-                    2.0 * len(cfg['f9_graph_taus'])))
+                    sum(ref_run_cost(cfg, T, t) for t in cfg['f9_graph_taus'])))
     return out
 
 
@@ -54,7 +122,7 @@ def make(R, cfg, out):
     delays = delays[order]
     rho = theory.rho_delay(alphas[None, :], delays[:, None])
     const = R['ref_f9_constant']
-    graph = [R[n] for n in sorted(R) if n.startswith('graph_f9')]
+    graph = graph_f9_rows(R)
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
     ax = axes[0]

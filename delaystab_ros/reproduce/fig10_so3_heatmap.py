@@ -1,8 +1,8 @@
 """
 Figure 10: heatmap of log ||y(20)|| over (alpha, tau), so(3) example, both law orders.
 
-Reference engine over the grid (both orders as one batch per tau chunk), the node graph
-at a few tau.
+Reference engine over the grid (both orders as one batch, one task per tau), the node
+graph at every tau.
 """
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 
-from .common import graph_cost, pyplot, save, section, table, Task
+from .common import graph_run_cost, pyplot, ref_run_cost, save, section, table, Task
 from ..experiments.heatmap import cell_edges, heatmap, heatmap_stats, SO3_Y
 
 KEY = 10
@@ -31,12 +31,13 @@ def task_ref_f10(cfg, taus):
 
 
 def tasks(cfg):
-    out = [Task(f'graph_f10_{tau:g}', task_graph_f10, (cfg, tau), 20 * graph_cost(cfg) * 1.2)
+    out = [Task(f'graph_f10_{tau:g}', task_graph_f10, (cfg, tau), graph_run_cost(cfg, 20.0, tau))
            for tau in cfg['f10_graph_taus']]
-    tt = cfg['f10_taus']
-    for k in range(0, len(tt), 4):
-        out.append(Task(f'ref_f10_{k // 4}', task_ref_f10, (cfg, tt[k:k + 4]),
-                        3.0 * len(tt[k:k + 4])))
+    # one task a tau: a row costs about the same at every tau > 0 (~1 s), and small tasks
+    # keep both workers busy to the end
+    out += [Task(f'ref_f10_row_{tau:g}', task_ref_f10, (cfg, [tau]),
+                 ref_run_cost(cfg, 20.0, tau, 'so3'))
+            for tau in cfg['f10_taus']]
     return out
 
 
