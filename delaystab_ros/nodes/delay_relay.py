@@ -430,8 +430,16 @@ class DelayRelay(GraphMember, Node):
         """Make the message of the samples for steps ``first .. first + count - 1`` (or None)."""
         cfg = self.run
         system, h_ns = cfg['system'], cfg['step_ns']
-        j = first + np.arange(count) - cfg['d']
         oldest = max(self.ring_first, self.next_in - len(self.ring))
+        if count == 1 and first - cfg['d'] >= oldest:
+            # One sample a message, past the pre-history: the arithmetic below without
+            # its index arrays, which cost more than the sample.
+            slot = (first - cfg['d']) % len(self.ring)
+            values = self.ring[slot]
+            names, field = self._names()
+            return vectors_to_cdr(values, names, int(self.ring_stamps[slot]), cfg['key'],
+                                  field=field, step=first)
+        j = first + np.arange(count) - cfg['d']
         if np.any((j >= 0) & (j < oldest)):
             # Only after a restart mid-run: the samples the delay needs are gone.
             self.diagnose('ERROR', f'no sample for step {int(j[0])} (relay started mid-run at '

@@ -447,6 +447,12 @@ class RunRecord:
         n, members, k = values.shape
         if not n or not members:
             return
+        if n == 1:   # one sample (a message a step): the table costs more than the rows
+            head = ','.join(self._time_texts([float(col[0]) for col in times]))
+            lines = [f'{head},{m},' + ','.join(map(repr, row))
+                     for m, row in enumerate(values[0].tolist())]
+            self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
+            return
         heads = [','.join(cells) for cells in zip(*(self._time_texts(col) for col in times))]
         text = list(map(repr, values.reshape(-1).tolist()))
         if members == 1:
@@ -462,7 +468,7 @@ class RunRecord:
         if len(cache) > TIME_TEXTS_KEPT:
             cache.clear()
         out = []
-        for v in np.asarray(col, dtype=float).tolist():
+        for v in (col if isinstance(col, list) else np.asarray(col, dtype=float).tolist()):
             text = cache.get(v)
             if text is None:
                 text = repr(v)

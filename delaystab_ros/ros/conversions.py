@@ -145,13 +145,27 @@ def run_tag(run, step: int | None = None) -> str:
 _TAG = re.compile(r'run([1-9][0-9]{0,14})(?:\.([0-9a-f]{16}))?(?:@([0-9]{1,18}|prime))?')
 
 
+_RUN_PARTS: dict = {}   # 'run<id>.<key>' -> (run, key), of tags already parsed
+_STEP = re.compile(r'[0-9]{1,18}')
+
+
 def parse_tag(frame_id: str) -> Tag:
     """Parse the :class:`Tag` of a ``frame_id``; MessageError if it is not a run tag."""
+    # A run's tags differ in their step only: its run part is looked up, the step
+    # matched alone (what the full pattern would take, and nothing else).
+    head, at, step = frame_id.partition('@')
+    known = _RUN_PARTS.get(head) if at else None
+    if known is not None and _STEP.fullmatch(step) is not None:
+        return Tag(known[0], known[1], int(step))
     m = _TAG.fullmatch(frame_id) if len(frame_id) <= MAX_TAG else None
     if m is None:
         raise MessageError(f'frame_id {frame_id[:MAX_TAG]!r} is not a run tag '
                            "'run<id>.<key>[@<step>|@prime]'")
     run, key, step = m.groups()
+    if step is not None and step != 'prime':
+        if len(_RUN_PARTS) > 256:
+            _RUN_PARTS.clear()
+        _RUN_PARTS[head] = (int(run), key)
     return Tag(int(run), key, None if step is None else PRIME if step == 'prime' else int(step))
 
 
@@ -229,19 +243,23 @@ def msg_to_vectors(msg: JointState, names, field: str = 'position', batch: int |
 
     """
     k = len(names)
-    if msg.name != names and list(msg.name) != list(names):
+    if msg.name != names and tuple(msg.name) != tuple(names):
         raise MessageError(f'names {list(msg.name)} do not match the expected {list(names)}')
     raw = getattr(msg, field)
     flat = np.frombuffer(raw, dtype=np.float64) if isinstance(raw, array.array) \
         else np.asarray(raw, dtype=np.float64)
-    if flat.size == 0 or flat.size % k:
-        raise MessageError(f'{field} has {flat.size} values, not a positive multiple of {k}')
-    if batch is not None and flat.size != batch * k:
-        raise MessageError(f'{field} has {flat.size} values, expected {batch} members x {k}')
-    if not np.isfinite(flat).all():
+    size = flat.size
+    if size == 0 or size % k:
+        raise MessageError(f'{field} has {size} values, not a positive multiple of {k}')
+    if batch is not None and size != batch * k:
+        raise MessageError(f'{field} has {size} values, expected {batch} members x {k}')
+    # A few values (a message a step): plain floats check faster than an array pass.
+    if not (all(map(math.isfinite, flat.tolist())) if size <= 16 else np.isfinite(flat).all()):
         bad = int(np.count_nonzero(~np.isfinite(flat)))
         raise MessageError(f'{field} contains {bad} NaN or infinite value(s)')
-    return flat.reshape(-1, k), time_to_ns(msg.header.stamp), parse_tag(msg.header.frame_id)
+    stamp = msg.header.stamp
+    return (flat.reshape(-1, k), stamp.sec * NS + stamp.nanosec,
+            parse_tag(msg.header.frame_id))
 
 
 def msg_to_block(msg: JointState, names, field: str, batch: int, most: int | None = None):
@@ -399,20 +417,7 @@ def _cdr_names(data: bytes, off: int, u32) -> tuple:
     return names, off
 
 
-def _cdr_doubles(data: bytes, off: int, e: str, what: str) -> tuple:
-    off = (off + 3) & ~3
-    if off + 4 > len(data):
-        raise MessageError(f'the message ends at byte {len(data)}, before the {what} count')
-    count, = _U32[e].unpack_from(data, off)
-    off += 4
-    if not count:
-        return _EMPTY, off
-    if (off - 4) % 8:
-        off += 4
-    if count > (len(data) - off) // 8:
-        raise MessageError(f'{what} claims {count} values; the {len(data)}-byte message holds '
-                           f'at most {max(len(data) - off, 0) // 8} from byte {off}')
-    return np.frombuffer(data, dtype=_F8[e], count=count, offset=off), off + 8 * count
+_SEQUENCES = ('position', 'velocity', 'effort')
 
 
 def decode_joint_state(data) -> JointStateView:
@@ -427,10 +432,11 @@ def decode_joint_state(data) -> JointStateView:
         NUL or not UTF-8.  Bytes after the message are ignored, as the RMW does.
 
     """
-    if not isinstance(data, bytes):
+    if type(data) is not bytes:
         data = bytes(data)
-    if len(data) < 36:   # encapsulation, stamp, an empty frame_id, four empty sequences
-        raise MessageError(f'{len(data)} bytes are too few for a JointState')
+    n = len(data)
+    if n < 36:   # encapsulation, stamp, an empty frame_id, four empty sequences
+        raise MessageError(f'{n} bytes are too few for a JointState')
     e = _ENDIAN.get(data[:2])
     if e is None:
         raise MessageError(f'CDR encapsulation 0x{data[:2].hex()} is not plain CDR '
@@ -439,11 +445,24 @@ def decode_joint_state(data) -> JointStateView:
     sec, nanosec, _ = _HEAD[e].unpack_from(data, 4)
     frame_id, off = _cdr_string(data, 12, u32)
     names, off = _cdr_names(data, (off + 3) & ~3, u32)
-    position, off = _cdr_doubles(data, off, e, 'position')
-    velocity, off = _cdr_doubles(data, off, e, 'velocity')
-    effort, off = _cdr_doubles(data, off, e, 'effort')
-    return JointStateView(HeaderView(Stamp(sec, nanosec), frame_id), names, position,
-                          velocity, effort)
+    arrays = []
+    for what in _SEQUENCES:
+        off = (off + 3) & ~3
+        if off + 4 > n:
+            raise MessageError(f'the message ends at byte {n}, before the {what} count')
+        count, = u32.unpack_from(data, off)
+        off += 4
+        if not count:
+            arrays.append(_EMPTY)
+            continue
+        if off & 7 == 0:    # doubles align to 8 from the byte after the encapsulation
+            off += 4
+        if count > (n - off) >> 3:
+            raise MessageError(f'{what} claims {count} values; the {n}-byte message holds '
+                               f'at most {max(n - off, 0) // 8} from byte {off}')
+        arrays.append(np.frombuffer(data, dtype=_F8[e], count=count, offset=off))
+        off += count << 3
+    return JointStateView(HeaderView(Stamp(sec, nanosec), frame_id), names, *arrays)
 
 
 def _pad4(b: bytes) -> bytes:

@@ -440,6 +440,10 @@ class ParameterSet:
         self._refused = {}   # name -> our reason, from _pre_set to _on_set of one set
         node.add_pre_set_parameters_callback(self._pre_set)
         node.add_on_set_parameters_callback(self._on_set)
+        # The values as set, for __getitem__: a node reads some at every message, and
+        # node.get_parameter builds a Parameter object each time.
+        self._values = {name: node.get_parameter(name).value for name in self.specs}
+        node.add_post_set_parameters_callback(self._post_set)
 
     def _unknown(self, overrides) -> List[str]:
         from .params_file import closest, node_overrides
@@ -491,7 +495,15 @@ class ParameterSet:
         d.type = _TYPES[s.type][0]
 
     def __getitem__(self, name):
-        return self.node.get_parameter(name).value
+        try:
+            return self._values[name]
+        except KeyError:   # not one of ours (use_sim_time, ...)
+            return self.node.get_parameter(name).value
+
+    def _post_set(self, params):
+        for p in params:
+            if p.name in self._values:
+                self._values[p.name] = self.node.get_parameter(p.name).value
 
     def _pending_values(self, params):
         values = {n: self.node.get_parameter(n).value for n in self.specs}
