@@ -326,6 +326,8 @@ def test_compiled_pass_agrees_with_the_numpy_path(monkeypatch, case):
     else:
         args, kw = (SP, ALPHA, TAU, (1.0, 0.0, 0.0), 1.0), {}
     compiled, reference = _both_paths(monkeypatch, *args, **kw)
+    assert (compiled.info['interval_pass'], reference.info['interval_pass']) == \
+        ('compiled', 'numpy')
     scale = np.abs(reference.y).max()
     assert np.abs(compiled.y - reference.y).max() <= 1e-15 * scale
     np.testing.assert_allclose(compiled.final_state, reference.final_state, rtol=0,
@@ -356,5 +358,5 @@ def test_a_patched_law_runs_the_numpy_path(monkeypatch):
         return law(*args, **kwargs)
 
     monkeypatch.setattr(fb, 'switching_law', counted)
-    solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 0.5)
+    assert solve_dde(SP, ALPHA, TAU, SWITCH_CASE, 0.5).info['interval_pass'] == 'numpy'
     assert calls.count(-2) == 5            # the engine's layout, once per delay interval

@@ -945,7 +945,10 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
         max_pieces=max_pieces, dropped_breakpoints=dropped,
         wall_time=_time.perf_counter() - wall0, method='steps',
         info={'breakpoint_generations': generations, 'max_breakpoints': max_breakpoints,
-              'history': getattr(hist, 'kind', None)})
+              'history': getattr(hist, 'kind', None),
+              # Which pass ran (the same method; they agree to rounding): said, not guessed.
+              'interval_pass': 'compiled' if USE_KERNEL and
+              feedback.switching_law is _COMPILED_LAW else 'numpy'})
 
 
 # Rows (members x steps) of one pass; beyond this a batch runs in chunks.
