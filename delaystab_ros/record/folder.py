@@ -453,28 +453,28 @@ class RunRecord:
                      for m, row in enumerate(values[0].tolist())]
             self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
             return
-        heads = [','.join(cells) for cells in zip(*(self._time_texts(col) for col in times))]
+        heads = list(map(','.join, zip(*(self._time_texts(col) for col in times))))
         text = list(map(repr, values.reshape(-1).tolist()))
-        if members == 1:
-            lines = [f'{head},0,' + ','.join(text[i * k:(i + 1) * k])
-                     for i, head in enumerate(heads)]
-        else:
-            lines = [f'{heads[j // members]},{j % members},' + ','.join(text[j * k:(j + 1) * k])
-                     for j in range(n * members)]
+        columns = [text[j::k] for j in range(k)]
+        if members > 1:
+            heads = [head for head in heads for _ in range(members)]
+        ids = [str(m) for m in range(members)] * n
+        lines = list(map(','.join, zip(heads, ids, *columns)))
         self._put(f, ('\n'.join(lines) + '\n').encode(), len(lines))
 
     def _time_texts(self, col):
         cache = self._time_text
         if len(cache) > TIME_TEXTS_KEPT:
             cache.clear()
-        out = []
-        for v in (col if isinstance(col, list) else np.asarray(col, dtype=float).tolist()):
-            text = cache.get(v)
-            if text is None:
-                text = repr(v)
-                if v != 0.0:   # 0.0 == -0.0 as keys, not as text
-                    cache[v] = text
-            out.append(text)
+        values = col if isinstance(col, list) else np.asarray(col, dtype=float).tolist()
+        out = list(map(cache.get, values))
+        if None in out:
+            for i, text in enumerate(out):
+                if text is None:
+                    v = values[i]
+                    out[i] = text = repr(v)
+                    if v != 0.0:   # 0.0 == -0.0 as keys, not as text
+                        cache[v] = text
         return out
 
     def state(self, t, states):
