@@ -23,7 +23,9 @@ Planar system, alpha = 1, tau = 0.1, h = 1e-3, initial state (1, 0, 0.3).
      on receipt, the plant integrates one step per control), the same
      arithmetic in plain floats, EventsExecutor, one Context on its own domain
      id, the graph's data QoS, no monitor, no /clock: what a hand-written rclpy
-     loop of one sample per message costs;
+     loop of one sample per message costs (the targets' baseline); and the same
+     ring on raw CDR bytes (raw subscriptions, bytes published, as the graph's
+     nodes do), for the floor of the graph's own transport;
    - the sampled-data twin (``simulate_sampled``, every state recorded);
    - the reference DDE engine (``solve_dde``, default accuracy);
 
@@ -55,6 +57,7 @@ from pathlib import Path
 import platform
 import resource
 import shutil
+import struct
 import sys
 import tempfile
 import time
@@ -75,6 +78,7 @@ from delaystab_ros.core.systems import planar  # noqa: E402
 from delaystab_ros.graph.params import graph_params  # noqa: E402
 from delaystab_ros.graph.runner import GraphSession, make_executor, reserve_domain_id  # noqa: E402
 from delaystab_ros.ros import topics  # noqa: E402
+from delaystab_ros.ros.conversions import decode_joint_state, encode_joint_state  # noqa: E402
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.context import Context  # noqa: E402
@@ -120,12 +124,26 @@ def _planar_law_and_step():
     return law, step
 
 
+# The raw ring's messages: JointState with no frame_id, no names and 3 doubles of
+# position, as bytes (what ros.conversions.encode_joint_state writes: the doubles,
+# then the empty velocity and effort counts).  The graph's nodes read and write
+# their JointStates as bytes too.
+_RAW = encode_joint_state(0, '', (), position=[0.0, 0.0, 0.0])
+DOUBLES_AT = len(_RAW) - 8 - 24
+RAW_HEAD, RAW_TAIL = _RAW[:DOUBLES_AT], _RAW[DOUBLES_AT + 24:]
+THREE = struct.Struct('<3d')
+if decode_joint_state(RAW_HEAD + THREE.pack(1.0, 2.0, 3.0) + RAW_TAIL).position.tolist() != \
+        [1.0, 2.0, 3.0]:
+    raise RuntimeError('the raw ring does not write the JointState it means')
+
+
 class RingPlant(Node):
-    def __init__(self, context, n_steps, step_fn):
+    def __init__(self, context, n_steps, step_fn, raw=False):
         super().__init__('ring_plant', context=context)
+        self.raw = raw
         self.pub = self.create_publisher(JointState, '/ring/state', topics.DATA_QOS)
         self.sub = self.create_subscription(JointState, '/ring/control', self._on_control,
-                                            topics.DATA_QOS)
+                                            topics.DATA_QOS, raw=raw)
         self.msg = JointState()
         self.state = STATE
         self.n, self.k = n_steps, 0
@@ -133,30 +151,36 @@ class RingPlant(Node):
         self.states = [STATE]
         self.done = Future()
 
+    def _send(self, s):
+        if self.raw:
+            self.pub.publish(RAW_HEAD + THREE.pack(*s) + RAW_TAIL)
+        else:
+            self.msg.position = s
+            self.pub.publish(self.msg)
+
     def start(self):
-        self.msg.position = self.state
-        self.pub.publish(self.msg)
+        self._send(self.state)
 
     def _on_control(self, msg):
-        u, v, _ = msg.position
+        u, v, _ = THREE.unpack_from(msg, DOUBLES_AT) if self.raw else msg.position
         self.state = s = self.step_fn(*self.state, u, v)
         self.states.append(s)
         self.k += 1
         if self.k >= self.n:
             self.done.set_result(True)
             return
-        self.msg.position = s
-        self.pub.publish(self.msg)
+        self._send(s)
 
 
 class RingRelay(Node):
     """Hands out sample k - d for state k (the history before 0)."""
 
-    def __init__(self, context):
+    def __init__(self, context, raw=False):
         super().__init__('ring_relay', context=context)
+        self.raw = raw
         self.pub = self.create_publisher(JointState, '/ring/delayed', topics.DATA_QOS)
         self.sub = self.create_subscription(JointState, '/ring/state', self._on_state,
-                                            topics.DATA_QOS)
+                                            topics.DATA_QOS, raw=raw)
         self.msg = JointState()
         self.d = d = delay_steps(TAU, STEP)
         hist = make_history(SP, np.array([STATE]), 'iota+', alpha=np.array([ALPHA]),
@@ -165,11 +189,17 @@ class RingRelay(Node):
         self.L = d + 1
         self.buf = [None] * self.L
         for j in range(-d, 0):
-            self.buf[j % self.L] = tuple(float(v) for v in hist(j * STEP)[0])
+            sample = tuple(float(v) for v in hist(j * STEP)[0])
+            self.buf[j % self.L] = RAW_HEAD + THREE.pack(*sample) + RAW_TAIL if raw else sample
         self.k = 0
 
     def _on_state(self, msg):
         k = self.k
+        if self.raw:   # the bytes as they came: the relay only holds them
+            self.buf[k % self.L] = msg
+            self.k = k + 1
+            self.pub.publish(self.buf[(k - self.d) % self.L])
+            return
         self.buf[k % self.L] = msg.position
         self.msg.position = self.buf[(k - self.d) % self.L]
         self.k = k + 1
@@ -177,29 +207,34 @@ class RingRelay(Node):
 
 
 class RingController(Node):
-    def __init__(self, context, law):
+    def __init__(self, context, law, raw=False):
         super().__init__('ring_controller', context=context)
+        self.raw = raw
         self.pub = self.create_publisher(JointState, '/ring/control', topics.DATA_QOS)
         self.sub = self.create_subscription(JointState, '/ring/delayed', self._on_sample,
-                                            topics.DATA_QOS)
+                                            topics.DATA_QOS, raw=raw)
         self.msg = JointState()
         self.law = law
 
     def _on_sample(self, msg):
+        if self.raw:
+            u, v = self.law(*THREE.unpack_from(msg, DOUBLES_AT))
+            self.pub.publish(RAW_HEAD + THREE.pack(u, v, 0.0) + RAW_TAIL)
+            return
         u, v = self.law(*msg.position)
         self.msg.position = (u, v, 0.0)
         self.pub.publish(self.msg)
 
 
-def ring_run(n_steps, law, step_fn, timeout=300.0):
+def ring_run(n_steps, law, step_fn, timeout=300.0, raw=False):
     """One ring run of n_steps in a fresh context: (wall s, states (n + 1, 3))."""
     with contextlib.ExitStack() as stack:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=reserve_domain_id(stack))
         nodes, ex = [], None
         try:
-            plant = RingPlant(ctx, n_steps, step_fn)
-            nodes = [plant, RingRelay(ctx), RingController(ctx, law)]
+            plant = RingPlant(ctx, n_steps, step_fn, raw)
+            nodes = [plant, RingRelay(ctx, raw), RingController(ctx, law, raw)]
             ex = make_executor('events', ctx)
             for node in nodes:
                 ex.add_node(node)
@@ -372,7 +407,8 @@ def single(out, root, T, N, reps, targets):
     params = graph_params(ALPHA, TAU, STATE, step=STEP, duration=T, record_every=1,
                           out_dir=tempfile.mkdtemp(prefix='graph_', dir=root))
     params['plant']['block'] = 0
-    times = {k: [] for k in ('graph_auto', 'graph_block1', 'ring', 'twin', 'reference')}
+    times = {k: [] for k in ('graph_auto', 'graph_block1', 'ring', 'ring_raw', 'twin',
+                             'reference')}
     errs, vs_twin = {}, {}
     with GraphSession(params, executor='events') as session:
         for blk in (0, 1):   # warm-up: discovery, first runs of every code path
@@ -388,10 +424,11 @@ def single(out, root, T, N, reps, targets):
                     _, y = read_graph_states(res)
                     errs[key], vs_twin[key] = _max_err(y, ref_traj), _max_err(y, twin_traj)
                 shutil.rmtree(res.directory, ignore_errors=True)
-            wall, y = ring_run(N, law, step_fn)
-            times['ring'].append(wall)
-            if rep == 0:
-                errs['ring'], vs_twin['ring'] = _max_err(y, ref_traj), _max_err(y, twin_traj)
+            for key, raw in (('ring', False), ('ring_raw', True)):
+                wall, y = ring_run(N, law, step_fn, raw=raw)
+                times[key].append(wall)
+                if rep == 0:
+                    errs[key], vs_twin[key] = _max_err(y, ref_traj), _max_err(y, twin_traj)
             t0 = time.perf_counter()
             tw = simulate_sampled(SP, ALPHA, TAU, STATE, T, STEP)
             times['twin'].append(time.perf_counter() - t0)
@@ -413,7 +450,8 @@ def single(out, root, T, N, reps, targets):
     print(head)
     print('-' * len(head))
     rows = [('graph, block automatic', 'graph_auto'), ('graph, block 1', 'graph_block1'),
-            ('minimal 3-node ring (block 1)', 'ring'), ('sampled twin', 'twin'),
+            ('minimal 3-node ring (block 1)', 'ring'),
+            ('the ring on raw CDR bytes', 'ring_raw'), ('sampled twin', 'twin'),
             ('reference engine (default)', 'reference')]
     for label, key in rows:
         tw_col = f'{vs_twin[key]:9.1e}' if key in vs_twin else f'{"-":>9}'
@@ -551,7 +589,8 @@ def markdown(out):
              '| way | steps/s | us/step | s/run | vs ring (time) | max error vs reference |',
              '|---|---:|---:|---:|---:|---:|']
     labels = {'graph_auto': 'graph, block automatic', 'graph_block1': 'graph, block 1',
-              'ring': 'minimal 3-node rclpy ring', 'twin': 'sampled twin',
+              'ring': 'minimal 3-node rclpy ring', 'ring_raw': 'the ring on raw CDR bytes',
+              'twin': 'sampled twin',
               'reference': 'reference engine (default accuracy)'}
     for key, label in labels.items():
         per_step = '- | -' if key == 'reference' else \

@@ -306,7 +306,9 @@ def test_the_loop_across_two_hosts_over_a_veth_pair(install, tmp_path):
 
 def test_a_killed_monitor_is_reported_by_the_plant_and_a_new_one_records_on(install, tmp_path):
     out = tmp_path / 'out'
-    params = wall_params(tmp_path, out, duration=8.0)
+    # 12 s: the new monitor must be up before the run ends, and a loaded machine has
+    # taken over 5 s to start one (its log stayed empty through an 8 s run).
+    params = wall_params(tmp_path, out, duration=12.0)
     with reserved_domain_id() as domain, NodeGraph(install, params, domain, tmp_path) as graph:
         graph.start(LOOP)
         traj = out / 'run1' / 'trajectory.csv'

@@ -141,12 +141,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
+import importlib.util
+import os
 import time as _time
 
 import numpy as np
 from numpy.polynomial import chebyshev as _cheb
 
-from . import dde_kernel, feedback
+from . import feedback
 from .feedback import check_order, law_gain
 from .history import History, make_history
 
@@ -157,10 +159,25 @@ _NEWTON_ITERATIONS = 60
 # Run each delay interval through the compiled pass (dde_kernel, numba) when
 # it is available; False selects the numpy path, the reference it is tested
 # against.
-USE_KERNEL = dde_kernel.AVAILABLE
+# numba itself is imported with the first pass (about 0.2 s): a command that
+# never solves a DDE does not pay for it.
+USE_KERNEL = os.environ.get('DELAYSTAB_DDE_KERNEL', '1') != '0' and \
+    importlib.util.find_spec('numba') is not None
 # The law the compiled pass carries a copy of (dde_kernel._law, checked to the
 # last bit against it): a law patched in feedback runs the numpy path.
 _COMPILED_LAW = feedback.switching_law
+
+
+def _compiled_pass():
+    """Return the compiled pass's module, or None if the numpy path runs."""
+    global USE_KERNEL
+    if not USE_KERNEL or feedback.switching_law is not _COMPILED_LAW:
+        return None
+    from . import dde_kernel
+    if not dde_kernel.AVAILABLE:   # numba there, but it does not import
+        USE_KERNEL = False
+        return None
+    return dde_kernel
 
 
 # --------------------------------------------------------------------------
@@ -615,7 +632,7 @@ def advance_interval(system, past: _Interval, tau, t0, t1, state, gain, ops, cap
     dropped = 0
     if nt.shape[1] > cap + 2:
         nt, ng, no, dropped = _cap_breakpoints(nt, ng, no, cap)
-    if generations is not None and USE_KERNEL and feedback.switching_law is _COMPILED_LAW:
+    if generations is not None and _compiled_pass() is not None:
         iv, D = _advance_kernel(system, past, nt, ng, no, tau, t0, t1, state, gain, ops,
                                 generations)
         return iv, None, D, dropped
@@ -693,7 +710,7 @@ def advance_interval(system, past: _Interval, tau, t0, t1, state, gain, ops, cap
 @lru_cache(maxsize=None)
 def _kernel_terms(pair):
     """Return the structure constants of ``pair`` as the compiled pass takes them (cached)."""
-    return dde_kernel.term_arrays(pair)
+    return _compiled_pass().term_arrays(pair)
 
 
 def _kernel_ops(ops):
@@ -716,7 +733,7 @@ def _advance_kernel(system, past, nt, ng, no, tau, t0, t1, state, gain, ops, gen
     """
     con = np.ascontiguousarray
     (edges, half, vx, vY, ymid, D, z_int, z_time, next_t, next_go,
-     grid_zero) = dde_kernel.interval(
+     grid_zero) = _compiled_pass().interval(
         con(nt), con(ng), con(no), float(tau), con(t0), con(t1), con(past.edges), con(past.half),
         con(past.vx), con(past.vY), con(past.ymid), con(state), con(gain), past.steps,
         *_kernel_ops(ops), *_kernel_terms(system.pair), float(NEWTON_TOL), _NEWTON_ITERATIONS,
@@ -947,8 +964,7 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
         info={'breakpoint_generations': generations, 'max_breakpoints': max_breakpoints,
               'history': getattr(hist, 'kind', None),
               # Which pass ran (the same method; they agree to rounding): said, not guessed.
-              'interval_pass': 'compiled' if USE_KERNEL and
-              feedback.switching_law is _COMPILED_LAW else 'numpy'})
+              'interval_pass': 'numpy' if _compiled_pass() is None else 'compiled'})
 
 
 # Rows (members x steps) of one pass; beyond this a batch runs in chunks.
