@@ -1,6 +1,6 @@
 """ros.conversions: the message layouts of the README, both ways, and what they refuse."""
 from delaystab_ros.ros.conversions import (applied_to_msg, MessageError, msg_to_applied,
-                                           msg_to_vectors, NS, parse_tag, PRIME, retag, RunKey,
+                                           msg_to_vectors, NS, parse_tag, PRIME, RunKey,
                                            time_to_ns, vectors_to_msg)
 import numpy as np
 import pytest
@@ -38,14 +38,6 @@ def test_bad_states_are_refused_with_the_reason(values, names, why):
     msg = vectors_to_msg(np.array(values), names, 0, 1)
     with pytest.raises(MessageError, match=why):
         msg_to_vectors(msg, NAMES)
-
-
-def test_retag_shares_the_values_and_leaves_the_original_alone():
-    msg = vectors_to_msg(np.arange(6.0).reshape(2, 3), NAMES, 5_000_000, 2, step=5)
-    out = retag(msg, 2, step=105)
-    assert out.position is msg.position            # no copy of a large batch
-    assert out.header.frame_id == 'run2@105' and msg.header.frame_id == 'run2@5'
-    assert time_to_ns(out.header.stamp) == 5_000_000 and list(out.effort) == []
 
 
 def test_applied_records_round_trip():

@@ -260,7 +260,7 @@ class DelayRelay(GraphMember, Node):
             return
         names, field = self._names()
         if self.mode == 'wall':
-            try:  # checked here, then passed on as it came (retag): no copy of the values
+            try:  # checked here, then passed on with its values as they came (retag_cdr)
                 _, stamp_ns, _ = msg_to_vectors(msg, names, field, batch=cfg['batch'])
             except MessageError as exc:
                 self.reject('input', str(exc))

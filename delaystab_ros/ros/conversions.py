@@ -39,6 +39,11 @@ Layout (documented in the README, "Topics and messages"):
 Stamps may be negative (the pre-history lives on [-tau, 0]); they are carried
 as integer nanoseconds to keep the sim-mode arithmetic exact.
 
+The loop's nodes read these JointStates from their CDR bytes in place
+(:func:`decode_joint_state`: every function here that reads a JointState takes
+the view it returns) and publish bytes (:func:`vectors_to_cdr`): the same
+messages on the wire, without a Python message object per hop.
+
 The robot graph (the unicycle) speaks the common messages instead: a pose as
 ``nav_msgs/Odometry`` (:func:`odometry_msg`, :func:`msg_to_pose`), a command
 as ``geometry_msgs/Twist`` (:func:`twist_msg`, :func:`msg_to_command`); see
@@ -170,55 +175,22 @@ def parse_tag(frame_id: str) -> Tag:
 
 
 def vectors_to_msg(values, names, stamp_ns: int, run_id: int, field: str = 'position',
-                   extra_position=None, step: int | None = None, out=None) -> JointState:
+                   extra_position=None, step: int | None = None) -> JointState:
     """
     Turn a (batch, k) array into a JointState with the values in ``field``.
 
-    ``out``: a message from :func:`outgoing` to fill in place instead of a new
-    one (a node that publishes at every step keeps one per publisher).
+    The loop's nodes publish :func:`vectors_to_cdr`'s bytes instead (the same
+    message, without the object); this is for publishers that want one.
     """
-    msg = JointState() if out is None else out
+    msg = JointState()
     sec, nanosec = divmod(int(stamp_ns), NS)
     msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
     msg.header.frame_id = run_tag(run_id, step)
-    if out is None or msg.name != names:
-        msg.name = list(names)
+    msg.name = list(names)
     setattr(msg, field, _as_array(values))
     if extra_position is not None:
         msg.position = _as_array(extra_position)
     return msg
-
-
-def outgoing() -> JointState:
-    """
-    Make a message for ``out=`` of :func:`vectors_to_msg` and :func:`retag`.
-
-    Publishing copies the message, so one object serves every step.  It is
-    built with ``check_fields``: the generated setters then take an
-    array.array as it is (the unchecked ones copy it, 240 kB per step for a
-    10,000-member batch).
-    """
-    return JointState(check_fields=True)
-
-
-def retag(msg: JointState, run_id: int, field: str = 'position',
-          step: int | None = None, out=None) -> JointState:
-    """
-    Pass on a message checked by :func:`msg_to_vectors` under a new run tag.
-
-    Same stamp, names and ``field`` values (no other field): the value array is
-    shared, not copied (a relay holding a 10,000-member batch would otherwise
-    copy 240 kB per step); the header is the new message's own, so ``msg`` is
-    never changed.  ``out`` as in :func:`vectors_to_msg`.
-    """
-    out = outgoing() if out is None else out
-    stamp = msg.header.stamp
-    out.header.stamp.sec, out.header.stamp.nanosec = stamp.sec, stamp.nanosec
-    out.header.frame_id = run_tag(run_id, step)
-    if out.name != msg.name:
-        out.name = msg.name
-    setattr(out, field, getattr(msg, field))
-    return out
 
 
 def _as_array(values) -> array.array:
@@ -531,7 +503,7 @@ def vectors_to_cdr(values, names, stamp_ns: int, run_id, field: str = 'position'
 
 def retag_cdr(msg: JointStateView, run_id, field: str = 'position',
               step: int | None = None) -> bytes:
-    """:func:`retag` as CDR bytes: the same stamp, names and ``field`` values, a new tag."""
+    """Pass on a checked message under a new run tag: the same stamp, names, ``field`` values."""
     stamp = msg.header.stamp
     return vectors_to_cdr(getattr(msg, field), msg.name, stamp.sec * NS + stamp.nanosec, run_id,
                           field, step=step)
