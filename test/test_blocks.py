@@ -79,9 +79,11 @@ def test_the_release_count_is_the_delay_in_steps_within_the_byte_budget():
     assert topics.release_count(7, 1 << 20, 100, 1, 3) == 7
     assert topics.release_count(500, 1 << 20, 100, 1, 3) == 100
     assert topics.release_count(0, 1 << 20, 0, 1, 3) == 1             # tau = 0
+    every = topics.PROGRESS_EVERY
     assert [topics.reports_progress(f, c) for f, c in
-            ((0, 1), (1, 99), (1, 100), (150, 7), (199, 1), (200, 1))] == \
-        [True, False, True, False, False, True]
+            ((0, 1), (1, every - 1), (1, every), (every + every // 2, 7), (2 * every - 1, 1),
+             (2 * every, 1), (every - 3, 7))] == \
+        [True, False, True, False, False, True, True]
 
 
 def _trajectory(result):

@@ -52,7 +52,9 @@ PROGRESS = '/delaystab/progress'
 PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.RELIABLE)
 FLOW_WINDOW = 500
-PROGRESS_EVERY = 100
+# Each word costs the observer and the plant ~80 us (JSON, a message, a callback):
+# every 200 steps keeps that under 0.5 us a step, well inside the window.
+PROGRESS_EVERY = 200
 assert FLOW_WINDOW + PROGRESS_EVERY < DATA_QOS.depth
 
 # Sim mode's blocks (ros.conversions, "block"): 0 = automatic, the largest block
