@@ -3,17 +3,26 @@ The task list of ``delaystab reproduce``: grids, shared runs and packing, withou
 
 The members one run shares among figures (the tau = 0 runs) must get the numbers
 of a run of their own; every figure's graph grid must be its reference grid; the
-driver starts the dearest task first, by the previous report's times.
+driver starts the dearest task first, by the previous report's times, and the
+cheap ones figure by figure.
 """
 from delaystab_ros.core.systems import sln
 from delaystab_ros.experiments.basin import basin_along_ray, ray_states
 from delaystab_ros.experiments.heatmap import heatmap
+from delaystab_ros.experiments.parking import parking_basin
 from delaystab_ros.experiments.rate import rate, rate_members
 from delaystab_ros.reproduce import beyond_sl3
 from delaystab_ros.reproduce.common import CONFIGS, Task
-from delaystab_ros.reproduce.driver import collect_tasks, task_costs
+from delaystab_ros.reproduce.driver import collect_tasks, task_costs, task_order
 import numpy as np
 import pytest
+
+
+class _Fig:
+    """A figure module as task_order sees one: its KEY."""
+
+    def __init__(self, key):
+        self.KEY = key
 
 
 def _names(mode):
@@ -26,6 +35,38 @@ def test_task_costs_prefer_the_measured_times_and_scale_the_estimates():
     assert task_costs(tasks, old, 'full') == {'a': 1.0, 'b': 2.0, 'c': 0.5}
     assert task_costs(tasks, old, 'quick') == {'a': 2.0, 'b': 4.0, 'c': 1.0}   # other mode
     assert task_costs(tasks, None, 'full') == {'a': 2.0, 'b': 4.0, 'c': 1.0}
+
+
+def test_task_order_dear_tasks_longest_first_then_the_cheap_ones_figure_by_figure():
+    costs = {'big': 20.0, 'mid': 6.0, 'a1': 0.5, 'a2': 0.2, 'b1': 0.9, 'b2': 0.1, 'shared': 0.3}
+    tasks = [Task(n, float, (), 1.0) for n in costs]
+    figs = [_Fig('A'), _Fig('B'), _Fig('C')]
+    needs = {'A': {'a1', 'a2', 'shared', 'big'}, 'B': {'b1', 'b2', 'shared'}, 'C': {'mid'}}
+    order = [t.name for t in task_order(tasks, needs, costs, 2, figs)]
+    # dear: 0.05 of 28 s over 2 workers = 0.7 s or more; then A (its dearest cheap task is
+    # the dearest), the task it shares with B in it, then what B still needs
+    assert order == ['big', 'mid', 'b1', 'a1', 'shared', 'a2', 'b2']
+    assert sorted(order) == sorted(costs)
+    # the real list: every task once, the dear ones first and longest first
+    cfg = dict(CONFIGS['full'])
+    real, real_needs = collect_tasks(cfg)
+    c = task_costs(real, None, 'full')
+    got = task_order(real, real_needs, c, 2)
+    assert sorted(t.name for t in got) == sorted(t.name for t in real)
+    split = 0.05 * sum(c.values()) / 2
+    dear = [c[t.name] for t in got if c[t.name] >= split]
+    assert [c[t.name] for t in got[:len(dear)]] == sorted(dear, reverse=True)
+
+
+def test_parking_basin_one_cell_a_delay_gives_the_numbers_of_one_cell_a_heading():
+    xs = np.linspace(-1.5, 1.5, 5)
+    kw = {'step': 0.02, 't_final': 3.0, 'engine': 'twin'}
+    a = parking_basin(1.0, [0.0, 0.2], xs, xs, [0.0, 1.0, 2.5], **kw)
+    b = parking_basin(1.0, [0.0, 0.2], xs, xs, [0.0, 1.0, 2.5], cells='delay', **kw)
+    a.pop('wall_time'), b.pop('wall_time')
+    assert a == b
+    with pytest.raises(ValueError, match='cells'):
+        parking_basin(1.0, [0.0], xs, xs, [0.0], cells='pose', **kw)
 
 
 @pytest.mark.parametrize('mode', ['full', 'quick'])

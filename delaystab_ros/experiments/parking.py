@@ -130,13 +130,18 @@ def pose_grid(xs, ys, theta, goal=(0.0, 0.0, 0.0)):
 
 def parking_basin(alpha, delays, xs, ys, thetas, *, goal=(0.0, 0.0, 0.0), engine='twin',
                   step=DEFAULT_STEP, t_final=12.0, window=None, order='consistent',
-                  distance_bins=None, jobs=None, scheduler=None) -> dict:
+                  distance_bins=None, jobs=None, scheduler=None, cells='heading') -> dict:
     """
     Which poses park, unicycle loop beside the delayed Brockett DDE, for each tau.
 
     The grid: positions (x, y) in ``xs`` x ``ys`` (offsets from the goal in
     its frame) at each heading error in ``thetas``.  Each (tau, theta) is one
-    cell (:func:`basin_cell`), run here or on workers (:func:`.executor.map_cells`).
+    cell (:func:`basin_cell`), run here or on workers (:func:`.executor.map_cells`);
+    ``cells='delay'`` makes each tau one cell, every heading in one batch: the
+    same numbers (the engines' arithmetic is member by member; tested equal),
+    from a quarter of the loops' Python steps for four headings (measured: 1.0 s
+    instead of 1.6 s for 4 headings of 441 poses, tau = 0.1, h = 0.005, T = 12),
+    but one worker's work a tau.
 
     Returns
     -------
@@ -152,13 +157,16 @@ def parking_basin(alpha, delays, xs, ys, thetas, *, goal=(0.0, 0.0, 0.0), engine
 
     """
     check_engine(engine)
+    if cells not in ('heading', 'delay'):
+        raise ValueError(f"cells must be 'heading' or 'delay', got {cells!r}")
     delays = [float(d) for d in np.ravel(delays)]
     xs, ys = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
     thetas = [float(t) for t in np.ravel(thetas)]
     wall0 = time.perf_counter()
-    cells = [(pose_grid(xs, ys, th, goal), alpha, tau, t_final, engine, step, tuple(goal),
-              window, order) for tau in delays for th in thetas]
-    rows = map_cells(basin_cell, cells, jobs=jobs, scheduler=scheduler)
+    groups = [[th] for th in thetas] if cells == 'heading' else [thetas]
+    work = [(np.concatenate([pose_grid(xs, ys, th, goal) for th in g]), alpha, tau, t_final,
+             engine, step, tuple(goal), window, order) for tau in delays for g in groups]
+    rows = map_cells(basin_cell, work, jobs=jobs, scheduler=scheduler)
     shape = (len(delays), len(thetas), ys.size, xs.size)
 
     def grid(key):

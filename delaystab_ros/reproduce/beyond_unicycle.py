@@ -65,7 +65,7 @@ def settings(cfg):
 def task_basin(cfg, tau):
     s = settings(cfg)
     out = parking_basin(ALPHA, [tau], s['xs'], s['xs'], s['thetas'], engine='twin',
-                        step=s['basin_step'], t_final=BASIN_T)
+                        step=s['basin_step'], t_final=BASIN_T, cells='delay')
     n_boundary, n_random = s['check'][TAUS.index(tau)]
     out['reference_check'] = reference_check(out, n_boundary, n_random, seed=CHECK_SEED)
     return out

@@ -2,8 +2,9 @@
 Run the figures: their tasks in a worker pool, each figure drawn once its tasks are done.
 
 :func:`reproduce` collects every figure's tasks (:data:`.registry.FIGURES`; a
-task two figures list is run once), runs them dearest first (by the task times
-of the previous report.json where it has them: :func:`task_costs`) on ``jobs``
+task two figures list is run once), runs the dear ones first, longest first, and
+the cheap ones figure by figure (:func:`task_order`; by the task times of the
+previous report.json where it has them: :func:`task_costs`) on ``jobs``
 spawned worker processes or on the workers of a dask scheduler
 (``scheduler``; the seam is :func:`..experiments.executor.executor`), draws
 each figure in the main process as soon as the tasks it listed are done,
@@ -71,6 +72,47 @@ def task_costs(tasks, old=None, mode=None):
     ratios = sorted(measured[t.name] / t.cost for t in tasks if t.name in measured and t.cost > 0)
     scale = ratios[len(ratios) // 2] if ratios else 1.0
     return {t.name: measured.get(t.name, t.cost * scale) for t in tasks}
+
+
+#: a task dearer than this share of a worker's expected load is started first, longest first
+#: (:func:`task_order`); the cheaper ones go figure by figure
+BIG_TASK_SHARE = 0.05
+
+
+def task_order(tasks, needs, costs, jobs, figures=FIGURES):
+    """
+    Return ``tasks`` in the order to start them: the dear ones longest first, then by figure.
+
+    A figure is drawn in this process as soon as its tasks are done.  Started
+    purely longest first, the cheap tasks of almost every figure run last and
+    the figures are all drawn after the last task, while the workers stand
+    idle (measured: 3-4.6 s of the full run's wall time; 0.3-0.5 s this way).
+    So the tasks dearer than
+    :data:`BIG_TASK_SHARE` of a worker's expected load (the total cost over
+    ``jobs``) start first, longest first (they decide how evenly the workers
+    finish); then the others one figure at a time (longest first within it),
+    the figure whose dearest remaining task is dearest first (ties: the most
+    remaining work).  The figures then complete one after the other while the
+    workers still have work, and the cheap tasks end the run.  ``costs``:
+    :func:`task_costs`; ``needs``: figure key -> task names (:func:`collect_tasks`).
+    """
+    by_cost = sorted(tasks, key=lambda t: -costs[t.name])
+    split = BIG_TASK_SHARE * sum(costs.values()) / max(1, int(jobs))
+    order = [t for t in by_cost if costs[t.name] >= split]
+    small = {t.name: t for t in by_cost if costs[t.name] < split}
+
+    def remaining(m):
+        c = [costs[n] for n in needs[m.KEY] if n in small]
+        return (max(c), sum(c)) if c else (-1.0, 0.0)
+
+    while small:
+        m = max(figures, key=remaining)
+        if remaining(m)[0] < 0:         # tasks of no figure (none as listed): last
+            order += sorted(small.values(), key=lambda t: -costs[t.name])
+            break
+        order += sorted((small.pop(n) for n in [n for n in needs[m.KEY] if n in small]),
+                        key=lambda t: -costs[t.name])
+    return order
 
 
 #: the BLAS/OpenMP thread counts a local worker starts with (unless the caller set them)
@@ -243,10 +285,11 @@ def reproduce(out, quick=False, jobs=None, progress=True, keep_logs=False, cache
         with open(cache, 'rb') as f:
             cached = pickle.load(f)
     tasks, needs = collect_tasks(cfg, FIGURES)
-    # dearest first (longest processing time first: the last to start are the shortest,
-    # so the workers finish together), by the times the previous report measured
+    # the dear tasks first, longest first (so the workers finish together), then the cheap
+    # ones figure by figure (so the figures are drawn while the workers still compute), by
+    # the times the previous report measured
     costs = task_costs(tasks, old, mode)
-    ordered = sorted(tasks, key=lambda t: -costs[t.name])
+    ordered = task_order(tasks, needs, costs, jobs)
     results, task_times = {}, {}
     sections = {}
 
@@ -306,6 +349,10 @@ def reproduce(out, quick=False, jobs=None, progress=True, keep_logs=False, cache
                                            f'{_worker_logs(log_dir, scheduler)}') from exc
                     results[name], task_times[name] = res, dt
                     say(f'task {name} done ({dt:.1f} s)')
+                if not pending and scheduler is None:
+                    # the workers' exit (their interpreters' teardown: ~0.5 s, measured)
+                    # overlaps the last figures and the report instead of following them
+                    pool.shutdown(wait=False)
                 render_ready()
         render_ready()
         if cache and cached is None:
