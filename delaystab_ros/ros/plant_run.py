@@ -111,7 +111,7 @@ class PlantRun:
         if now_ns is not None and not self.applied_times:
             self.applied_since_ns = now_ns
         self.applied_times.append(record)
-        self.applied_controls.append(control[:self.applied_members].copy())
+        self.applied_controls.append(control[None, :self.applied_members].copy())
         self.applied_step = self.k
 
     def hold_applied_block(self, records: np.ndarray, controls: np.ndarray):
@@ -121,7 +121,9 @@ class PlantRun:
         As :meth:`hold_applied`, one record a step; ``controls`` is (b, batch, n).
         """
         self.applied_times.extend(map(tuple, records.tolist()))
-        self.applied_controls.extend(controls[:, :self.applied_members].copy())
+        # One chunk for the block (records by the chunk, (count, members, n)): a
+        # hundred single-record arrays cost more to stack than their values.
+        self.applied_controls.append(controls[:, :self.applied_members].copy())
         self.applied_step = self.k + len(records) - 1
 
     def flush_applied(self, send):
@@ -134,6 +136,6 @@ class PlantRun:
         """
         if not self.applied_times:
             return
-        send(self.applied_times, np.stack(self.applied_controls), self.applied_step)
+        send(self.applied_times, np.concatenate(self.applied_controls), self.applied_step)
         self.applied_sent += len(self.applied_times)
         self.applied_times, self.applied_controls = [], []
