@@ -123,6 +123,7 @@ def test_cdr_that_is_not_a_whole_joint_state_is_refused_with_the_reason():
         (data[:16] + b'\xff' + data[17:], 'not UTF-8'),
         (data[:-4] + b'\xff\xff\xff\x0f', 'effort claims 268435455 values'),
         (data[:20], 'too few'),
+        (data[:40] + b'\x00\x10\x00\x00' + data[44:], '4096 names are more than'),
     ]
     for bad, why in cases:
         with pytest.raises(MessageError, match=why):

@@ -317,6 +317,7 @@ _F8 = {'<': np.dtype('<f8'), '>': np.dtype('>f8')}
 _INT32 = (-(1 << 31), (1 << 31) - 1)
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False
+MAX_NAMES = 1024           # sl(16), the largest system, has 255 state components
 _NAMES_SEEN: list = []    # (CDR bytes of a name sequence, names): most recent first
 _NAMES_KEPT = 8
 
@@ -375,6 +376,9 @@ def _cdr_names(data: bytes, off: int, u32) -> tuple:
         raise MessageError(f'the message ends at byte {len(data)}, before the name count')
     count, = u32.unpack_from(data, off)
     off += 4
+    if count > MAX_NAMES:   # read one by one: a forged count must not cost seconds
+        raise MessageError(f'{count} names are more than the {MAX_NAMES} a state or control of '
+                           'any system here has')
     if count * 4 > len(data) - off:
         raise MessageError(f'{count} names do not fit in the {len(data)}-byte message')
     names = []
