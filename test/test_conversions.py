@@ -155,3 +155,18 @@ def test_a_state_read_in_place_is_what_was_sent():
     with pytest.raises(MessageError, match='NaN'):
         msg_to_block(decode_joint_state(vectors_to_cdr(np.full((1, 3), np.nan), NAMES, 0, run)),
                      NAMES, 'position', 1)
+
+
+def test_big_endian_cdr_is_read_as_big_endian_even_after_the_same_bytes_in_little():
+    import struct
+    from delaystab_ros.ros.conversions import decode_joint_state, encode_joint_state
+    little = encode_joint_state(0, 'a', ['x'])
+    assert decode_joint_state(little).name == ('x',)      # its name bytes are remembered
+    names_le = struct.pack('<I', 1) + struct.pack('<I', 2) + b'x\x00'
+    assert names_le in little
+    # A big-endian message carrying those very bytes where its names go: read big-endian
+    # they are a count of 16,777,216, not the name just seen.
+    big = (b'\x00\x00\x00\x00' + struct.pack('>iII', 0, 0, 2) + b'a\x00\x00\x00' + names_le
+           + b'\x00\x00' + b'\x00' * 12)
+    with pytest.raises(MessageError, match='16777216 names'):
+        decode_joint_state(big)

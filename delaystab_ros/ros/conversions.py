@@ -318,7 +318,7 @@ _INT32 = (-(1 << 31), (1 << 31) - 1)
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False
 MAX_NAMES = 1024           # sl(16), the largest system, has 255 state components
-_NAMES_SEEN: list = []    # (CDR bytes of a name sequence, names): most recent first
+_NAMES_SEEN: list = []    # (reader, CDR bytes of a name sequence, names): most recent first
 _NAMES_KEPT = 8
 
 
@@ -368,8 +368,9 @@ def _cdr_string(data: bytes, off: int, u32) -> tuple:
 
 
 def _cdr_names(data: bytes, off: int, u32) -> tuple:
-    for blob, names in _NAMES_SEEN:
-        if data.startswith(blob, off):  # the same bytes at the same alignment: the same names
+    for seen_u32, blob, names in _NAMES_SEEN:
+        # The same bytes at the same alignment, read the same way: the same names.
+        if seen_u32 is u32 and data.startswith(blob, off):
             return names, off + len(blob)
     start = off
     if off + 4 > len(data):
@@ -388,7 +389,7 @@ def _cdr_names(data: bytes, off: int, u32) -> tuple:
         names.append(text)
     names = tuple(names)
     if count <= 64 and off - start <= 4096:   # the loop's names: worth remembering
-        _NAMES_SEEN.insert(0, (data[start:off], names))
+        _NAMES_SEEN.insert(0, (u32, data[start:off], names))
         del _NAMES_SEEN[_NAMES_KEPT:]
     return names, off
 
