@@ -170,3 +170,14 @@ def test_big_endian_cdr_is_read_as_big_endian_even_after_the_same_bytes_in_littl
            + b'\x00\x00' + b'\x00' * 12)
     with pytest.raises(MessageError, match='16777216 names'):
         decode_joint_state(big)
+
+
+def test_what_a_held_message_keeps_counts_every_field():
+    from delaystab_ros.ros.conversions import decode_joint_state, encode_joint_state, held_bytes
+    plain = decode_joint_state(encode_joint_state(0, 'run1', ['x'], position=[1.0]))
+    bulky = decode_joint_state(encode_joint_state(0, 'run1', ['x' * 100_000], position=[1.0],
+                                                  velocity=np.zeros(125_000)))
+    assert held_bytes(plain) < 1000
+    # 1 MB of velocity and 100 kB of name: a buffer that counted position alone would
+    # take this for a few hundred bytes.
+    assert held_bytes(bulky) > 1_100_000

@@ -32,8 +32,8 @@ from ..core.systems import system_from_config
 from ..ros import topics
 from ..ros.common import (Announcements, clock_name, destroyed_on_error, EarlyBuffer, GraphMember,
                           run_node, steady_ns)
-from ..ros.conversions import (MessageError, msg_to_block, msg_to_vectors, NS, parse_tag, PRIME,
-                               retag_cdr, RunKey, vectors_to_cdr)
+from ..ros.conversions import (held_bytes, MessageError, msg_to_block, msg_to_vectors, NS,
+                               parse_tag, PRIME, retag_cdr, RunKey, vectors_to_cdr)
 from ..ros.parameters import ParameterSet, Spec
 
 MAX_PENDING = 64
@@ -309,7 +309,7 @@ class DelayRelay(GraphMember, Node):
         self.changed.clear()
 
     def _hold(self, key, msg):
-        size = 8 * (len(msg.position) + len(msg.effort)) + 64 * len(msg.name) + 256
+        size = held_bytes(msg)
         refused = self.pending.hold(key, msg, size)
         if refused:
             self.reject('input', refused)

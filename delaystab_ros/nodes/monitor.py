@@ -29,8 +29,8 @@ from ..record.ingest import CONFLICT, REFUSED, REPEAT, RunIngest
 from ..ros import topics
 from ..ros.common import (Announcements, destroyed_on_error, EarlyBuffer, GraphMember,
                           publisher_names, run_node, steady_ns)
-from ..ros.conversions import (MessageError, msg_to_applied, msg_to_block, NS, parse_tag, PRIME,
-                               RunKey)
+from ..ros.conversions import (held_bytes, MessageError, msg_to_applied, msg_to_block, NS,
+                               parse_tag, PRIME, RunKey)
 from ..ros.events import progress_msg
 from ..ros.parameters import ParameterSet, Spec
 
@@ -306,7 +306,7 @@ class Monitor(GraphMember, Node):
         if sub is self.state_sub and key in self.announced and self._may_begin():
             self._begin(self.announced.pop(key))
             return tag
-        self._hold(key, handler, msg, 8 * (len(msg.position) + len(msg.effort)) + 256)
+        self._hold(key, handler, msg, held_bytes(msg))
         return None
 
     def _may_begin(self):

@@ -442,6 +442,13 @@ def decode_joint_state(data) -> JointStateView:
     return JointStateView(HeaderView(Stamp(sec, nanosec), frame_id), names, *arrays)
 
 
+def held_bytes(msg) -> int:
+    """Bytes a JointState (object or view) keeps in memory, for the buffers that hold one."""
+    # Every field counted: a forged message can put its bulk in velocity or in its names.
+    return (8 * (len(msg.position) + len(msg.velocity) + len(msg.effort))
+            + sum(len(name) + 64 for name in msg.name) + len(msg.header.frame_id) + 256)
+
+
 def _pad4(b: bytes) -> bytes:
     return b + b'\x00' * (-len(b) % 4)
 
