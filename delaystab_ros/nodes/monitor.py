@@ -451,7 +451,11 @@ class Monitor(GraphMember, Node):
             return
         if self.paused:
             self.last_seen_ns = now
-        if (now - self.last_seen_ns) / NS > self.params['peer_timeout']:
+        # After the run's end event the plant's silence is the run's end, not a lost
+        # plant: the record waits out its grace above (a wall run with a gap on record,
+        # whose last state came a little before the end event, was once called lost).
+        if self.end_seen_ns is None and (now - self.last_seen_ns) / NS > \
+                self.params['peer_timeout']:
             if self.lost:
                 return  # said once; the state callback says when it is back
             self.lost = True
