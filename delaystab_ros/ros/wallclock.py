@@ -16,7 +16,7 @@ from typing import Optional
 import numpy as np
 
 from .common import steady_ns
-from .conversions import NS, PRIME, vectors_to_msg
+from .conversions import NS, PRIME, vectors_to_cdr
 from .events import MAX_TEXT
 from .plant_run import PlantRun
 
@@ -210,7 +210,7 @@ class WallClockDriver:
             # ticked meanwhile would run open-loop. The relay answers a
             # priming state at once with the pre-history phi(-tau).
             if (now - self.offered_ns) / NS > PRIME_RETRY_S:
-                plant.state_pub.publish(vectors_to_msg(
+                plant.state_pub.publish(vectors_to_cdr(
                     run.state, plant.system.component_names,
                     plant.get_clock().now().nanoseconds, run.key, step=PRIME))
                 self.offered_ns = now
