@@ -363,6 +363,38 @@ def test_recorder_lifecycle_early_messages_history_supersede_interrupt(lone_reco
     rec.close()                                         # idempotent
 
 
+def test_after_its_end_a_sim_run_bag_waits_while_its_last_states_still_come(
+        lone_recorder, monkeypatch):
+    from delaystab_ros.nodes import bag_recorder
+    rec, _, out = lone_recorder
+    now = [10 ** 12]
+    monkeypatch.setattr(bag_recorder, 'steady_ns', lambda: now[0])
+    closed = []
+    rec.on_bag_closed = closed.append
+    rec._on_event(_start(5), 1)
+    rec._on_tagged(topics.STATE, _state(5, 0), 2)
+    rec._on_event(_event(event='end', run=5, t=3e-3, steps=3, applied=0), 3)
+    # States a stopped recorder missed come again by the writer's heartbeat: 1.5 s
+    # apart, 4.5 s after the end event in all, more than the 2 s a wall run gets.
+    for k in (1, 2, 3):
+        now[0] += 1_500_000_000
+        rec._watch()
+        assert closed == [], k
+        rec._on_tagged(topics.STATE, _state(5, k), 3 + k)
+    assert [(c['run'], c['status'], c['complete']) for c in closed] == [(5, 'completed', True)]
+    # States that stop coming: the bag closes the grace after the newest, their gap said.
+    rec._on_event(_start(6), 10)
+    rec._on_tagged(topics.STATE, _state(6, 0), 11)
+    rec._on_event(_event(event='end', run=6, t=3e-3, steps=3, applied=0), 12)
+    now[0] += bag_recorder.SIM_END_GRACE_NS
+    rec._watch()
+    assert len(closed) == 1
+    now[0] += 1
+    rec._watch()
+    assert (closed[1]['run'], closed[1]['status'], closed[1]['complete'],
+            closed[1]['missing_steps']) == (6, 'ended, states missing', False, [[1, 3]])
+
+
 def test_recorded_type_hashes_are_the_ones_rclpy_advertises(lone_recorder):
     from delaystab_ros.nodes.bag_recorder import TOPICS
     rec, ctx, _ = lone_recorder
