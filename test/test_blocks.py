@@ -1,4 +1,5 @@
 """Sim mode's blocks: the same numbers at every block size, in the core and through the graph."""
+import json
 import os
 
 from delaystab_ros.core.convergence import ConvergenceTracker
@@ -144,6 +145,38 @@ def test_a_scheduled_change_splits_the_block_where_it_takes_effect(tmp_path):
     assert np.array_equal(runs[1][0], runs[0][0]) and np.array_equal(runs[1][1], runs[0][1])
     assert runs[1][2] == runs[0][2] == [('alpha', 0.8, 237), ('delay', 0.05, 311)]
     assert runs[0][3]['state_messages'] < runs[1][3]['state_messages'] // 20
+
+
+@pytest.mark.graph
+def test_the_monitor_taking_states_together_writes_what_it_writes_one_by_one(
+        tmp_path, monkeypatch):
+    from delaystab_ros.nodes import monitor
+    # Two members (switches of each), every 3rd state written, then every 2nd from a
+    # change mid-run: which rows a gathered block writes depends on where it starts.
+    params = graph_params(1.0, 0.1, [1.0, 0.0, 0.3, -0.5, 0.4, 0.6], step=1e-3,
+                          duration=0.9, out_dir=str(tmp_path), record_every=3)
+    files = ('trajectory.csv', 'controls.csv', 'switches.csv', 'events.jsonl')
+    runs = {}
+    with GraphSession(params) as session:
+        for gather in (monitor.GATHER_SAMPLES, 1):
+            monkeypatch.setattr(monitor, 'GATHER_SAMPLES', gather)
+            result = session.run({'plant': {'block': 1}, 'monitor': {'record_every': 3}},
+                                 schedule=[(0.4213, 'monitor', 'record_every', 2)])
+            texts = {}
+            for name in files:
+                with open(os.path.join(result.directory, name)) as f:
+                    texts[name] = f.read()
+            texts['events.jsonl'] = [json.loads(line)['event'] for line in
+                                     texts['events.jsonl'].splitlines()]
+            runs[gather] = (texts, {k: v for k, v in result.summary.items()
+                                    if k not in ('run', 'record', 'wall_time',
+                                                 'steps_per_second')})
+    gathered, alone = runs[monitor.GATHER_SAMPLES], runs[1]
+    assert gathered == alone
+    rows = gathered[0]['trajectory.csv'].splitlines()[1:]
+    assert len(rows) == 2 * (len(range(0, 421, 3)) + len(range(422, 901, 2)))
+    assert gathered[1]['complete'] is True and sum(gathered[1]['switches']) > 0
+    assert len(gathered[0]['switches.csv'].splitlines()) > 3
 
 
 def test_a_block_offered_again_must_be_the_same_block_whole():

@@ -235,3 +235,26 @@ def test_converged_matches_both_former_copies_bit_for_bit(system):
         for args in ((initial, final), (initial, final, max_norm), (initial[0], final[0]),
                      (initial[0], final[0], 1.5)):
             assert np.array_equal(converged(system, *args), _old_sweeps_rule(system, *args))
+
+
+def test_a_block_of_switches_is_written_as_sample_by_sample(tmp_path):
+    rng = np.random.default_rng(11)
+    cfg = dict(_cfg(batch=40), initial_state=[1.0, 0.0, 0.2] * 40)
+    one, block = (folder.RunRecord(str(tmp_path / name), cfg, 3) for name in ('one', 'block'))
+    ts = np.array([-0.0, 0.0, 1e-3, 0.1 + 0.2, 7.25, 1e-3])   # -0.0 and 0.0 read apart
+    written = 0
+    for _ in range(30):
+        i = np.sort(rng.integers(0, len(ts), rng.integers(0, 60)))
+        m, e = rng.integers(0, 40, len(i)), rng.integers(0, 12, len(i))
+        s = rng.choice([-1.0, 0.0, 1.0], len(i))
+        for j in np.unique(i).tolist():
+            on = i == j
+            one.switches(float(ts[j]), m[on], e[on], s[on])
+        block.switches_block(ts, i, m, e, s)
+        written += len(i)
+    one.close({}), block.close({})
+    text = (tmp_path / 'block' / 'switches.csv').read_bytes()
+    assert text == (tmp_path / 'one' / 'switches.csv').read_bytes()
+    lines = text.decode().splitlines()
+    assert len(lines) == 1 + written > 500
+    assert '-0.0,' in text.decode() and any(line.endswith(',0') for line in lines[1:])

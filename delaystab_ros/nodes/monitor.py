@@ -10,8 +10,9 @@ with the delay each carried, of as many of those members as the plant's
 or of each Y_ij, of every member), ``events.jsonl`` (parameter changes with
 the sim time they took effect, peer losses) and, when the run ends,
 ``summary.json``.  Rows are flushed as they are written, so a monitor killed
-mid-run leaves everything up to the kill on disk (``delaystab replay``
-recomputes the summary from it).
+mid-run leaves on disk everything it had taken (``delaystab replay``
+recomputes the summary from it); in sim mode that is all but the last states
+it held to take together, at most 200 steps and a quarter second of them.
 
 What is kept of each message, and the summary drawn from it, is
 ``record.ingest.RunIngest``'s (the bag replay drives the same class); this
@@ -39,6 +40,15 @@ MAX_ANNOUNCED = 8        # start events kept until their first state
 STARVED_FRACTION = 0.75  # wall mode: fewer fresh controls than this and not converged
 # Diagnostics during a run, 4 Hz: the plant takes their silence for a lost monitor.
 HEARTBEAT_S = 0.25
+# Sim mode: consecutive small state messages are taken as one block (the record does
+# not depend on how the samples were cut, RunIngest.states), up to this many samples or
+# bytes; a message of a step's 1,000 floats or more is a block on its own.
+# Sim mode: after the end event, the run's last states may still come this long after
+# the newest one (see Monitor._end_grace_over).
+SIM_END_GRACE_S = 10.0
+GATHER_SAMPLES = topics.PROGRESS_EVERY
+GATHER_BYTES = 256 << 10
+GATHER_MESSAGE_BYTES = 8 << 10
 
 
 class Monitor(GraphMember, Node):
@@ -87,12 +97,17 @@ class Monitor(GraphMember, Node):
             self.finished = set()    # RunKeys recorded and closed
             self.last_seen_ns = self.last_watch_ns = steady_ns()
             self.lost = False
+            # Sim mode's states in order, not taken yet (_gather): [states], steps, tag,
+            # stamp of the first, record_every they came under, bytes.
+            self.gathered, self.gathered_steps, self.gathered_bytes = [], 0, 0
+            self.gathered_head = self.gathered_every = None
             self.on_finish = None  # in-process runner hook
             self.wall_timer(HEARTBEAT_S, self._watch)
             self.watch_types()
 
     # -- run lifecycle ----------------------------------------------------------
     def _on_event(self, msg):
+        self._take_gathered()
         event = self.read_event(msg)
         if event is None:
             return
@@ -192,6 +207,7 @@ class Monitor(GraphMember, Node):
     def _finish(self, how, begin_next=True):
         if self.run is None:
             return
+        self._take_gathered()
         summary = self.summary(how)
         level, message = self._verdict(summary)
         summary['verdict'] = {'level': level, 'message': message}
@@ -225,6 +241,7 @@ class Monitor(GraphMember, Node):
 
         ``how`` is its status: 'completed' once it ended as planned.
         """
+        self._take_gathered()
         end = self.ended.get(self.key, {})
         s = {'run': self.run['run'], 'status': how, 'system': self.run['system'],
              'step': self.ingest.h, 'mode': self.run['mode'], 'record': self.record.dir}
@@ -337,6 +354,9 @@ class Monitor(GraphMember, Node):
         except MessageError as exc:
             self.reject('state', str(exc))
             return
+        if self._gather(tag, states, stamp_ns):
+            return
+        self._take_gathered()
         intake = ingest.states(tag, states, stamp_ns, self._now_ns if ingest.wall else None,
                                self.params['record_every'])
         if intake.verdict == REPEAT:
@@ -353,16 +373,71 @@ class Monitor(GraphMember, Node):
             self.get_logger().warning(
                 f"run {self.run['run']}: states {intake.gap['from_step']}.."
                 f"{intake.gap['to_step']} never arrived: the record has a gap")
+        self._taken(tag, len(states))
+
+    def _taken(self, tag, samples):
+        """Follow states taken (or gathered to be): the plant is alive, progress, the end."""
         self.last_seen_ns = steady_ns()
         if self.lost:
             self.lost = False
             self.diagnose('OK', 'plant is back')
         if self.record.failed:
             self._check_record()
-        self.taken = (tag.run_key, tag.step + len(states) - 1)
-        if topics.reports_progress(tag.step, len(states)):
+        self.taken = (tag.run_key, tag.step + samples - 1)
+        if topics.reports_progress(tag.step, samples):
             self._progress()
         self._finish_if_complete()
+
+    def _gather(self, tag, states, stamp_ns):
+        """
+        Hold a sim-mode state that is plainly the next one, to be taken with the next ones.
+
+        Taking one sample costs ~30 us of array calls that a block of 200 shares;
+        and a state that is the step expected next, stamped with its step's time,
+        is one the ingestion takes (RunIngest.states), so holding it changes nothing
+        but when.  Anything else (a gap, a repeat, a conflict, wall mode, a large
+        message) takes what is held first, then goes the usual way.  Whatever reads
+        the ingestion takes the held states first (:meth:`_take_gathered`); the
+        progress word, which the plant's flow control waits for, comes after them.
+        """
+        ingest = self.ingest
+        k, b = tag.step, len(states)
+        every = self.params['record_every']
+        if ingest.wall or states.nbytes > GATHER_MESSAGE_BYTES or \
+                k != ingest.next_step + self.gathered_steps or stamp_ns != k * ingest.step_ns \
+                or (self.gathered and every != self.gathered_every) or self.record.failed \
+                or self.lost:
+            return False
+        if not self.gathered:
+            self.gathered_head, self.gathered_every = (tag, stamp_ns), every
+        self.gathered.append(states)
+        self.gathered_steps += b
+        self.gathered_bytes += states.nbytes
+        last = k + b - 1
+        if self.gathered_steps >= GATHER_SAMPLES or self.gathered_bytes >= GATHER_BYTES or \
+                topics.reports_progress(k, b) or self.key in self.ended or \
+                (self.planned_steps is not None and last >= self.planned_steps):
+            self._take_gathered()
+            self._taken(tag, b)
+        else:
+            self.last_seen_ns = steady_ns()
+            self.taken = (tag.run_key, last)
+        return True
+
+    def _take_gathered(self):
+        """Take the states :meth:`_gather` holds, as one block."""
+        if not self.gathered:
+            return
+        held, (tag, stamp_ns), every = self.gathered, self.gathered_head, self.gathered_every
+        self.gathered, self.gathered_steps, self.gathered_bytes = [], 0, 0
+        self.gathered_head = self.gathered_every = None
+        states = held[0] if len(held) == 1 else np.concatenate(held)
+        intake = self.ingest.states(tag, states, stamp_ns, None, every)
+        if not intake.taken:   # _gather held only what is taken: a bug, said, not hidden
+            self.reject('state', f'held states {tag.step}..{tag.step + len(states) - 1} '
+                                 f'were not taken: {intake.reason}')
+        elif self.record.failed:
+            self._check_record()
 
     def _now_ns(self):
         return self.get_clock().now().nanoseconds
@@ -393,6 +468,7 @@ class Monitor(GraphMember, Node):
         self.progress_pub.publish(progress_msg(self.get_fully_qualified_name(), key, step))
 
     def _on_applied(self, msg):
+        self._take_gathered()
         if self._check_run(msg, self._on_applied, self.applied_sub) is None:
             return
         ingest = self.ingest
@@ -431,6 +507,7 @@ class Monitor(GraphMember, Node):
                                     if short > 0 else ''))
 
     def _watch(self):
+        self._take_gathered()
         now = steady_ns()
         stalled = (now - self.last_watch_ns) / NS > 4 * HEARTBEAT_S
         self.last_watch_ns = now
@@ -445,8 +522,7 @@ class Monitor(GraphMember, Node):
             self.get_logger().info(f"record of run {self.run['run']} is written again")
             self.diagnose('OK', f"record of run {self.run['run']} is written again")
         self._progress()
-        if self.end_seen_ns is not None and (now - self.end_seen_ns) / NS > \
-                self.params['peer_timeout']:
+        if self.end_seen_ns is not None and self._end_grace_over(now):
             self._finish_if_complete(grace_over=True)
             return
         if self.paused:
@@ -477,6 +553,22 @@ class Monitor(GraphMember, Node):
                 level, text = 'ERROR', f'record not written: {self.record.failed}'
             self.diagnose(level, text, run=self.run['run'], t=s.last_t,
                           max_norm=float(np.max(norm)))
+
+    def _end_grace_over(self, now):
+        """
+        Tell whether the states the run's end event announced have stopped coming.
+
+        Wall mode: ``peer_timeout`` after the end event.  Sim mode: that long (at
+        least SIM_END_GRACE_S) after the newer of the end event and the last state:
+        a reliable writer keeps every state of the flow window, but one this node
+        missed while stopped comes again only at the writer's next heartbeat once
+        the plant sends nothing more (3 s in Fast DDS).
+        """
+        grace = self.params['peer_timeout']
+        if self.ingest.wall:
+            return (now - self.end_seen_ns) / NS > grace
+        return (now - max(self.end_seen_ns, self.last_seen_ns)) / NS > \
+            max(grace, SIM_END_GRACE_S)
 
     def close(self):
         if self.run is not None:

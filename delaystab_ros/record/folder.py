@@ -39,6 +39,7 @@ from __future__ import annotations
 from collections import deque
 import errno
 import io
+import itertools
 import json
 import os
 
@@ -288,6 +289,7 @@ class RunRecord:
         self._closed = False
         self._dropping = False  # max_pending_bytes reached: drop until nothing waits
         self._time_text = {}    # time value -> its repr (RunRecord._rows)
+        self._entry_sign_texts = []   # 3 entry + sign + 1 -> ',entry,sign\n' (switches_block)
         contents = [  # formatted first: a config that is not JSON raises before any file exists
             (RUN_CONFIG, jsonfile.dumps(cfg)),
             (TRAJECTORY, ','.join(trajectory_header(self.system)) + '\n'),
@@ -511,6 +513,25 @@ class RunRecord:
                      np.asarray(s).astype(np.int64).tolist())]
         if lines:
             self._put(self.sw, ''.join(lines).encode(), len(lines))
+
+    def switches_block(self, ts, i, m, e, s):
+        """
+        Write the switches of a block: ``(i, m, e, s)`` as from ``update_block``.
+
+        Switch ``j`` is at sample ``i[j]`` (run time ``ts[i[j]]``), in sample order:
+        the lines :meth:`switches` writes sample by sample, in one write.
+        """
+        if not len(i):
+            return
+        times = self._time_texts(np.asarray(ts, dtype=float)[np.asarray(i)])
+        members = list(map(str, np.asarray(m).tolist()))
+        codes = (np.asarray(e, dtype=np.int64) * 3 + np.asarray(s).astype(np.int64) + 1).tolist()
+        tails = self._entry_sign_texts
+        if max(codes) >= len(tails):
+            tails += [f',{c // 3},{c % 3 - 1}\n' for c in range(len(tails), max(codes) + 1)]
+        text = ''.join(itertools.chain.from_iterable(
+            zip(times, itertools.repeat(','), members, map(tails.__getitem__, codes))))
+        self._put(self.sw, text.encode(), len(codes))
 
     def event(self, event):
         """Write ``event`` (plain JSON) as a line of events.jsonl."""

@@ -225,10 +225,7 @@ class RunIngest:
         i, m, e, s = tracker.update_block(ts, states)
         record = self.record
         if record is not None:
-            if len(i):
-                for j in np.unique(i).tolist():
-                    on = i == j
-                    record.switches(float(ts[j]), m[on], e[on], s[on])
+            record.switches_block(ts, i, m, e, s)
             every = self.record_every if record_every is None else int(record_every)
             if b == 1:   # the common case of one sample a message, without index arrays
                 written = [0] if self.count_states % every == 0 else []
