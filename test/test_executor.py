@@ -178,6 +178,24 @@ def test_reproduce_runs_its_tasks_on_the_cluster(cluster, tmp_path, monkeypatch)
 
 
 @pytest.mark.graph
+def test_a_local_worker_keeps_its_graphs_from_task_to_task():
+    from delaystab_ros.graph.ensembles import run_ensemble
+    import numpy as np
+    cells = [{'delay': d, 'step': 1e-2, 'duration': 1.0, 'read': False} for d in (0.1, 0.05, 0.1)]
+    states = np.array([[1.0, 0.0, 0.3], [0.5, -0.2, 0.1]])
+    with seam.executor(1) as pool:
+        kept = [pool.submit(run_ensemble, states, **c).result() for c in cells]
+    # One graph for the three tasks: its runs are 1, 2, 3 (a graph a task: 1, 1, 1).
+    assert [r.summary['run'] for r in kept] == [1, 2, 3]
+    for cell, got in zip(cells, kept):
+        alone = run_ensemble(states, **cell)
+        assert got.summary['final_state'] == alone.summary['final_state']
+        assert got.summary['rate'] == alone.summary['rate']
+    assert kept[0].summary['final_state'] == kept[2].summary['final_state']
+    assert kept[0].summary['final_state'] != kept[1].summary['final_state']
+
+
+@pytest.mark.graph
 def test_a_server_that_is_not_a_scheduler_is_refused_within_the_timeout(cluster):
     worker = next(iter(cluster.scheduler.workers))
     with pytest.raises(seam.SchedulerError, match='dask Worker, not a scheduler'):

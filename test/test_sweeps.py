@@ -90,6 +90,28 @@ def test_a_tau_sweep_is_successive_runs_of_one_graph_equal_to_fresh_graphs(monke
     assert grid['rate'][0] != grid['rate'][2]   # tau changed between the runs
 
 
+@pytest.mark.graph
+def test_a_kept_graph_takes_gains_for_another_member_count_as_a_fresh_graph_would():
+    from delaystab_ros.graph.ensembles import graph_sessions
+    five, many = np.tile([1.0, 0.0, 0.3], (5, 1)), np.tile([1.0, 0.0, 0.25], (18, 1))
+    gains = np.linspace(0.3, 2.0, 18)
+    runs = [{'states': five, 'delay': 0.1}, {'states': many, 'delay': 0.05, 'alphas': gains},
+            {'states': five, 'delay': 0.05},
+            {'states': many, 'delay': 0.05, 'alphas': gains[::-1]}]
+    common = {'step': H, 'duration': 1.0, 'history': 'constant', 'fit_window': (0.5, 1.0),
+              'read': False}
+    # The controller checks gains against the members of the run it knows (5, then
+    # 18): a kept graph must not refuse the gains of a run with another count.
+    with graph_sessions():
+        kept = [run_ensemble(r.pop('states'), **r, **common) for r in [dict(r) for r in runs]]
+    for run, got in zip(runs, kept):
+        alone = run_ensemble(run['states'], **{k: v for k, v in run.items() if k != 'states'},
+                             **common)
+        assert got.batch == alone.batch and got.summary['rate'] == alone.summary['rate']
+        assert got.summary['final_state'] == alone.summary['final_state']
+    assert kept[1].summary['rate'] != kept[3].summary['rate']
+
+
 def so3_log_norm_y(alpha, tau, T, order, engine='reference', step=None):
     """Return log ||y(T)|| of the so(3) example, computed directly (not through heatmap())."""
     state = so3_to_state(np.array(SO3_X), np.array(SO3_Y))

@@ -20,10 +20,13 @@ dask is imported only when a scheduler address is given: the local path and
 ``import delaystab_ros.cli`` stay light, and dask stays optional (test and
 cluster runs; rosdep has no key for it, see docs/ARCHITECTURE.md).
 
-Graph tasks (engine 'ros') reserve their DDS domain id per run through
+Graph tasks (engine 'ros') reserve their DDS domain id per graph through
 domain_coordinator, machine-wide, so they run in local workers and in dask
 workers alike; a worker process runs one task at a time (:func:`run_in_worker`),
 since rclpy graphs and matplotlib are not made to share a process between threads.
+A local worker keeps its graphs from task to task
+(:func:`~delaystab_ros.graph.ensembles.worker_graph_sessions`): a graph of its own
+cost a task 60 to 240 ms, more than most of reproduce's graph runs take.
 """
 from __future__ import annotations
 
@@ -36,7 +39,7 @@ import re
 import socket
 import threading
 
-from ..graph.ensembles import graph_sessions
+from ..graph.ensembles import graph_sessions, worker_graph_sessions
 
 SCHEMES = ('tcp', 'tls', 'ws', 'wss')
 CONNECT_TIMEOUT_S = 10.0   # a scheduler that answers at all answers within a second
@@ -159,6 +162,8 @@ def worker_init(log_dir=None):
     ``log_dir/worker-PID.log``; without, its stdout goes to stderr, so that
     what the main process prints on stdout (``--json``) stays its own.
     """
+    global _LOCAL_WORKER
+    _LOCAL_WORKER = True
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('MPLBACKEND', 'Agg')
     if log_dir is None:
@@ -172,6 +177,7 @@ def worker_init(log_dir=None):
 
 
 _ONE_AT_A_TIME = threading.Lock()
+_LOCAL_WORKER = False   # set by worker_init: this process is a worker of our own pool
 
 
 def run_in_worker(fn, *args, **kwargs):
@@ -187,7 +193,10 @@ def run_in_worker(fn, *args, **kwargs):
     """
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('MPLBACKEND', 'Agg')
-    with _ONE_AT_A_TIME:
+    # A local worker keeps its graphs from task to task; a dask worker's serve other
+    # callers too, so each task there gets graphs of its own.
+    graphs = worker_graph_sessions() if _LOCAL_WORKER else graph_sessions()
+    with _ONE_AT_A_TIME, graphs:
         return fn(*args, **kwargs)
 
 

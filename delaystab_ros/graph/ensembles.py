@@ -9,6 +9,7 @@ delay is set on the relay and the plant is reset over its service.
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
 import contextvars
 from dataclasses import dataclass, field
@@ -195,9 +196,52 @@ def graph_sessions():
         yield
     finally:
         _SESSIONS.reset(token)
-        for session, tmp in sessions.values():
+        _close_sessions(sessions)
+
+
+# A local worker's graphs (worker_graph_sessions): kept from task to task, closed at exit.
+_WORKER_SESSIONS: dict = {}
+
+
+@contextlib.contextmanager
+def worker_graph_sessions():
+    """
+    :func:`graph_sessions` whose graphs outlive the block, for the process's next tasks.
+
+    A local worker of ``reproduce`` runs some fifty graph tasks: a graph of their
+    own cost each 60 to 240 ms of discovery and matching, a run of the one the
+    worker keeps ~1.5 ms.  The graphs are closed when the process exits (a local
+    worker lives as long as its pool).  Not for a long-lived process serving many
+    callers (a dask worker): the graphs it keeps would only grow.
+    """
+    if _SESSIONS.get() is not None:
+        yield
+        return
+    if not _WORKER_SESSIONS:
+        atexit.register(_close_sessions, _WORKER_SESSIONS)
+    token = _SESSIONS.set(_WORKER_SESSIONS)
+    try:
+        yield
+    finally:
+        _SESSIONS.reset(token)
+
+
+def _close_sessions(sessions):
+    for session, tmp in list(sessions.values()):
+        try:
             session.close()
+        finally:
             shutil.rmtree(tmp, ignore_errors=True)
+    sessions.clear()
+
+
+def _alphas_change_batch(session, params) -> bool:
+    """Tell whether ``params`` give per-member gains for another member count than before."""
+    if not params['controller']['alphas']:
+        return False
+    dim = make_system(params['plant']['system'], params['plant']['n']).dim
+    last = session.plant.get_parameter('initial_state').value
+    return len(last) // dim != len(params['plant']['initial_state']) // dim
 
 
 def _session_run(params, executor):
@@ -207,16 +251,27 @@ def _session_run(params, executor):
     delay = params['delay_relay']['delay']
     sessions = _SESSIONS.get()
     entry = sessions.get(key)
-    if entry is not None and entry[0].params['delay_relay']['max_delay'] < delay:
-        entry[0].close()  # the relay keeps max_delay of history: a longer delay needs more
-        shutil.rmtree(entry[1], ignore_errors=True)
+    if entry is not None and (entry[0].params['delay_relay']['max_delay'] < delay or
+                              _alphas_change_batch(entry[0], params)):
+        # The relay keeps max_delay of history: a longer delay needs more.  The
+        # controller checks per-member gains against the members of the run it
+        # knows, so gains for another number of members need a graph of their own.
+        del sessions[key]
+        _close_sessions({key: entry})
         entry = None
-    if entry is None:
-        tmp = tempfile.mkdtemp(prefix='delaystab_session_')
-        params['monitor']['out_dir'] = tmp
-        sessions[key] = entry = (GraphSession(params, executor=executor), tmp)
-        return entry[0].run()
-    params['monitor']['out_dir'] = entry[1]
-    changes = {k: dict(v) for k, v in params.items()}
-    del changes['monitor']['out_dir'], changes['delay_relay']['max_delay']
-    return entry[0].run(changes)
+    try:
+        if entry is None:
+            tmp = tempfile.mkdtemp(prefix='delaystab_session_')
+            params['monitor']['out_dir'] = tmp
+            sessions[key] = entry = (GraphSession(params, executor=executor), tmp)
+            return entry[0].run()
+        params['monitor']['out_dir'] = entry[1]
+        changes = {k: dict(v) for k, v in params.items()}
+        del changes['monitor']['out_dir'], changes['delay_relay']['max_delay']
+        return entry[0].run(changes)
+    except BaseException:
+        # A graph a run failed in is not given to the next run: a fresh one is.
+        if entry is not None and sessions.get(key) is entry:
+            del sessions[key]
+            _close_sessions({key: entry})
+        raise
