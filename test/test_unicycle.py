@@ -377,6 +377,18 @@ def test_reference_accuracy_against_a_tight_run():
     assert np.all(np.abs(X[:, 2]) < 1e-11 * (X[:, 0] ** 2 + X[:, 1] ** 2))
 
 
+def test_the_past_read_in_plain_floats_is_scipys_dense_output_bit_for_bit(monkeypatch):
+    te = np.linspace(0.0, 5.0, 251)
+    plain = simulate_parking_reference(SWITCHING_POSE, LAW, TAU, 5.0, t_eval=te)
+    # This scipy's DOP853 dense output is the one the plain-float reading copies.
+    assert uni.PLAIN_DENSE == [True]
+    monkeypatch.setattr(uni, 'PLAIN_DENSE', [False])
+    scipys = simulate_parking_reference(SWITCHING_POSE, LAW, TAU, 5.0, t_eval=te)
+    assert np.array_equal(plain.poses, scipys.poses) and plain.n_switches >= 19
+    assert np.array_equal(plain.switch_times, scipys.switch_times)
+    assert np.array_equal(plain.commands, scipys.commands)
+
+
 def test_reference_refuses_what_it_cannot_do():
     accel = ParkingLaw(1.0, limits=Limits(accel_max=1.0))
     with pytest.raises(ValueError, match='no acceleration limits'):

@@ -668,12 +668,103 @@ def _wrap_index(x1):
 
 
 class _Segment:
-    """One piece [a, b] of the solution: a DOP853 dense output of the Brockett state."""
+    """
+    One piece [a, b] of the solution: a DOP853 dense output of the Brockett state.
 
-    __slots__ = ('a', 'b', 'sol')
+    ``at(s)`` is ``sol(s)`` at one time, in plain floats: the delayed state is
+    read at every right-hand side evaluation (~120,000 times in a basin's
+    reference check), and numpy's per-call cost on 3-vectors was most of the
+    check.  It does scipy's arithmetic operation for operation (so it is bitwise
+    ``sol(s)``), from the dense output's attributes; a scipy whose dense output
+    has other attributes, or gives another value in the check made once per
+    process (:func:`_plain_dense_agrees`), is called as it is.
+    """
+
+    __slots__ = ('a', 'b', 'sol', '_pieces')
 
     def __init__(self, a, b, sol):
         self.a, self.b, self.sol = a, b, sol
+        self._pieces = {}
+
+    def at(self, s):
+        """X(s) as a tuple of 3 floats (``sol(s)``)."""
+        sol = self.sol
+        if not PLAIN_DENSE[0]:
+            return sol(s)
+        # OdeSolution._call_single's choice of piece (np.searchsorted on its ts_sorted).
+        ind = (bisect.bisect_left if sol.side == 'left' else bisect.bisect_right)(
+            self._knots(), s)
+        seg = min(max(ind - 1, 0), sol.n_segments - 1)
+        if not sol.ascending:
+            seg = sol.n_segments - 1 - seg
+        piece = self._pieces.get(seg)
+        if piece is None:
+            piece = self._pieces[seg] = _plain_piece(sol.interpolants[seg])
+            if piece is None:
+                return sol(s)
+        t_old, h, F, y_old = piece
+        # scipy's Dop853DenseOutput._call_impl, in the same order.
+        x = (s - t_old) / h
+        y0 = y1 = y2 = 0.0
+        for i, (f0, f1, f2) in enumerate(F):
+            y0 += f0
+            y1 += f1
+            y2 += f2
+            m = x if i % 2 == 0 else 1 - x
+            y0 *= m
+            y1 *= m
+            y2 *= m
+        return (y0 + y_old[0], y1 + y_old[1], y2 + y_old[2])
+
+    def _knots(self):
+        knots = self._pieces.get('knots')
+        if knots is None:
+            knots = self._pieces['knots'] = self.sol.ts_sorted.tolist()
+        return knots
+
+
+#: [True] while the reference reads its past in plain floats (:class:`_Segment`): set
+#: False at the first piece whose dense output is not scipy's DOP853 one of this
+#: version, or not bitwise equal to it in the check made once per process.
+PLAIN_DENSE = [True]
+_PLAIN_CHECKED = [False]
+
+
+def _plain_piece(interpolant):
+    """(t_old, h, reversed F as tuples, y_old) of a DOP853 dense output of 3 components."""
+    try:
+        F = [tuple(float(v) for v in f) for f in reversed(interpolant.F)]
+        piece = (float(interpolant.t_old), float(interpolant.h), F,
+                 tuple(float(v) for v in interpolant.y_old))
+    except (AttributeError, TypeError, ValueError):
+        PLAIN_DENSE[0] = False
+        return None
+    if len(piece[3]) != 3 or any(len(f) != 3 for f in F) or \
+            type(interpolant).__name__ != 'Dop853DenseOutput':
+        PLAIN_DENSE[0] = False
+        return None
+    if not _PLAIN_CHECKED[0]:
+        _PLAIN_CHECKED[0] = True
+        PLAIN_DENSE[0] = _plain_dense_agrees(interpolant, piece)
+        if not PLAIN_DENSE[0]:
+            return None
+    return piece
+
+
+def _plain_dense_agrees(interpolant, piece):
+    """Tell whether the plain-float evaluation of ``piece`` is bitwise scipy's, at 9 times."""
+    t_old, h, F, y_old = piece
+    for frac in np.linspace(0.0, 1.0, 9).tolist():
+        s = t_old + frac * h
+        x = (s - t_old) / h
+        y = [0.0, 0.0, 0.0]
+        for i, f in enumerate(F):
+            m = x if i % 2 == 0 else 1 - x
+            y = [(yc + fc) * m for yc, fc in zip(y, f)]
+        mine = tuple(yc + yo for yc, yo in zip(y, y_old))
+        if mine != tuple(np.asarray(interpolant(s), dtype=float).tolist()):
+            return False
+    return True
 
 
 class _Past:
@@ -689,7 +780,7 @@ class _Past:
         if s <= 0.0 or not self.segments:
             return self.X0
         i = max(bisect.bisect_right(self.starts, s) - 1, 0)
-        return self.segments[i].sol(s)
+        return self.segments[i].at(s)
 
     def many(self, s):
         """X at increasing times ``s`` (n,), shape (n, 3)."""
