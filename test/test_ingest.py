@@ -258,3 +258,28 @@ def test_a_block_of_switches_is_written_as_sample_by_sample(tmp_path):
     lines = text.decode().splitlines()
     assert len(lines) == 1 + written > 500
     assert '-0.0,' in text.decode() and any(line.endswith(',0') for line in lines[1:])
+
+
+def test_record_rows_are_each_float_as_its_repr_whatever_times_repeat(tmp_path, monkeypatch):
+    # Times repeat (a control's application time is its state's), are 0.0 and -0.0
+    # (equal as keys, not as text), and outnumber the texts a record keeps.
+    monkeypatch.setattr(folder, 'TIME_TEXTS_KEPT', 50)
+    rng = np.random.default_rng(5)
+    cfg = dict(_cfg(batch=2), initial_state=[1.0, 0.0, 0.2] * 2)
+    record = folder.RunRecord(str(tmp_path / 'r'), cfg, 2)
+    pool = np.concatenate([[0.0, -0.0, 1e-3, 0.1 + 0.2, 1e16, 5e-324], rng.normal(size=40)])
+    expected = []
+    for _ in range(60):
+        b = int(rng.integers(1, 9))
+        ts = rng.choice(pool, b)
+        values = rng.normal(size=(b, 2, 3))
+        values[values > 1.5] = -0.0
+        record.states(ts, values)
+        expected += [f'{t!r},{m},' + ','.join(map(repr, row))
+                     for t, sample in zip(ts.tolist(), values.tolist())
+                     for m, row in enumerate(sample)]
+    record.close({})
+    lines = (tmp_path / 'r' / 'trajectory.csv').read_text().splitlines()
+    assert lines[1:] == expected and len(expected) > 300
+    assert any(line.startswith('-0.0,') for line in lines) and \
+        any(line.startswith('0.0,') for line in lines)

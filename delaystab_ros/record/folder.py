@@ -471,12 +471,12 @@ class RunRecord:
         values = col if isinstance(col, list) else np.asarray(col, dtype=float).tolist()
         out = list(map(cache.get, values))
         if None in out:
-            for i, text in enumerate(out):
-                if text is None:
-                    v = values[i]
-                    out[i] = text = repr(v)
-                    if v != 0.0:   # 0.0 == -0.0 as keys, not as text
-                        cache[v] = text
+            # New times (a block's states: all of them) texted in one pass.
+            new = [v for v, text in zip(values, out) if text is None and v != 0.0]
+            cache.update(zip(new, map(repr, new)))   # 0.0 == -0.0 as keys, not as text
+            out = list(map(cache.get, values))
+            if None in out:
+                out = [repr(v) if text is None else text for v, text in zip(values, out)]
         return out
 
     def state(self, t, states):
