@@ -374,10 +374,10 @@ def test_after_its_end_a_sim_run_bag_waits_while_its_last_states_still_come(
     rec._on_event(_start(5), 1)
     rec._on_tagged(topics.STATE, _state(5, 0), 2)
     rec._on_event(_event(event='end', run=5, t=3e-3, steps=3, applied=0), 3)
-    # States a stopped recorder missed come again by the writer's heartbeat: 1.5 s
-    # apart, 4.5 s after the end event in all, more than the 2 s a wall run gets.
+    # States a stopped recorder missed come again by the writer's heartbeat: 4 s
+    # apart, the last 12 s after the end event, more than the grace after it alone.
     for k in (1, 2, 3):
-        now[0] += 1_500_000_000
+        now[0] += 4_000_000_000
         rec._watch()
         assert closed == [], k
         rec._on_tagged(topics.STATE, _state(5, k), 3 + k)

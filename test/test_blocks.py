@@ -155,11 +155,19 @@ def test_the_monitor_taking_states_together_writes_what_it_writes_one_by_one(
     # change mid-run: which rows a gathered block writes depends on where it starts.
     params = graph_params(1.0, 0.1, [1.0, 0.0, 0.3, -0.5, 0.4, 0.6], step=1e-3,
                           duration=0.9, out_dir=str(tmp_path), record_every=3)
+    from delaystab_ros.record.ingest import RunIngest
     files = ('trajectory.csv', 'controls.csv', 'switches.csv', 'events.jsonl')
-    runs = {}
+    runs, takes = {}, []
+    taking = RunIngest.states
+
+    def counted(self, *args, **kwargs):
+        takes[-1] += 1
+        return taking(self, *args, **kwargs)
+    monkeypatch.setattr(RunIngest, 'states', counted)
     with GraphSession(params) as session:
         for gather in (monitor.GATHER_SAMPLES, 1):
             monkeypatch.setattr(monitor, 'GATHER_SAMPLES', gather)
+            takes.append(0)
             result = session.run({'plant': {'block': 1}, 'monitor': {'record_every': 3}},
                                  schedule=[(0.4213, 'monitor', 'record_every', 2)])
             texts = {}
@@ -173,6 +181,9 @@ def test_the_monitor_taking_states_together_writes_what_it_writes_one_by_one(
                                                  'steps_per_second')})
     gathered, alone = runs[monitor.GATHER_SAMPLES], runs[1]
     assert gathered == alone
+    # 901 states: taken one by one, and (a block at each 200th step, the change, the end)
+    # in a handful of blocks.
+    assert takes[1] == 901 and takes[0] <= 10
     rows = gathered[0]['trajectory.csv'].splitlines()[1:]
     assert len(rows) == 2 * (len(range(0, 421, 3)) + len(range(422, 901, 2)))
     assert gathered[1]['complete'] is True and sum(gathered[1]['switches']) > 0

@@ -112,3 +112,61 @@ def test_reset_service_starts_a_new_run_that_every_node_follows(tmp_path):
         assert t[0] == 0.0 and np.max(np.abs(y - twin.y[0].T)) <= 1e-12
         for n in nodes + [caller]:
             n.destroy_node()
+
+
+def test_a_sim_record_waits_for_the_last_states_from_the_newest_then_closes(tmp_path,
+                                                                            monkeypatch):
+    # The monitor fed by hand on a clock of the test's: the run ended while the plant
+    # was paused for an observer (its last flow event says paused), states 2 and 3
+    # still on their way.
+    from delaystab_ros.nodes import monitor as monitor_module
+    from delaystab_ros.ros.conversions import decode_joint_state, RunKey, vectors_to_cdr
+    from delaystab_ros.ros.events import event_msg
+    now = [10 ** 12]
+    monkeypatch.setattr(monitor_module, 'steady_ns', lambda: now[0])
+    key = RunKey(1, '00000000000000ab')
+    with contextlib.ExitStack() as stack:
+        ctx = new_context(stack)
+        monitor = Monitor(context=ctx, parameter_overrides=_params({'out_dir': str(tmp_path)}))
+        stack.callback(monitor.destroy_node)
+
+        def state(k):
+            return decode_joint_state(vectors_to_cdr(np.array([[0.9 ** k, 0.0, 0.1]]),
+                                                     ['x', 'y', 'z'], k * 1_000_000, key,
+                                                     step=k))
+
+        def event(**fields):
+            return event_msg(run=key, node='plant', **fields)
+
+        def two_states_then_the_end_while_paused():
+            monitor._on_event(event(event='start', system='planar', n=2, dim=3, batch=1,
+                                    step=1e-3, step_ns=1_000_000, duration=3e-3, steps=3,
+                                    mode='sim', t0_ns=0, clock='sim', applied_members=1,
+                                    names=['x', 'y', 'z'], initial_state=[1.0, 0.0, 0.1]))
+            monitor._on_state(state(0))
+            monitor._on_state(state(1))
+            monitor._on_event(event(event='flow', paused=True, waiting_for='/bag_recorder'))
+            monitor._on_event(event(event='end', t=3e-3, steps=3, applied=0))
+        two_states_then_the_end_while_paused()
+
+        def tick(seconds):   # the monitor's 4 Hz watch, on the test's clock
+            for _ in range(int(seconds * 4)):
+                now[0] += 250_000_000
+                monitor._watch()
+        # 6 s apart: the last state 12 s after the end event, within 10 s of the one before.
+        for k in (2, 3):
+            tick(6.0)
+            assert 1 not in monitor.summaries, k
+            monitor._on_state(state(k))
+        assert monitor.summaries[1]['samples'] == 4 and monitor.summaries[1]['complete']
+        # The next run: its states stop at step 1 of 3 while the plant stays paused.
+        key = RunKey(2, '00000000000000ac')
+        two_states_then_the_end_while_paused()
+        tick(9.75)
+        assert 2 not in monitor.summaries
+        tick(0.5)
+        summary = monitor.summaries[2]
+        assert summary['complete'] is False and summary['samples'] == 2
+        assert [(g['from_step'], g['to_step']) for g in summary['gaps']] == [(2, 3)]
+        assert summary['verdict'] == {'level': 'WARN', 'message': 'record incomplete: 2 '
+                                      'state(s) missing in 1 gap(s)'}

@@ -691,30 +691,22 @@ class _Segment:
         sol = self.sol
         if not PLAIN_DENSE[0]:
             return sol(s)
-        # OdeSolution._call_single's choice of piece (np.searchsorted on its ts_sorted).
-        ind = (bisect.bisect_left if sol.side == 'left' else bisect.bisect_right)(
-            self._knots(), s)
-        seg = min(max(ind - 1, 0), sol.n_segments - 1)
-        if not sol.ascending:
-            seg = sol.n_segments - 1 - seg
+        try:
+            # OdeSolution._call_single's choice of piece (np.searchsorted on ts_sorted).
+            ind = (bisect.bisect_left if sol.side == 'left' else bisect.bisect_right)(
+                self._knots(), s)
+            seg = min(max(ind - 1, 0), sol.n_segments - 1)
+            if not sol.ascending:
+                seg = sol.n_segments - 1 - seg
+        except (AttributeError, TypeError):   # another scipy's solution object
+            PLAIN_DENSE[0] = False
+            return sol(s)
         piece = self._pieces.get(seg)
         if piece is None:
             piece = self._pieces[seg] = _plain_piece(sol.interpolants[seg])
             if piece is None:
                 return sol(s)
-        t_old, h, F, y_old = piece
-        # scipy's Dop853DenseOutput._call_impl, in the same order.
-        x = (s - t_old) / h
-        y0 = y1 = y2 = 0.0
-        for i, (f0, f1, f2) in enumerate(F):
-            y0 += f0
-            y1 += f1
-            y2 += f2
-            m = x if i % 2 == 0 else 1 - x
-            y0 *= m
-            y1 *= m
-            y2 *= m
-        return (y0 + y_old[0], y1 + y_old[1], y2 + y_old[2])
+        return _plain_eval(piece, s)
 
     def _knots(self):
         knots = self._pieces.get('knots')
@@ -751,18 +743,28 @@ def _plain_piece(interpolant):
     return piece
 
 
-def _plain_dense_agrees(interpolant, piece):
-    """Tell whether the plain-float evaluation of ``piece`` is bitwise scipy's, at 9 times."""
+def _plain_eval(piece, s):
+    """X(s) of one DOP853 step: scipy's Dop853DenseOutput._call_impl, in the same order."""
     t_old, h, F, y_old = piece
+    x = (s - t_old) / h
+    y0 = y1 = y2 = 0.0
+    for i, (f0, f1, f2) in enumerate(F):
+        y0 += f0
+        y1 += f1
+        y2 += f2
+        m = x if i % 2 == 0 else 1 - x
+        y0 *= m
+        y1 *= m
+        y2 *= m
+    return (y0 + y_old[0], y1 + y_old[1], y2 + y_old[2])
+
+
+def _plain_dense_agrees(interpolant, piece):
+    """Tell whether :func:`_plain_eval` of ``piece`` is bitwise scipy's, at 9 times."""
+    t_old, h = piece[0], piece[1]
     for frac in np.linspace(0.0, 1.0, 9).tolist():
         s = t_old + frac * h
-        x = (s - t_old) / h
-        y = [0.0, 0.0, 0.0]
-        for i, f in enumerate(F):
-            m = x if i % 2 == 0 else 1 - x
-            y = [(yc + fc) * m for yc, fc in zip(y, f)]
-        mine = tuple(yc + yo for yc, yo in zip(y, y_old))
-        if mine != tuple(np.asarray(interpolant(s), dtype=float).tolist()):
+        if _plain_eval(piece, s) != tuple(np.asarray(interpolant(s), dtype=float).tolist()):
             return False
     return True
 
@@ -776,7 +778,7 @@ class _Past:
         self.starts = [s.a for s in self.segments]
 
     def __call__(self, s):
-        """X(s), shape (3,); the pre-history X0 for s <= 0."""
+        """X(s), 3 floats (a tuple or an array); the pre-history X0 for s <= 0."""
         if s <= 0.0 or not self.segments:
             return self.X0
         i = max(bisect.bisect_right(self.starts, s) - 1, 0)

@@ -199,8 +199,11 @@ def graph_sessions():
         _close_sessions(sessions)
 
 
-# A local worker's graphs (worker_graph_sessions): kept from task to task, closed at exit.
+# A local worker's graphs (worker_graph_sessions): kept from task to task, the most
+# recently used first out of MAX_KEPT_GRAPHS, closed at exit.
 _WORKER_SESSIONS: dict = {}
+_WORKER_EXIT = []   # [True] once their closing at exit is registered
+MAX_KEPT_GRAPHS = 4
 
 
 @contextlib.contextmanager
@@ -217,19 +220,27 @@ def worker_graph_sessions():
     if _SESSIONS.get() is not None:
         yield
         return
-    if not _WORKER_SESSIONS:
+    if not _WORKER_EXIT:
+        _WORKER_EXIT.append(True)
         atexit.register(_close_sessions, _WORKER_SESSIONS)
     token = _SESSIONS.set(_WORKER_SESSIONS)
     try:
         yield
     finally:
         _SESSIONS.reset(token)
+        # Bounded: a sweep over many steps or systems keeps the newest graphs only.
+        while len(_WORKER_SESSIONS) > MAX_KEPT_GRAPHS:
+            oldest = next(iter(_WORKER_SESSIONS))
+            _close_sessions({oldest: _WORKER_SESSIONS.pop(oldest)})
 
 
 def _close_sessions(sessions):
+    """Close each graph and remove its folder; one that fails to close does not stop the rest."""
     for session, tmp in list(sessions.values()):
         try:
             session.close()
+        except Exception:  # noqa: BLE001 - a graph half gone still has its folder removed
+            pass
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     sessions.clear()
@@ -250,7 +261,9 @@ def _session_run(params, executor):
     key = (plant['system'], plant['n'], plant['step'], executor)
     delay = params['delay_relay']['delay']
     sessions = _SESSIONS.get()
-    entry = sessions.get(key)
+    entry = sessions.pop(key, None)
+    if entry is not None:
+        sessions[key] = entry   # the most recently used last (worker_graph_sessions' bound)
     if entry is not None and (entry[0].params['delay_relay']['max_delay'] < delay or
                               _alphas_change_batch(entry[0], params)):
         # The relay keeps max_delay of history: a longer delay needs more.  The
@@ -263,7 +276,12 @@ def _session_run(params, executor):
         if entry is None:
             tmp = tempfile.mkdtemp(prefix='delaystab_session_')
             params['monitor']['out_dir'] = tmp
-            sessions[key] = entry = (GraphSession(params, executor=executor), tmp)
+            try:
+                session = GraphSession(params, executor=executor)
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
+            sessions[key] = entry = (session, tmp)
             return entry[0].run()
         params['monitor']['out_dir'] = entry[1]
         changes = {k: dict(v) for k, v in params.items()}

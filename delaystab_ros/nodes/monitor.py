@@ -40,15 +40,16 @@ MAX_ANNOUNCED = 8        # start events kept until their first state
 STARVED_FRACTION = 0.75  # wall mode: fewer fresh controls than this and not converged
 # Diagnostics during a run, 4 Hz: the plant takes their silence for a lost monitor.
 HEARTBEAT_S = 0.25
-# Sim mode: consecutive small state messages are taken as one block (the record does
-# not depend on how the samples were cut, RunIngest.states), up to this many samples or
-# bytes; a message of a step's 1,000 floats or more is a block on its own.
 # Sim mode: after the end event, the run's last states may still come this long after
 # the newest one (see Monitor._end_grace_over).
 SIM_END_GRACE_S = 10.0
+# Sim mode: consecutive small state messages are taken as one block (the record does
+# not depend on how the samples were cut, RunIngest.states), up to this many samples or
+# bytes; a message of more than GATHER_MESSAGE_BYTES of samples is taken on its own.
 GATHER_SAMPLES = topics.PROGRESS_EVERY
 GATHER_BYTES = 256 << 10
 GATHER_MESSAGE_BYTES = 8 << 10
+MAX_SUMMARIES = 64   # summaries kept for the in-process runner (a session's runs go on)
 
 
 class Monitor(GraphMember, Node):
@@ -95,7 +96,7 @@ class Monitor(GraphMember, Node):
             self.early = EarlyBuffer(MAX_EARLY, self.params['max_early_bytes'])  # (handler, msg)
             self.taken = None        # (RunKey, step) of the latest state taken off the wire
             self.finished = set()    # RunKeys recorded and closed
-            self.last_seen_ns = self.last_watch_ns = steady_ns()
+            self.last_seen_ns = self.last_watch_ns = self.state_seen_ns = steady_ns()
             self.lost = False
             # Sim mode's states in order, not taken yet (_gather): [states], steps, tag,
             # stamp of the first, record_every they came under, bytes.
@@ -174,7 +175,8 @@ class Monitor(GraphMember, Node):
         self.paused = False       # the plant said it waits for an observer
         self.end_seen_ns = None
         self.planned_steps = cfg['steps']   # sim mode; a wall run ends after the ticks it got
-        self.last_seen_ns = steady_ns()
+        # last_seen_ns: the plant alive (states, and flow events); state_seen_ns: states alone.
+        self.last_seen_ns = self.state_seen_ns = steady_ns()
         self.lost = False
         directory = new_run_dir(self.params['out_dir'], cfg['run'])
         self.record = RunRecord(directory, dict(cfg, fit_window=list(window)),
@@ -221,6 +223,8 @@ class Monitor(GraphMember, Node):
         self.ended.pop(key, None)
         self.rejected = {}   # what is refused from now on goes with the next record
         self.summaries[run] = summary
+        while len(self.summaries) > MAX_SUMMARIES:
+            del self.summaries[next(iter(self.summaries))]
         rate = summary.get('rate')
         rate = f'{rate:.4g}' if isinstance(rate, float) else rate
         self.get_logger().info(
@@ -237,7 +241,7 @@ class Monitor(GraphMember, Node):
 
     def summary(self, how='running'):
         """
-        Return the run's summary so far.
+        Return the run's summary so far (the states held to take together taken first).
 
         ``how`` is its status: 'completed' once it ended as planned.
         """
@@ -362,7 +366,7 @@ class Monitor(GraphMember, Node):
         if intake.verdict == REPEAT:
             # The plant offering its state again (a loop blocked downstream, e.g. by a
             # second publisher on a topic) is a plant alive, not a lost one.
-            self.last_seen_ns = steady_ns()
+            self.last_seen_ns = self.state_seen_ns = steady_ns()
         if not intake.taken:
             if intake.verdict in (CONFLICT, REFUSED):
                 self.reject('state', intake.reason)
@@ -376,8 +380,8 @@ class Monitor(GraphMember, Node):
         self._taken(tag, len(states))
 
     def _taken(self, tag, samples):
-        """Follow states taken (or gathered to be): the plant is alive, progress, the end."""
-        self.last_seen_ns = steady_ns()
+        """Follow states taken: the plant is alive, the progress word, the record's end."""
+        self.last_seen_ns = self.state_seen_ns = steady_ns()
         if self.lost:
             self.lost = False
             self.diagnose('OK', 'plant is back')
@@ -397,8 +401,9 @@ class Monitor(GraphMember, Node):
         is one the ingestion takes (RunIngest.states), so holding it changes nothing
         but when.  Anything else (a gap, a repeat, a conflict, wall mode, a large
         message) takes what is held first, then goes the usual way.  Whatever reads
-        the ingestion takes the held states first (:meth:`_take_gathered`); the
-        progress word, which the plant's flow control waits for, comes after them.
+        what states feed (run events, the watch, the end, the summary) takes the
+        held states first (:meth:`_take_gathered`); the progress word, which the
+        plant's flow control waits for, comes after them.
         """
         ingest = self.ingest
         k, b = tag.step, len(states)
@@ -420,7 +425,7 @@ class Monitor(GraphMember, Node):
             self._take_gathered()
             self._taken(tag, b)
         else:
-            self.last_seen_ns = steady_ns()
+            self.last_seen_ns = self.state_seen_ns = steady_ns()
             self.taken = (tag.run_key, last)
         return True
 
@@ -468,7 +473,8 @@ class Monitor(GraphMember, Node):
         self.progress_pub.publish(progress_msg(self.get_fully_qualified_name(), key, step))
 
     def _on_applied(self, msg):
-        self._take_gathered()
+        # Not a reason to take the held states: applied controls go to their own rows
+        # and counts (they come every applied_every steps, which would cut the blocks).
         if self._check_run(msg, self._on_applied, self.applied_sub) is None:
             return
         ingest = self.ingest
@@ -494,6 +500,8 @@ class Monitor(GraphMember, Node):
         if self.run is None:
             return
         end = self.ended.get(self.key)
+        if end is not None:
+            self._take_gathered()
         # A full disk: the rows still wait to be written (pending_bytes).
         if not grace_over and (not self.ingest.all_in(end) or self.record.pending_bytes):
             return
@@ -516,7 +524,7 @@ class Monitor(GraphMember, Node):
         if stalled:
             # This node was stopped (SIGSTOP, a swapped-out machine): the silence
             # was ours, not the plant's; the states it sent are still queued.
-            self.last_seen_ns = now
+            self.last_seen_ns = self.state_seen_ns = now
         if self.record.failed and self.record.pending_bytes and self.record.retry():
             self.record_failed = None
             self.get_logger().info(f"record of run {self.run['run']} is written again")
@@ -559,15 +567,16 @@ class Monitor(GraphMember, Node):
         Tell whether the states the run's end event announced have stopped coming.
 
         Wall mode: ``peer_timeout`` after the end event.  Sim mode: that long (at
-        least SIM_END_GRACE_S) after the newer of the end event and the last state:
-        a reliable writer keeps every state of the flow window, but one this node
-        missed while stopped comes again only at the writer's next heartbeat once
-        the plant sends nothing more (3 s in Fast DDS).
+        least SIM_END_GRACE_S) after the newer of the end event and the last state
+        (states alone: a plant paused for an observer when the run ended says
+        nothing more): a reliable writer keeps every state of the flow window, but
+        one this node missed while stopped comes again only at the writer's next
+        heartbeat once the plant sends nothing more (3 s in Fast DDS).
         """
         grace = self.params['peer_timeout']
         if self.ingest.wall:
             return (now - self.end_seen_ns) / NS > grace
-        return (now - max(self.end_seen_ns, self.last_seen_ns)) / NS > \
+        return (now - max(self.end_seen_ns, self.state_seen_ns)) / NS > \
             max(grace, SIM_END_GRACE_S)
 
     def close(self):
