@@ -196,6 +196,26 @@ def test_a_local_worker_keeps_its_graphs_from_task_to_task():
 
 
 @pytest.mark.graph
+def test_the_graphs_a_worker_keeps_are_bounded_newest_kept():
+    from delaystab_ros.graph import ensembles
+    import numpy as np
+    steps = (1e-2, 2e-2, 5e-3, 4e-2, 1e-2, 2.5e-2, 1e-2)   # a graph a step, 1e-2 thrice
+    try:
+        for h in steps:
+            with ensembles.worker_graph_sessions():
+                run = ensembles.run_ensemble(np.array([[1.0, 0.0, 0.3]]), delay=0.1,
+                                             step=h, duration=0.2, read=False)
+            assert ensembles.kept_graphs() <= ensembles.MAX_KEPT_GRAPHS
+        # The fifth graph (2.5e-2) closed the least recently used (2e-2), not the oldest
+        # (1e-2, used again just before): 1e-2's graph runs its third run.
+        assert ensembles.kept_graphs() == ensembles.MAX_KEPT_GRAPHS == 4
+        assert run.summary['run'] == 3 and run.summary['complete'] is True
+    finally:
+        ensembles.close_kept_graphs()
+    assert ensembles.kept_graphs() == 0
+
+
+@pytest.mark.graph
 def test_a_server_that_is_not_a_scheduler_is_refused_within_the_timeout(cluster):
     worker = next(iter(cluster.scheduler.workers))
     with pytest.raises(seam.SchedulerError, match='dask Worker, not a scheduler'):

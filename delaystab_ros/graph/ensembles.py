@@ -234,6 +234,16 @@ def worker_graph_sessions():
             _close_sessions({oldest: _WORKER_SESSIONS.pop(oldest)})
 
 
+def kept_graphs() -> int:
+    """Return how many graphs this process keeps for its next tasks (worker_graph_sessions)."""
+    return len(_WORKER_SESSIONS)
+
+
+def close_kept_graphs():
+    """Close the graphs :func:`worker_graph_sessions` keeps (as the process's exit does)."""
+    _close_sessions(_WORKER_SESSIONS)
+
+
 def _close_sessions(sessions):
     """Close each graph and remove its folder; one that fails to close does not stop the rest."""
     for session, tmp in list(sessions.values()):
