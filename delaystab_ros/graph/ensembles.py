@@ -213,9 +213,10 @@ def worker_graph_sessions():
 
     A local worker of ``reproduce`` runs some fifty graph tasks: a graph of their
     own cost each 60 to 240 ms of discovery and matching, a run of the one the
-    worker keeps ~1.5 ms.  The graphs are closed when the process exits (a local
+    worker keeps ~1.5 ms.  At most MAX_KEPT_GRAPHS are kept (the least recently
+    used is closed first); the rest are closed when the process exits (a local
     worker lives as long as its pool).  Not for a long-lived process serving many
-    callers (a dask worker): the graphs it keeps would only grow.
+    callers (a dask worker): it would hold graphs and DDS domain ids between them.
     """
     if _SESSIONS.get() is not None:
         yield
