@@ -380,7 +380,7 @@ def test_reference_accuracy_against_a_tight_run():
 def test_the_past_read_in_plain_floats_is_scipys_dense_output_bit_for_bit(monkeypatch):
     te = np.linspace(0.0, 5.0, 251)
     plain = simulate_parking_reference(SWITCHING_POSE, LAW, TAU, 5.0, t_eval=te)
-    # This scipy's DOP853 dense output is the one the plain-float reading copies.
+    # The past was read in plain floats (checked against this scipy's DOP853 output).
     assert uni.PLAIN_DENSE == [True]
     monkeypatch.setattr(uni, 'PLAIN_DENSE', [False])
     scipys = simulate_parking_reference(SWITCHING_POSE, LAW, TAU, 5.0, t_eval=te)

@@ -74,7 +74,7 @@ def converged(system, initial, final, max_norm=None, x_tol=X_TOL,
 
 def nonzero_indices(mask):
     """
-    Return ``np.nonzero(mask)``, the same indices in the same order, for a C-ordered mask.
+    Return ``np.nonzero(mask)``: the same index arrays, in the same (C) order.
 
     ``np.nonzero`` of a 3-d mask costs ~13x what the flat indices and their
     unravelling do (an ensemble of 10,000 members: 136 against 11 us a sample).

@@ -927,7 +927,7 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
     plan = _OutputPlan(t_out, grid, m)
     y = np.empty((B, system.dim, t_out.size))
     final_state = np.empty((B, system.dim))
-    zeros_log, max_pieces, dropped = [], 1, 0
+    zeros_log, max_pieces, dropped, passes = [], 1, 0, set()
     # Members are independent: a large batch runs in chunks whose arrays stay
     # in cache (a whole delay interval of a chunk is one pass).
     chunk = max(1, CHUNK_ROWS // m)
@@ -938,6 +938,7 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
         y[sl], final_state[sl] = run['y'], run['final_state']
         zeros_log += [(mem + c0, ent, tim) for mem, ent, tim in run['zeros']]
         max_pieces, dropped = max(max_pieces, run['max_pieces']), dropped + run['dropped']
+        passes |= run['passes']
 
     if zeros_log:
         members, entries, times = (np.concatenate(z) for z in zip(*zeros_log))
@@ -963,8 +964,9 @@ def solve_dde(system, alpha, delay, initial_states, t_final, *, history='iota+',
         wall_time=_time.perf_counter() - wall0, method='steps',
         info={'breakpoint_generations': generations, 'max_breakpoints': max_breakpoints,
               'history': getattr(hist, 'kind', None),
-              # Which pass ran (the same method; they agree to rounding): said, not guessed.
-              'interval_pass': 'numpy' if _compiled_pass() is None else 'compiled'})
+              # Which pass ran (the same method; they agree to rounding): the passes that
+              # computed the intervals, 'none' when there was no interval to compute.
+              'interval_pass': '+'.join(sorted(passes)) or 'none'})
 
 
 # Rows (members x steps) of one pass; beyond this a batch runs in chunks.
@@ -993,7 +995,7 @@ def _solve_members(system, phi, initial_states, gain, tau, hist_t, grid, plan, o
     state = initial_states.copy()
     # Output points at t = 0 (and any before) come from phi(0).
     y[:, :, :plan.n_start] = state[:, :, None]
-    max_pieces, dropped = 1, 0
+    max_pieces, dropped, passes = 1, 0, set()
     gain_rows = gain.repeat(m)[:, None]
     zB = np.zeros((B, 1))
     iv = past
@@ -1012,6 +1014,7 @@ def _solve_members(system, phi, initial_states, gain, tau, hist_t, grid, plan, o
         iv, Ys, D, drop = advance_interval(system, past, tau, t0, t1, state, gain_rows, ops, cap,
                                            generations)
         dropped += drop
+        passes.add('numpy' if Ys is not None else 'compiled')
         P = iv.half.shape[1]
         max_pieces = max(max_pieces, P)
         found = iv.found if Ys is None else _find_zeros(iv, Ys, ops)
@@ -1033,7 +1036,7 @@ def _solve_members(system, phi, initial_states, gain, tau, hist_t, grid, plan, o
     else:
         final_state = state.copy()
     return {'y': y, 'final_state': final_state, 'zeros': zeros, 'max_pieces': max_pieces,
-            'dropped': dropped}
+            'dropped': dropped, 'passes': passes}
 
 
 class _OutputPlan:

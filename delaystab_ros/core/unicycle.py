@@ -680,16 +680,16 @@ class _Segment:
     process (:func:`_plain_dense_agrees`), is called as it is.
     """
 
-    __slots__ = ('a', 'b', 'sol', '_pieces')
+    __slots__ = ('a', 'b', 'sol', '_pieces', '_ts')
 
     def __init__(self, a, b, sol):
         self.a, self.b, self.sol = a, b, sol
-        self._pieces = {}
+        self._pieces, self._ts = {}, None
 
     def at(self, s):
         """X(s) as a tuple of 3 floats (``sol(s)``)."""
         sol = self.sol
-        if not PLAIN_DENSE[0]:
+        if PLAIN_DENSE[0] is False:
             return sol(s)
         try:
             # OdeSolution._call_single's choice of piece (np.searchsorted on ts_sorted).
@@ -709,17 +709,15 @@ class _Segment:
         return _plain_eval(piece, s)
 
     def _knots(self):
-        knots = self._pieces.get('knots')
-        if knots is None:
-            knots = self._pieces['knots'] = self.sol.ts_sorted.tolist()
-        return knots
+        if self._ts is None:
+            self._ts = self.sol.ts_sorted.tolist()
+        return self._ts
 
 
-#: [True] while the reference reads its past in plain floats (:class:`_Segment`): set
-#: False at the first piece whose dense output is not scipy's DOP853 one of this
-#: version, or not bitwise equal to it in the check made once per process.
-PLAIN_DENSE = [True]
-_PLAIN_CHECKED = [False]
+#: [None] until the process's first piece is checked, then [True] while the reference
+#: reads its past in plain floats (:class:`_Segment`); [False] from the first piece whose
+#: dense output is not scipy's DOP853 one of this version, or not bitwise equal to it.
+PLAIN_DENSE = [None]
 
 
 def _plain_piece(interpolant):
@@ -735,12 +733,9 @@ def _plain_piece(interpolant):
             type(interpolant).__name__ != 'Dop853DenseOutput':
         PLAIN_DENSE[0] = False
         return None
-    if not _PLAIN_CHECKED[0]:
-        _PLAIN_CHECKED[0] = True
+    if PLAIN_DENSE[0] is None:
         PLAIN_DENSE[0] = _plain_dense_agrees(interpolant, piece)
-        if not PLAIN_DENSE[0]:
-            return None
-    return piece
+    return piece if PLAIN_DENSE[0] else None
 
 
 def _plain_eval(piece, s):

@@ -91,7 +91,8 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
                            step=step, max_step=max_step, n_points=n_points,
                            record=png is not None or trajectory)
     sol = simulate(problem, engine)
-    out = member_rate(sol, 0, alpha, delay, p, window, history, engine)
+    out = member_rate(sol, 0, alpha, delay, p, window, history, engine,
+                      measured_rates(sol, window))
     out['wall_time'] = time.perf_counter() - wall0
     norms = None if sol.t is None else np.linalg.norm(sol.y[0], axis=0)
     if png is not None and norms is not None:
@@ -102,9 +103,13 @@ def rate(alpha=0.5, delay=0.1, initial=(1.0, 0.0, 0.25), history='iota+', window
     return to_jsonable(out)
 
 
-def member_rate(sol, k, alpha, delay, initial, window, history, engine):
-    """:func:`rate`'s numbers for member ``k`` of the Solution ``sol`` (no wall time)."""
-    rates, rms = measured_rates(sol, window)
+def member_rate(sol, k, alpha, delay, initial, window, history, engine, fitted):
+    """
+    :func:`rate`'s numbers for member ``k`` of the Solution ``sol`` (no wall time).
+
+    ``fitted`` is ``measured_rates(sol, window)``, fitted once for all the members.
+    """
+    rates, rms = fitted
     fs = sol.final_state[k]
     out = {'rate': float(rates[k]), 'fit_rms': None if rms is None else float(rms[k]),
            'converged': bool(sol.converged[k]), 'final_state': fs.tolist(),
@@ -148,9 +153,9 @@ def rate_members(alphas, delay, initials, window=(5.0, 20.0), *, history='iota+'
                                                 'record_members': int(trajectories)})
     sol = simulate(problem, engine)
     wall = time.perf_counter() - wall0
-    out = []
+    out, fitted = [], measured_rates(sol, window)
     for k in range(P.shape[0]):
-        r = member_rate(sol, k, alphas[k], delay, P[k], window, history, engine)
+        r = member_rate(sol, k, alphas[k], delay, P[k], window, history, engine, fitted)
         r['wall_time'] = wall
         if k < trajectories and sol.t is not None:
             r['t'] = np.asarray(sol.t).tolist()

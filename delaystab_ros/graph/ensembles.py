@@ -199,7 +199,7 @@ def graph_sessions():
         _close_sessions(sessions)
 
 
-# A local worker's graphs (worker_graph_sessions): kept from task to task, the most
+# A local worker's graphs (worker_graph_sessions): kept from task to task, the least
 # recently used first out of MAX_KEPT_GRAPHS, closed at exit.
 _WORKER_SESSIONS: dict = {}
 _WORKER_EXIT = []   # [True] once their closing at exit is registered
@@ -259,11 +259,10 @@ def _close_sessions(sessions):
 
 def _alphas_change_batch(session, params) -> bool:
     """Tell whether ``params`` give per-member gains for another member count than before."""
-    if not params['controller']['alphas']:
-        return False
-    dim = make_system(params['plant']['system'], params['plant']['n']).dim
+    # The session's key fixes the system: member counts differ as state lengths do.
     last = session.plant.get_parameter('initial_state').value
-    return len(last) // dim != len(params['plant']['initial_state']) // dim
+    return bool(params['controller']['alphas']) and \
+        len(last) != len(params['plant']['initial_state'])
 
 
 def _session_run(params, executor):

@@ -71,12 +71,7 @@ MAX_PENDING = 10_000      # messages of a started run held until its bag opens
 MAX_IDLE_CLOCK = 10       # /clock ticks held between runs (one can overtake a start event)
 MAX_DRAIN = 1_000_000     # messages taken in one drain (a live graph never stops)
 LOST_NS = 2_000_000_000   # a run whose states stopped this long gives way to a new one
-# Sim mode, after the end event: states of the run still to come count from the newest
-# one.  A reliable writer keeps every state of the flow window, but one a stopped or
-# starved recorder missed comes again only at the writer's next heartbeat once the plant
-# sends nothing more (3 s in Fast DDS): 2 s closed a bag of a run whose last ~550
-# states were still on their way (a SIGSTOPped recorder under load).
-SIM_END_GRACE_NS = 10_000_000_000
+SIM_END_GRACE_NS = int(topics.SIM_END_GRACE_S * NS)   # (topics.SIM_END_GRACE_S: why)
 
 # topic -> (message class, QoS the recorder subscribes with, QoS the graph offers)
 _CLOCK_OFFERED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,

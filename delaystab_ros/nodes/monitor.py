@@ -40,9 +40,6 @@ MAX_ANNOUNCED = 8        # start events kept until their first state
 STARVED_FRACTION = 0.75  # wall mode: fewer fresh controls than this and not converged
 # Diagnostics during a run, 4 Hz: the plant takes their silence for a lost monitor.
 HEARTBEAT_S = 0.25
-# Sim mode: after the end event, the run's last states may still come this long after
-# the newest one (see Monitor._end_grace_over).
-SIM_END_GRACE_S = 10.0
 # Sim mode: consecutive small state messages are taken as one block (the record does
 # not depend on how the samples were cut, RunIngest.states), up to this many samples or
 # bytes; a message of more than GATHER_MESSAGE_BYTES of samples is taken on its own.
@@ -209,8 +206,7 @@ class Monitor(GraphMember, Node):
     def _finish(self, how, begin_next=True):
         if self.run is None:
             return
-        self._take_gathered()
-        summary = self.summary(how)
+        summary = self.summary(how)   # takes the held states first
         level, message = self._verdict(summary)
         summary['verdict'] = {'level': level, 'message': message}
         record, run, key = self.record, self.run['run'], self.key
@@ -567,7 +563,7 @@ class Monitor(GraphMember, Node):
         Tell whether the states the run's end event announced have stopped coming.
 
         Wall mode: ``peer_timeout`` after the end event.  Sim mode: that long (at
-        least SIM_END_GRACE_S) after the newer of the end event and the last state
+        least topics.SIM_END_GRACE_S) after the newer of the end event and the last state
         (states alone: a plant paused for an observer when the run ended says
         nothing more): a reliable writer keeps every state of the flow window, but
         one this node missed while stopped comes again only at the writer's next
@@ -577,7 +573,7 @@ class Monitor(GraphMember, Node):
         if self.ingest.wall:
             return (now - self.end_seen_ns) / NS > grace
         return (now - max(self.end_seen_ns, self.state_seen_ns)) / NS > \
-            max(grace, SIM_END_GRACE_S)
+            max(grace, topics.SIM_END_GRACE_S)
 
     def close(self):
         if self.run is not None:

@@ -56,7 +56,7 @@ def collect_tasks(cfg, figures=FIGURES):
 
 def task_costs(tasks, old=None, mode=None):
     """
-    Return {task name: expected seconds}, the order the driver starts the tasks in.
+    Return {task name: expected seconds}: the costs :func:`task_order` packs by.
 
     A task's own estimate (:attr:`.common.Task.cost`) unless ``old`` (a previous
     report.json of the same ``mode``) measured it: then its time there.  The
@@ -285,11 +285,6 @@ def reproduce(out, quick=False, jobs=None, progress=True, keep_logs=False, cache
         with open(cache, 'rb') as f:
             cached = pickle.load(f)
     tasks, needs = collect_tasks(cfg, FIGURES)
-    # the dear tasks first, longest first (so the workers finish together), then the cheap
-    # ones figure by figure (so the figures are drawn while the workers still compute), by
-    # the times the previous report measured
-    costs = task_costs(tasks, old, mode)
-    ordered = task_order(tasks, needs, costs, jobs)
     results, task_times = {}, {}
     sections = {}
 
@@ -317,6 +312,12 @@ def reproduce(out, quick=False, jobs=None, progress=True, keep_logs=False, cache
                 stack.enter_context(_one_blas_thread())
             pool = stack.enter_context(executor(jobs, scheduler, log_dir=log_dir))
             jobs = pool.workers
+        # The dear tasks first, longest first (so the workers finish together), then the
+        # cheap ones figure by figure (so the figures are drawn while the workers still
+        # compute), by the times the previous report measured, packed for the workers
+        # there are (a scheduler's, not this machine's cores).
+        costs = task_costs(tasks, old, mode)
+        ordered = task_order(tasks, needs, costs, jobs)
         os.makedirs(out, exist_ok=True)
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         os.environ.setdefault('MPLBACKEND', 'Agg')

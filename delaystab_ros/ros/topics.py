@@ -52,6 +52,12 @@ PROGRESS = '/delaystab/progress'
 PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.RELIABLE)
 FLOW_WINDOW = 500
+# After a sim run's end event the observers wait for its last states until none has
+# come for this long: the plant does not wait for them over the last flow window, and
+# a state a stopped or starved reader missed comes again only at the writer's next
+# heartbeat once the plant sends nothing more (3 s in Fast DDS); 2 s after the end
+# event once closed a SIGSTOPped recorder's bag without its last ~550 states.
+SIM_END_GRACE_S = 10.0
 # Each word costs the observer and the plant ~80 us (JSON, a message, a callback):
 # every 200 steps keeps that under 0.5 us a step, well inside the window.
 PROGRESS_EVERY = 200
